@@ -1,0 +1,86 @@
+cmake_minimum_required(VERSION 3.25)
+# C is enabled for the C files idlc generates from protos/*.idl (Cyclone DDS).
+project(zerog VERSION 0.1 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+# Built where it runs (the Makefile builds on the machine that trains), so use its vector units.
+option(ZEROG_NATIVE "Compile for this machine's CPU (-march=native)" ON)
+if(ZEROG_NATIVE)
+  add_compile_options(-march=native)
+endif()
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(Protobuf REQUIRED)
+find_package(Threads REQUIRED)
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
+
+# protos/: every wire and file format.
+file(GLOB ZEROG_PROTOS CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.proto)
+add_library(zerog_protos STATIC ${ZEROG_PROTOS})
+protobuf_generate(TARGET zerog_protos LANGUAGE cpp
+  IMPORT_DIRS ${CMAKE_SOURCE_DIR}/protos
+  PROTOC_OUT_DIR ${CMAKE_BINARY_DIR}/protos)
+target_include_directories(zerog_protos PUBLIC ${CMAKE_BINARY_DIR}/protos)
+target_link_libraries(zerog_protos PUBLIC protobuf::libprotobuf)
+
+# common/: the simulation core every other room builds on.
+file(GLOB ZEROG_COMMON_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/common/*.cpp)
+add_library(zerog_common STATIC ${ZEROG_COMMON_SRC})
+target_include_directories(zerog_common PUBLIC ${CMAKE_SOURCE_DIR})
+target_link_libraries(zerog_common PUBLIC zerog_protos Eigen3::Eigen Threads::Threads)
+
+# learner/ and worker/: libraries; the processes that wrap them live in deploy/.
+file(GLOB ZEROG_LEARNER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/learner/*.cpp)
+if(ZEROG_LEARNER_SRC)
+  add_library(zerog_learner STATIC ${ZEROG_LEARNER_SRC})
+  target_link_libraries(zerog_learner PUBLIC zerog_common)
+endif()
+file(GLOB ZEROG_WORKER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/worker/*.cpp)
+if(ZEROG_WORKER_SRC)
+  add_library(zerog_worker STATIC ${ZEROG_WORKER_SRC})
+  target_link_libraries(zerog_worker PUBLIC zerog_common)
+endif()
+
+# deploy/: the programs a user runs.
+file(GLOB ZEROG_CLI_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/cli/*.cpp)
+add_executable(zerog ${ZEROG_CLI_SRC})
+target_link_libraries(zerog PRIVATE zerog_common)
+foreach(lib zerog_learner zerog_worker)
+  if(TARGET ${lib})
+    target_link_libraries(zerog PRIVATE ${lib})
+  endif()
+endforeach()
+
+# tests/: GoogleTest, one binary, every test registered with ctest.
+enable_testing()
+file(GLOB ZEROG_TEST_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*_test.cpp)
+add_executable(zerog-tests ${ZEROG_TEST_SRC})
+target_link_libraries(zerog-tests PRIVATE zerog_common GTest::gtest GTest::gtest_main)
+foreach(lib zerog_learner zerog_worker)
+  if(TARGET ${lib})
+    target_link_libraries(zerog-tests PRIVATE ${lib})
+  endif()
+endforeach()
+target_compile_definitions(zerog-tests PRIVATE
+  ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}" ZEROG_CLI="$<TARGET_FILE:zerog>")
+add_dependencies(zerog-tests zerog)
+include(GoogleTest)
+gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
+
+# Benchmarks (make bench): speed lives here, not in tests.
+file(GLOB ZEROG_BENCH_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/bench/*.cpp)
+add_executable(zerog-bench ${ZEROG_BENCH_SRC})
+target_link_libraries(zerog-bench PRIVATE zerog_common benchmark::benchmark benchmark::benchmark_main)
+foreach(lib zerog_learner zerog_worker)
+  if(TARGET ${lib})
+    target_link_libraries(zerog-bench PRIVATE ${lib})
+  endif()
+endforeach()
+target_compile_definitions(zerog-bench PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

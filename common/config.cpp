@@ -1,0 +1,261 @@
+#include "common/config.h"
+
+#include <google/protobuf/io/coded_stream.h>
+#include <google/protobuf/io/tokenizer.h>
+#include <google/protobuf/io/zero_copy_stream_impl_lite.h>
+#include <google/protobuf/text_format.h>
+
+#include <cmath>
+#include <functional>
+#include <iomanip>
+#include <sstream>
+
+#include "common/files.h"
+#include "common/thrusters.h"
+
+namespace zerog {
+namespace {
+
+// Collects the parser's errors with line and column, so that the message points into the file.
+class TextErrors : public google::protobuf::io::ErrorCollector {
+ public:
+  void AddError(int line, int column, const std::string& message) override {
+    if (text_.empty()) text_ = "line " + std::to_string(line + 1) + ":" + std::to_string(column + 1) + ": " + message;
+  }
+  void AddWarning(int, int, const std::string&) override {}
+  const std::string& text() const { return text_; }
+
+ private:
+  std::string text_;
+};
+
+std::string Num(double v) {
+  std::ostringstream s;
+  s << std::setprecision(10) << v;
+  return s.str();
+}
+
+// Accumulates the first failed check; each check names the field, its value and what is allowed.
+class Checker {
+ public:
+  bool ok() const { return error_.empty(); }
+  const std::string& error() const { return error_; }
+
+  void Fail(const std::string& field, const std::string& value, const std::string& expected) {
+    if (error_.empty()) error_ = field + ": " + value + ": expected " + expected;
+  }
+  void Positive(const std::string& field, double v) {
+    if (!(std::isfinite(v) && v > 0)) Fail(field, Num(v), "a finite value > 0");
+  }
+  void NonNegative(const std::string& field, double v) {
+    if (!(std::isfinite(v) && v >= 0)) Fail(field, Num(v), "a finite value >= 0");
+  }
+  void InRange(const std::string& field, double v, double lo, double hi) {
+    if (!(std::isfinite(v) && v >= lo && v <= hi)) Fail(field, Num(v), "a value in [" + Num(lo) + ", " + Num(hi) + "]");
+  }
+  void Finite(const std::string& field, double v) {
+    if (!std::isfinite(v)) Fail(field, Num(v), "a finite value");
+  }
+  template <typename Repeated>
+  void PositiveList(const std::string& field, const Repeated& list, int size) {
+    if (list.size() != size) {
+      Fail(field, std::to_string(list.size()) + " values", std::to_string(size) + " values");
+      return;
+    }
+    for (int i = 0; i < size; ++i) Positive(field + "[" + std::to_string(i) + "]", list[i]);
+  }
+
+ private:
+  std::string error_;
+};
+
+void CheckUncertainty(const pb::Uncertainty& u, Checker& c) {
+  const auto& i = u.initial();
+  c.NonNegative("uncertainty.initial.max_position_m", i.max_position_m());
+  c.NonNegative("uncertainty.initial.max_velocity_mps", i.max_velocity_mps());
+  c.InRange("uncertainty.initial.max_attitude_deg", i.max_attitude_deg(), 0, 180);
+  c.NonNegative("uncertainty.initial.max_rate_degps", i.max_rate_degps());
+  if (u.tilt().enabled()) c.InRange("uncertainty.tilt.max_deg", u.tilt().max_deg(), 0, 5);
+  if (u.pushes().enabled()) {
+    const auto& p = u.pushes();
+    c.InRange("uncertainty.pushes.max_count", p.max_count(), 0, 100);
+    c.NonNegative("uncertainty.pushes.max_dv_mps", p.max_dv_mps());
+    c.NonNegative("uncertainty.pushes.max_dw_degps", p.max_dw_degps());
+    c.NonNegative("uncertainty.pushes.earliest_s", p.earliest_s());
+    if (!(p.latest_s() >= p.earliest_s()))
+      c.Fail("uncertainty.pushes.latest_s", Num(p.latest_s()), ">= earliest_s (" + Num(p.earliest_s()) + ")");
+  }
+  if (u.model_error().enabled()) {
+    c.InRange("uncertainty.model_error.mass_frac", u.model_error().mass_frac(), 0, 0.9);
+    c.InRange("uncertainty.model_error.inertia_frac", u.model_error().inertia_frac(), 0, 0.9);
+  }
+  if (u.nozzles().enabled()) {
+    const auto& n = u.nozzles();
+    c.InRange("uncertainty.nozzles.min_force_scale", n.min_force_scale(), 0, 2);
+    if (!(n.max_force_scale() >= n.min_force_scale() && n.max_force_scale() <= 2))
+      c.Fail("uncertainty.nozzles.max_force_scale", Num(n.max_force_scale()),
+             "a value in [min_force_scale (" + Num(n.min_force_scale()) + "), 2]");
+    c.InRange("uncertainty.nozzles.max_misalignment_deg", n.max_misalignment_deg(), 0, 45);
+    c.InRange("uncertainty.nozzles.failed_probability", n.failed_probability(), 0, 1);
+  }
+  if (u.sensing().enabled()) {
+    c.NonNegative("uncertainty.sensing.position_noise_m", u.sensing().position_noise_m());
+    c.NonNegative("uncertainty.sensing.attitude_noise_deg", u.sensing().attitude_noise_deg());
+  }
+}
+
+void CheckMpc(const pb::ExperimentConfig& config, Checker& c) {
+  const auto& m = config.mpc();
+  c.InRange("mpc.horizon_steps", m.horizon_steps(), 1, 1000);
+  c.Positive("mpc.step_s", m.step_s());
+  c.PositiveList("mpc.state_weight", m.state_weight(), 6);
+  c.PositiveList("mpc.input_weight", m.input_weight(), 3);
+  if (m.units() == pb::MpcParams::SCALED) {
+    c.Positive("mpc.position_scale_m", m.position_scale_m());
+    c.Positive("mpc.velocity_scale_mps", m.velocity_scale_mps());
+    c.Positive("mpc.attitude_scale_deg", m.attitude_scale_deg());
+    c.Positive("mpc.rate_scale_degps", m.rate_scale_degps());
+  } else if (m.units() != pb::MpcParams::SI_LITERAL) {
+    c.Fail("mpc.units", pb::MpcParams::Units_Name(m.units()), "SCALED or SI_LITERAL");
+  }
+  if (m.walls()) {
+    const double r = config.platform().radius_m();
+    if (!(m.floor_x_m() > 2 * r)) c.Fail("mpc.floor_x_m", Num(m.floor_x_m()), "> twice platform.radius_m");
+    if (!(m.floor_y_m() > 2 * r)) c.Fail("mpc.floor_y_m", Num(m.floor_y_m()), "> twice platform.radius_m");
+  }
+}
+
+void CheckReward(const pb::RewardParams& r, Checker& c) {
+  if (r.reference() != pb::RewardParams::MPC && r.reference() != pb::RewardParams::ZERO)
+    c.Fail("reward.reference", pb::RewardParams::Reference_Name(r.reference()), "MPC or ZERO");
+  if (r.error_units() != pb::RewardParams::MPC_SCALED && r.error_units() != pb::RewardParams::SI)
+    c.Fail("reward.error_units", pb::RewardParams::ErrorUnits_Name(r.error_units()), "MPC_SCALED or SI");
+  c.PositiveList("reward.derivative_weight", r.derivative_weight(), 3);
+  c.PositiveList("reward.action_weight", r.action_weight(), 3);
+  c.NonNegative("reward.attitude_bonus", r.attitude_bonus());
+  c.NonNegative("reward.position_bonus", r.position_bonus());
+  c.Positive("reward.k_initial", r.k_initial());
+  c.NonNegative("reward.k_rate", r.k_rate());  // k(t) must not decrease
+  c.Positive("reward.scale", r.scale());
+}
+
+void CheckPpo(const pb::PpoParams& p, Checker& c) {
+  c.InRange("ppo.episodes_per_batch", p.episodes_per_batch(), 1, 1e6);
+  c.InRange("ppo.total_episodes", static_cast<double>(p.total_episodes()), 1, 1e9);
+  if (!(p.gamma() > 0 && p.gamma() < 1)) c.Fail("ppo.gamma", Num(p.gamma()), "a value in (0, 1)");
+  c.InRange("ppo.gae_lambda", p.gae_lambda(), 0, 1);
+  c.Positive("ppo.kl_target", p.kl_target());
+  if (!(p.kl_adapt_factor() > 1)) c.Fail("ppo.kl_adapt_factor", Num(p.kl_adapt_factor()), "a value > 1");
+  c.InRange("ppo.clip_min", p.clip_min(), 1e-6, 1);
+  c.InRange("ppo.clip_max", p.clip_max(), p.clip_min(), 1);
+  c.InRange("ppo.clip_initial", p.clip_initial(), p.clip_min(), p.clip_max());
+  c.Positive("ppo.lr_min", p.lr_min());
+  c.InRange("ppo.lr_max", p.lr_max(), p.lr_min(), 1);
+  c.InRange("ppo.lr_initial", p.lr_initial(), p.lr_min(), p.lr_max());
+  c.Positive("ppo.critic_lr", p.critic_lr());
+  c.InRange("ppo.epochs", p.epochs(), 1, 1000);
+  c.InRange("ppo.minibatch_size", p.minibatch_size(), 1, 1e7);
+  if (!(p.kl_early_stop() > 1)) c.Fail("ppo.kl_early_stop", Num(p.kl_early_stop()), "a value > 1 (times kl_target)");
+  c.InRange("ppo.initial_log_std", p.initial_log_std(), -10, 2);
+  c.InRange("ppo.checkpoint_every", p.checkpoint_every(), 1, 1e6);
+}
+
+}  // namespace
+
+bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
+  Checker c;
+  if (config.name().empty()) c.Fail("name", "\"\"", "a non-empty run name");
+  c.Positive("control_period_s", config.control_period_s());
+
+  c.Positive("platform.mass_kg", config.platform().mass_kg());
+  c.Positive("platform.inertia_kgm2", config.platform().inertia_kgm2());
+  c.Positive("platform.radius_m", config.platform().radius_m());
+
+  const auto& t = config.thrusters();
+  c.Positive("thrusters.nozzle_force_n", t.nozzle_force_n());
+  c.Positive("thrusters.anchor_radius_m", t.anchor_radius_m());
+  c.InRange("thrusters.first_anchor_deg", t.first_anchor_deg(), -360, 360);
+
+  const auto& p = config.pwpf();
+  c.Positive("pwpf.rate_hz", p.rate_hz());
+  if (c.ok()) {
+    const double substeps = config.control_period_s() * p.rate_hz();
+    if (std::abs(substeps - std::round(substeps)) > 1e-6 || std::round(substeps) < 1)
+      c.Fail("pwpf.rate_hz", Num(p.rate_hz()), "a whole number of modulation periods per control_period_s (" +
+                                                   Num(config.control_period_s()) + " s)");
+  }
+  c.Positive("pwpf.km", p.km());
+  c.Positive("pwpf.tm_s", p.tm_s());
+  c.Positive("pwpf.u_on", p.u_on());
+  if (!(p.u_off() >= 0 && p.u_off() < p.u_on()))
+    c.Fail("pwpf.u_off", Num(p.u_off()), "a value in [0, u_on) (u_on = " + Num(p.u_on()) + ")");
+  if (c.ok() && !(p.u_on() < p.km()))
+    c.Fail("pwpf.u_on", Num(p.u_on()), "< km (" + Num(p.km()) + "), or the nozzle never fires");
+
+  c.Positive("limits.force_n", config.limits().force_n());
+  c.Positive("limits.torque_nm", config.limits().torque_nm());
+  if (c.ok() && !ThrusterLayout(t).RealizesBox(config.limits().force_n(), config.limits().torque_nm()))
+    c.Fail("limits", "force_n " + Num(config.limits().force_n()) + ", torque_nm " + Num(config.limits().torque_nm()),
+           "a wrench box the 8 nozzles can realize (sqrt(2) force_n + torque_nm / anchor_radius_m <= "
+           "4 nozzle_force_n)");
+
+  CheckUncertainty(config.uncertainty(), c);
+  CheckMpc(config, c);
+  CheckReward(config.reward(), c);
+
+  const auto& s = config.success();
+  c.Positive("success.position_m", s.position_m());
+  c.Positive("success.velocity_mps", s.velocity_mps());
+  c.Positive("success.attitude_deg", s.attitude_deg());
+  c.Positive("success.rate_degps", s.rate_degps());
+  c.Positive("success.train_time_limit_s", s.train_time_limit_s());
+  c.Positive("success.test_time_limit_s", s.test_time_limit_s());
+
+  CheckPpo(config.ppo(), c);
+
+  if (!c.ok() && error) *error = c.error();
+  return c.ok();
+}
+
+pb::ExperimentConfig ParseConfig(const std::string& text, const std::string& source) {
+  pb::ExperimentConfig config;
+  google::protobuf::TextFormat::Parser parser;
+  TextErrors errors;
+  parser.RecordErrorsTo(&errors);
+  if (!parser.ParseFromString(text, &config))
+    throw ConfigError(source + ": " + (errors.text().empty() ? "not a valid ExperimentConfig" : errors.text()));
+  std::string error;
+  if (!ValidateConfig(config, &error)) throw ConfigError(source + ": " + error);
+  return config;
+}
+
+pb::ExperimentConfig LoadConfig(const std::string& path) {
+  std::string text, error;
+  if (!ReadFile(path, &text, &error))
+    throw ConfigError(error + " (expected a readable text-format ExperimentConfig)");
+  return ParseConfig(text, path);
+}
+
+std::string ConfigToText(const pb::ExperimentConfig& config) {
+  std::string text;
+  google::protobuf::TextFormat::PrintToString(config, &text);
+  return text;
+}
+
+std::string ConfigHash(const pb::ExperimentConfig& config) {
+  // FNV-1a over the deterministic binary form: stable for equal configs on one build.
+  std::string bytes;
+  google::protobuf::io::StringOutputStream stream(&bytes);
+  {
+    google::protobuf::io::CodedOutputStream out(&stream);
+    out.SetSerializationDeterministic(true);
+    config.SerializeToCodedStream(&out);
+  }
+  std::uint64_t h = 1469598103934665603ull;
+  for (unsigned char ch : bytes) h = (h ^ ch) * 1099511628211ull;
+  std::ostringstream s;
+  s << std::hex << std::setw(16) << std::setfill('0') << h;
+  return s.str();
+}
+
+}  // namespace zerog

@@ -1,0 +1,53 @@
+// The simulated platform: eq. (7)-(8) driven by the nozzle chain (allocation -> PWPF -> valves) under the
+// episode's true parameters, which the MPC never sees.
+#pragma once
+
+#include <array>
+#include <cstdint>
+
+#include "common/pwpf.h"
+#include "common/state.h"
+#include "common/thrusters.h"
+#include "experiment.pb.h"
+
+namespace zerog {
+
+// What the platform really is in one episode.
+struct PlatformTruth {
+  double mass_kg = 0;
+  double inertia_kgm2 = 0;
+  Eigen::Vector2d tilt_accel_mps2 = Eigen::Vector2d::Zero();  // lab frame, g sin(beta) along the slope
+  std::array<double, kNozzleCount> force_scale{1, 1, 1, 1, 1, 1, 1, 1};
+  std::array<double, kNozzleCount> misalignment_rad{};  // thrust direction rotated about the nozzle
+  int failed_nozzle = -1;                               // never opens; -1 = none
+
+  static PlatformTruth Nominal(const pb::ExperimentConfig& config);
+};
+
+class PlatformSim {
+ public:
+  PlatformSim(const pb::ExperimentConfig& config, const PlatformTruth& truth);
+
+  void Reset(const State& s);
+  // One control period: the PWPF modulators turn the duties into valve switching at the modulation rate,
+  // and the open nozzles' wrench drives the platform (exact for constant orientation; the rotation of the
+  // thrust is taken at each sub-step's midpoint). Returns the fraction of the period each nozzle was open.
+  NozzleDuty Step(const NozzleDuty& duty);
+  // An impulsive push: lab-frame velocity and angular-velocity change.
+  void Kick(const Eigen::Vector2d& dv_mps, double dw_radps);
+
+  const State& state() const { return state_; }
+  double nozzle_seconds() const { return nozzle_seconds_; }  // total open time of all nozzles
+  int substeps() const { return substeps_; }
+
+ private:
+  std::array<Wrench, 256> wrench_of_valves_;  // body-frame wrench of every valve pattern, true nozzles
+  PwpfModulator pwpf_;
+  State state_ = State::Zero();
+  Eigen::Vector2d tilt_;
+  double inv_mass_, inv_inertia_, h_;
+  int substeps_;
+  double nozzle_seconds_ = 0;
+};
+
+}  // namespace zerog

@@ -1,0 +1,32 @@
+// The platform's state and wrench, as every room of zerog names them.
+#pragma once
+
+#include <Eigen/Core>
+#include <cmath>
+#include <numbers>
+
+namespace zerog {
+
+// s = [x, y, vx, vy, theta, omega] in the lab frame I (m, m/s, rad, rad/s).
+using State = Eigen::Matrix<double, 6, 1>;
+enum StateIndex : int { kX = 0, kY = 1, kVx = 2, kVy = 3, kTheta = 4, kOmega = 5 };
+
+// u = [Fx, Fy, M]: force (N) and torque (N m), in the body frame B unless a name says lab frame.
+using Wrench = Eigen::Vector3d;
+
+// Normalized policy action: each component in [-1, 1], +-1 = the wrench limit.
+using Action = Eigen::Vector3d;
+
+constexpr int kNozzleCount = 8;
+using NozzleDuty = Eigen::Matrix<double, kNozzleCount, 1>;  // commanded duty in [0, 1] per nozzle
+
+// Wraps an angle to (-pi, pi].
+inline double WrapAngle(double a) {
+  a = std::remainder(a, 2.0 * std::numbers::pi);
+  return a <= -std::numbers::pi ? a + 2.0 * std::numbers::pi : a;
+}
+
+constexpr double DegToRad(double deg) { return deg * std::numbers::pi / 180.0; }
+constexpr double RadToDeg(double rad) { return rad * 180.0 / std::numbers::pi; }
+
+}  // namespace zerog

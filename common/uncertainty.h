@@ -1,0 +1,45 @@
+// The conditions of one episode: where it starts, what the platform really is, when it is pushed and
+// how it is sensed. Drawn per episode from the config's ranges, or scripted (the paper's experiment).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "common/platform.h"
+#include "experiment.pb.h"
+
+namespace zerog {
+
+struct Push {
+  double time_s = 0;
+  Eigen::Vector2d dv_mps = Eigen::Vector2d::Zero();  // lab frame
+  double dw_radps = 0;
+};
+
+struct EpisodeConditions {
+  State initial = State::Zero();
+  PlatformTruth truth;
+  std::vector<Push> pushes;  // sorted by time
+  double position_noise_m = 0;
+  double attitude_noise_rad = 0;
+  bool actuation_delay = false;
+  double time_limit_s = 0;
+  bool end_on_success = true;   // training and random tests end on success; scripted scenarios run out
+  std::uint64_t noise_seed = 0;  // seeds the pose noise of the episode
+};
+
+// The seed of one episode: run seed, worker index and episode index mixed, so a run is reproducible.
+std::uint64_t EpisodeSeed(std::uint64_t run_seed, std::uint64_t worker, std::uint64_t episode);
+
+// Draws an episode from config.uncertainty. `training` picks the 60 s or the 100 s time limit.
+EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint64_t seed, bool training);
+
+// The paper's test (section V): starts at rest at the centre, 100 s, four pushes at set times, the second
+// mostly rotational; a slight floor tilt, nominal platform, sensing noise as configured.
+EpisodeConditions PaperDisturbanceScenario(const pb::ExperimentConfig& config);
+
+// Names the scenarios that tools take with --scenario; throws std::invalid_argument for others.
+EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed);
+
+}  // namespace zerog

@@ -1,0 +1,78 @@
+#include "deploy/cli/args.h"
+
+#include <charconv>
+
+namespace zerog::cli {
+
+Args::Args(const std::vector<std::string>& argv, const std::set<std::string>& options,
+           const std::set<std::string>& switches) {
+  for (std::size_t i = 0; i < argv.size(); ++i) {
+    const std::string& a = argv[i];
+    if (a.rfind("--", 0) != 0) {
+      positional_.push_back(a);
+      continue;
+    }
+    std::string name = a.substr(2), value;
+    const auto eq = name.find('=');
+    const bool inline_value = eq != std::string::npos;
+    if (inline_value) {
+      value = name.substr(eq + 1);
+      name = name.substr(0, eq);
+    }
+    if (switches.count(name)) {
+      if (inline_value) throw UsageError("--" + name + " takes no value");
+      switches_.insert(name);
+    } else if (options.count(name)) {
+      if (!inline_value) {
+        if (i + 1 >= argv.size()) throw UsageError("--" + name + " needs a value");
+        value = argv[++i];
+      }
+      values_[name] = value;
+    } else {
+      std::string known;
+      for (const auto& o : options) known += " --" + o;
+      for (const auto& s : switches) known += " --" + s;
+      throw UsageError("unknown option --" + name + " (expected one of:" + known + ")");
+    }
+  }
+}
+
+std::optional<std::string> Args::Get(const std::string& name) const {
+  const auto it = values_.find(name);
+  if (it == values_.end()) return std::nullopt;
+  return it->second;
+}
+
+std::string Args::Require(const std::string& name) const {
+  const auto v = Get(name);
+  if (!v) throw UsageError("missing --" + name);
+  return *v;
+}
+
+std::string Args::GetOr(const std::string& name, const std::string& fallback) const {
+  return Get(name).value_or(fallback);
+}
+
+std::uint64_t Args::GetUint(const std::string& name, std::uint64_t fallback) const {
+  const auto v = Get(name);
+  if (!v) return fallback;
+  std::uint64_t out = 0;
+  const auto [end, ec] = std::from_chars(v->data(), v->data() + v->size(), out);
+  if (ec != std::errc() || end != v->data() + v->size())
+    throw UsageError("--" + name + " '" + *v + "': expected a non-negative integer");
+  return out;
+}
+
+std::string Args::GetChoice(const std::string& name, const std::set<std::string>& allowed,
+                            const std::string& fallback) const {
+  const auto v = Get(name);
+  if (!v) return fallback;
+  if (!allowed.count(*v)) {
+    std::string list;
+    for (const auto& a : allowed) list += (list.empty() ? "" : "|") + a;
+    throw UsageError("--" + name + " '" + *v + "': expected " + list);
+  }
+  return *v;
+}
+
+}  // namespace zerog::cli

@@ -1,0 +1,41 @@
+// Command-line arguments of the zerog tools: `--name value` options, `--flag` switches and positionals.
+// Anything unknown or malformed throws UsageError, which the tools print as one line and exit 2.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <set>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace zerog::cli {
+
+class UsageError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+class Args {
+ public:
+  // `options` take a value, `switches` don't; everything else starting with -- is an error.
+  Args(const std::vector<std::string>& argv, const std::set<std::string>& options,
+       const std::set<std::string>& switches);
+
+  std::optional<std::string> Get(const std::string& name) const;
+  std::string Require(const std::string& name) const;
+  std::string GetOr(const std::string& name, const std::string& fallback) const;
+  std::uint64_t GetUint(const std::string& name, std::uint64_t fallback) const;
+  // One of `allowed`, or fallback when absent.
+  std::string GetChoice(const std::string& name, const std::set<std::string>& allowed, const std::string& fallback) const;
+  bool Has(const std::string& name) const { return switches_.count(name) > 0; }
+  const std::vector<std::string>& positional() const { return positional_; }
+
+ private:
+  std::map<std::string, std::string> values_;
+  std::set<std::string> switches_;
+  std::vector<std::string> positional_;
+};
+
+}  // namespace zerog::cli

@@ -1,0 +1,145 @@
+// zerog: the user's command-line tool.
+//   zerog mpc --config FILE --states CSV
+//   zerog simulate --config FILE --controller mpc|zero --scenario paper-disturbance|random --seed N --out DIR
+// Usage errors, bad configs and malformed input: one line on stderr and exit code 2.
+#include <charconv>
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <sstream>
+
+#include "common/config.h"
+#include "common/episode.h"
+#include "common/files.h"
+#include "common/mpc_reference.h"
+#include "common/trajectory_csv.h"
+#include "common/uncertainty.h"
+#include "deploy/cli/args.h"
+
+namespace zerog::cli {
+namespace {
+
+constexpr const char* kUsage =
+    "usage: zerog <command> [options]\n"
+    "  mpc       --config FILE --states CSV          MPC input u*_0 (body frame) and s' for each state row\n"
+    "  simulate  --config FILE [--controller mpc|zero] [--scenario paper-disturbance|random] [--seed N]\n"
+    "            --out DIR                           one closed-loop episode through the nozzle chain\n"
+    "  train     --config FILE --out DIR             PPO training (arrives with the learner)\n";
+
+// Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
+std::vector<State> ReadStates(const std::string& path) {
+  std::string text, error;
+  if (!ReadFile(path, &text, &error)) throw UsageError(error);
+  std::vector<State> states;
+  std::istringstream lines(text);
+  std::string line;
+  for (int number = 1; std::getline(lines, line); ++number) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line.find_first_not_of(" \t") == std::string::npos || line[line.find_first_not_of(" \t")] == '#') continue;
+    if (states.empty() && line.rfind("x,", 0) == 0) continue;  // header
+    State s;
+    int count = 0;
+    const char* p = line.data();
+    const char* end = line.data() + line.size();
+    bool ok = true;
+    while (ok && p <= end) {
+      while (p < end && (*p == ' ' || *p == '\t')) ++p;
+      double v = 0;
+      const auto [next, ec] = std::from_chars(p, end, v);
+      if (ec != std::errc() || !std::isfinite(v) || count >= 6) {
+        ok = false;
+        break;
+      }
+      s[count++] = v;
+      p = next;
+      while (p < end && (*p == ' ' || *p == '\t')) ++p;
+      if (p == end) break;
+      if (*p != ',') {
+        ok = false;
+        break;
+      }
+      ++p;
+    }
+    if (!ok || count != 6)
+      throw UsageError(path + ":" + std::to_string(number) + ": '" + line +
+                       "': expected 6 finite numbers x,y,vx,vy,theta,omega (SI units, radians)");
+    states.push_back(s);
+  }
+  if (states.empty()) throw UsageError(path + ": no state rows (expected lines of x,y,vx,vy,theta,omega)");
+  return states;
+}
+
+int Mpc(const std::vector<std::string>& argv) {
+  const Args args(argv, {"config", "states"}, {});
+  const auto config = LoadConfig(args.Require("config"));
+  const auto states = ReadStates(args.Require("states"));
+  MpcReference mpc(config);
+  std::printf("Fx,Fy,M,dx,dy,dvx,dvy,dtheta,domega\n");
+  MpcSolution sol;
+  for (const State& s : states) {
+    std::string error;
+    if (!mpc.Solve(s, &sol, &error)) std::fprintf(stderr, "zerog mpc: warning: %s\n", error.c_str());
+    const Wrench& u = sol.input_body;
+    const State& d = sol.derivative;
+    std::printf("%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", u[0], u[1], u[2], d[0], d[1], d[2], d[3], d[4],
+                d[5]);
+  }
+  return 0;
+}
+
+int Simulate(const std::vector<std::string>& argv) {
+  const Args args(argv, {"config", "controller", "scenario", "seed", "out"}, {});
+  const auto config = LoadConfig(args.Require("config"));
+  const std::string controller_name = args.GetChoice("controller", {"mpc", "zero"}, "mpc");
+  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random"}, "random");
+  const std::uint64_t seed = args.GetUint("seed", config.seed());
+  const std::string out = args.Require("out");
+
+  const EpisodeConditions conditions = ScenarioByName(scenario, config, seed);
+  EpisodeRunner runner(config);
+  const Controller controller = controller_name == "mpc" ? MpcController(config) : ZeroController();
+  const EpisodeResult result = runner.Run(conditions, controller, /*record=*/true);
+  const std::string path = (std::filesystem::path(out) / "trajectory.csv").string();
+  WriteFileAtomically(path, TrajectoryCsv(result));
+  std::printf("%s controller=%s scenario=%s seed=%llu trajectory=%s\n", EpisodeSummaryLine(result).c_str(),
+              controller_name.c_str(), scenario.c_str(), static_cast<unsigned long long>(seed), path.c_str());
+  return 0;
+}
+
+int Train(const std::vector<std::string>&) {
+  std::fprintf(stderr, "zerog train: not available yet: training arrives with the PPO learner (issue 3)\n");
+  return 2;
+}
+
+int Main(int argc, char** argv) {
+  if (argc < 2) {
+    std::fputs(kUsage, stderr);
+    return 2;
+  }
+  const std::string command = argv[1];
+  const std::vector<std::string> rest(argv + 2, argv + argc);
+  try {
+    if (command == "mpc") return Mpc(rest);
+    if (command == "simulate") return Simulate(rest);
+    if (command == "train") return Train(rest);
+    if (command == "help" || command == "--help" || command == "-h") {
+      std::fputs(kUsage, stdout);
+      return 0;
+    }
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate or train; see zerog help)\n",
+                 command.c_str());
+    return 2;
+  } catch (const UsageError& e) {
+    std::fprintf(stderr, "zerog %s: %s\n", command.c_str(), e.what());
+  } catch (const ConfigError& e) {
+    std::fprintf(stderr, "zerog %s: bad config: %s\n", command.c_str(), e.what());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "zerog %s: %s\n", command.c_str(), e.what());
+  }
+  return 2;
+}
+
+}  // namespace
+}  // namespace zerog::cli
+
+int main(int argc, char** argv) { return zerog::cli::Main(argc, argv); }
