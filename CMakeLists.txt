@@ -13,7 +13,8 @@ option(ZEROG_NATIVE "Compile for this machine's CPU (-march=native)" ON)
 if(ZEROG_NATIVE)
   add_compile_options(-march=native)
 endif()
-add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# GCC 12 reports Eigen's AVX intrinsics (_mm256_undefined_pd) as maybe-uninitialized: noise, not our code.
+add_compile_options(-Wall -Wextra -Wno-unused-parameter -Wno-maybe-uninitialized)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(Protobuf REQUIRED)
@@ -23,10 +24,19 @@ find_package(benchmark REQUIRED)
 
 # protos/: every wire and file format.
 file(GLOB ZEROG_PROTOS CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.proto)
-add_library(zerog_protos STATIC ${ZEROG_PROTOS})
-protobuf_generate(TARGET zerog_protos LANGUAGE cpp
-  IMPORT_DIRS ${CMAKE_SOURCE_DIR}/protos
-  PROTOC_OUT_DIR ${CMAKE_BINARY_DIR}/protos)
+set(ZEROG_PROTO_OUT ${CMAKE_BINARY_DIR}/protos)
+file(MAKE_DIRECTORY ${ZEROG_PROTO_OUT})
+set(ZEROG_PROTO_SRC)
+foreach(proto ${ZEROG_PROTOS})
+  get_filename_component(stem ${proto} NAME_WE)
+  add_custom_command(
+    OUTPUT ${ZEROG_PROTO_OUT}/${stem}.pb.cc ${ZEROG_PROTO_OUT}/${stem}.pb.h
+    COMMAND protobuf::protoc --cpp_out=${ZEROG_PROTO_OUT} -I ${CMAKE_SOURCE_DIR}/protos ${proto}
+    DEPENDS ${proto} protobuf::protoc
+    COMMENT "protoc ${stem}.proto")
+  list(APPEND ZEROG_PROTO_SRC ${ZEROG_PROTO_OUT}/${stem}.pb.cc)
+endforeach()
+add_library(zerog_protos STATIC ${ZEROG_PROTO_SRC})
 target_include_directories(zerog_protos PUBLIC ${CMAKE_BINARY_DIR}/protos)
 target_link_libraries(zerog_protos PUBLIC protobuf::libprotobuf)
 

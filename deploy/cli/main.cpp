@@ -79,8 +79,8 @@ int Mpc(const std::vector<std::string>& argv) {
   for (const State& s : states) {
     std::string error;
     if (!mpc.Solve(s, &sol, &error)) std::fprintf(stderr, "zerog mpc: warning: %s\n", error.c_str());
-    const Wrench& u = sol.input_body;
-    const State& d = sol.derivative;
+    const Wrench u = sol.input_body.array() + 0.0;  // + 0.0 prints -0 as 0
+    const State d = sol.derivative.array() + 0.0;
     std::printf("%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", u[0], u[1], u[2], d[0], d[1], d[2], d[3], d[4],
                 d[5]);
   }

@@ -1,0 +1,144 @@
+#include "common/platform.h"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+
+#include "tests/test_util.h"
+
+namespace zerog {
+namespace {
+
+// Duty that keeps exactly the nozzles of `mask` open for the whole step (r = 1 saturates the PWPF).
+NozzleDuty Open(std::initializer_list<int> nozzles) {
+  NozzleDuty d = NozzleDuty::Zero();
+  for (int i : nozzles) d[i] = 1.0;
+  return d;
+}
+
+TEST(PlatformSim, CoastsInAStraightLineWithoutThrust) {
+  const auto config = testing::PaperConfig();
+  PlatformSim sim(config, PlatformTruth::Nominal(config));
+  State s0;
+  s0 << 0.1, -0.2, 0.05, -0.03, 0.3, 0.02;
+  sim.Reset(s0);
+  for (int k = 0; k < 50; ++k) sim.Step(NozzleDuty::Zero());
+  const double t = 5.0;
+  EXPECT_NEAR(sim.state()[kX], 0.1 + 0.05 * t, 1e-12);
+  EXPECT_NEAR(sim.state()[kY], -0.2 - 0.03 * t, 1e-12);
+  EXPECT_NEAR(sim.state()[kTheta], 0.3 + 0.02 * t, 1e-12);
+  EXPECT_NEAR(sim.state()[kOmega], 0.02, 1e-15);
+  EXPECT_EQ(sim.nozzle_seconds(), 0.0);
+}
+
+TEST(PlatformSim, TiltAcceleratesLikeAConstantForceDoubleIntegrator) {
+  const auto config = testing::PaperConfig();
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  truth.tilt_accel_mps2 = {0.01, -0.02};
+  PlatformSim sim(config, truth);
+  sim.Reset(State::Zero());
+  for (int k = 0; k < 30; ++k) sim.Step(NozzleDuty::Zero());
+  const double t = 3.0;
+  EXPECT_NEAR(sim.state()[kX], 0.5 * 0.01 * t * t, 1e-12);
+  EXPECT_NEAR(sim.state()[kY], -0.5 * 0.02 * t * t, 1e-12);
+  EXPECT_NEAR(sim.state()[kVx], 0.01 * t, 1e-12);
+}
+
+TEST(PlatformSim, PureForcePairMatchesClosedFormAtFixedAttitude) {
+  const auto config = testing::PaperConfig();
+  const ThrusterLayout layout(config.thrusters());
+  // A torque-free pair found from the layout itself: the open nozzles' torques cancel.
+  int a = -1, b = -1;
+  for (int i = 0; i < kNozzleCount && a < 0; ++i)
+    for (int j = i + 1; j < kNozzleCount; ++j) {
+      const Wrench w = layout.NozzleWrench(i) + layout.NozzleWrench(j);
+      if (std::abs(w[2]) < 1e-12 && w.head<2>().norm() > 1.0) {
+        a = i, b = j;
+        break;
+      }
+    }
+  ASSERT_GE(a, 0);
+  const Wrench w = layout.NozzleWrench(a) + layout.NozzleWrench(b);
+  PlatformSim sim(config, PlatformTruth::Nominal(config));
+  State s0 = State::Zero();
+  s0[kTheta] = 0.7;  // the body force is rotated into the lab frame by theta
+  sim.Reset(s0);
+  for (int k = 0; k < 20; ++k) sim.Step(Open({a, b}));
+  const double t = 2.0, m = config.platform().mass_kg();
+  const Eigen::Vector2d f_lab = Eigen::Rotation2Dd(0.7) * w.head<2>();
+  // The PWPF needs its filter to reach u_on before the first pulse; measure that delay from the sim itself.
+  EXPECT_NEAR(sim.state()[kVx] * m, f_lab.x() * sim.nozzle_seconds() / 2, 1e-9);
+  EXPECT_NEAR(sim.state()[kVy] * m, f_lab.y() * sim.nozzle_seconds() / 2, 1e-9);
+  EXPECT_NEAR(sim.state()[kTheta], 0.7, 1e-12);
+  EXPECT_GT(sim.nozzle_seconds(), 2 * (t - 0.1));  // open nearly all the time at full command
+}
+
+TEST(PlatformSim, PureTorqueSpinsUpAtTorqueOverInertia) {
+  const auto config = testing::PaperConfig();
+  const ThrusterLayout layout(config.thrusters());
+  // All nozzles with positive torque: forces cancel, torque adds.
+  std::vector<int> positive;
+  for (int i = 0; i < kNozzleCount; ++i)
+    if (layout.NozzleWrench(i)[2] > 0) positive.push_back(i);
+  ASSERT_EQ(positive.size(), 4u);
+  Wrench w = Wrench::Zero();
+  NozzleDuty duty = NozzleDuty::Zero();
+  for (int i : positive) w += layout.NozzleWrench(i), duty[i] = 1.0;
+  ASSERT_LT(w.head<2>().norm(), 1e-12);
+  PlatformSim sim(config, PlatformTruth::Nominal(config));
+  sim.Reset(State::Zero());
+  for (int k = 0; k < 10; ++k) sim.Step(duty);
+  const double on_time = sim.nozzle_seconds() / 4;  // each of the four nozzles was open this long
+  EXPECT_NEAR(sim.state()[kOmega], w[2] / config.platform().inertia_kgm2() * on_time, 1e-9);
+  EXPECT_NEAR(sim.state()[kX], 0.0, 1e-12);
+}
+
+TEST(PlatformSim, FailedNozzleNeverPushes) {
+  const auto config = testing::PaperConfig();
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  truth.failed_nozzle = 3;
+  PlatformSim sim(config, truth);
+  sim.Reset(State::Zero());
+  for (int k = 0; k < 10; ++k) sim.Step(Open({3}));
+  EXPECT_EQ(sim.state().segment<2>(kVx).norm(), 0.0);
+  EXPECT_EQ(sim.state()[kOmega], 0.0);
+}
+
+TEST(PlatformSim, ForceScaleScalesTheImpulse) {
+  const auto config = testing::PaperConfig();
+  PlatformTruth half = PlatformTruth::Nominal(config);
+  half.force_scale.fill(0.5);
+  PlatformSim full_sim(config, PlatformTruth::Nominal(config)), half_sim(config, half);
+  full_sim.Reset(State::Zero());
+  half_sim.Reset(State::Zero());
+  for (int k = 0; k < 5; ++k) full_sim.Step(Open({0})), half_sim.Step(Open({0}));
+  EXPECT_NEAR(half_sim.state()[kOmega], 0.5 * full_sim.state()[kOmega], 1e-12);
+  EXPECT_GT(std::abs(full_sim.state()[kOmega]), 0.0);
+}
+
+TEST(PlatformSim, KickChangesVelocityAtOnce) {
+  const auto config = testing::PaperConfig();
+  PlatformSim sim(config, PlatformTruth::Nominal(config));
+  sim.Reset(State::Zero());
+  sim.Kick({0.1, -0.2}, 0.3);
+  EXPECT_DOUBLE_EQ(sim.state()[kVx], 0.1);
+  EXPECT_DOUBLE_EQ(sim.state()[kVy], -0.2);
+  EXPECT_DOUBLE_EQ(sim.state()[kOmega], 0.3);
+}
+
+TEST(PlatformSim, AttitudeStaysWrapped) {
+  const auto config = testing::PaperConfig();
+  PlatformSim sim(config, PlatformTruth::Nominal(config));
+  State s0 = State::Zero();
+  s0[kOmega] = 3.0;
+  sim.Reset(s0);
+  for (int k = 0; k < 100; ++k) {
+    sim.Step(NozzleDuty::Zero());
+    ASSERT_GT(sim.state()[kTheta], -std::numbers::pi);
+    ASSERT_LE(sim.state()[kTheta], std::numbers::pi);
+  }
+  EXPECT_NEAR(sim.state()[kTheta], WrapAngle(30.0), 1e-9);
+}
+
+}  // namespace
+}  // namespace zerog
