@@ -158,6 +158,8 @@ void CheckPpo(const pb::PpoParams& p, Checker& c) {
   if (!(p.kl_early_stop() > 1)) c.Fail("ppo.kl_early_stop", Num(p.kl_early_stop()), "a value > 1 (times kl_target)");
   c.InRange("ppo.initial_log_std", p.initial_log_std(), -10, 2);
   c.InRange("ppo.checkpoint_every", p.checkpoint_every(), 1, 1e6);
+  c.InRange("ppo.eval_every", p.eval_every(), 1, 1e6);
+  c.InRange("ppo.eval_episodes", p.eval_episodes(), 1, 1e6);
 }
 
 }  // namespace
@@ -180,8 +182,8 @@ bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
   c.Positive("pwpf.rate_hz", p.rate_hz());
   if (c.ok()) {
     const double substeps = config.control_period_s() * p.rate_hz();
-    if (std::abs(substeps - std::round(substeps)) > 1e-6 || std::round(substeps) < 1)
-      c.Fail("pwpf.rate_hz", Num(p.rate_hz()), "a whole number of modulation periods per control_period_s (" +
+    if (std::abs(substeps - std::round(substeps)) > 1e-6 || std::round(substeps) < 1 || std::round(substeps) > 255)
+      c.Fail("pwpf.rate_hz", Num(p.rate_hz()), "a whole number (1..255) of modulation periods per control_period_s (" +
                                                    Num(config.control_period_s()) + " s)");
   }
   c.Positive("pwpf.km", p.km());

@@ -1,6 +1,7 @@
 #include "common/files.h"
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -9,49 +10,96 @@
 #include <fstream>
 #include <sstream>
 #include <stdexcept>
+#include <vector>
 
 namespace zerog {
 
-void WriteFileAtomically(const std::string& path, const std::string& content) {
-  const std::filesystem::path target(path);
-  if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
-  const std::string temp = path + ".tmp." + std::to_string(::getpid());
-  const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) throw std::runtime_error(path + ": cannot write: " + std::strerror(errno));
-  std::size_t done = 0;
-  while (done < content.size()) {
-    const ssize_t n = ::write(fd, content.data() + done, content.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      const std::string why = std::strerror(errno);
-      ::close(fd);
-      ::unlink(temp.c_str());
-      throw std::runtime_error(path + ": write failed: " + why);
-    }
-    done += static_cast<std::size_t>(n);
+namespace {
+
+class FileDescriptor {
+ public:
+  explicit FileDescriptor(int fd) : fd_(fd) {}
+  FileDescriptor(const FileDescriptor&) = delete;
+  FileDescriptor& operator=(const FileDescriptor&) = delete;
+  ~FileDescriptor() { Close(); }
+  int get() const { return fd_; }
+  int Close() {
+    if (fd_ < 0) return 0;
+    const int rc = ::close(fd_);
+    fd_ = -1;
+    return rc;
   }
-  if (::fsync(fd) != 0 || ::close(fd) != 0) {
-    const std::string why = std::strerror(errno);
-    ::unlink(temp.c_str());
-    throw std::runtime_error(path + ": cannot flush to disk: " + why);
-  }
-  if (::rename(temp.c_str(), path.c_str()) != 0) {
-    const std::string why = std::strerror(errno);
-    ::unlink(temp.c_str());
-    throw std::runtime_error(path + ": cannot replace: " + why);
-  }
+
+ private:
+  int fd_;
+};
+
+bool Fail(std::string* error, const std::string& what) {
+  if (error) *error = what + ": " + std::strerror(errno);
+  return false;
 }
 
-bool ReadFile(const std::string& path, std::string* content, std::string* error) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
-    if (error) *error = path + ": cannot open: " + std::strerror(errno);
-    return false;
+}  // namespace
+
+bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::string* error) {
+  const std::filesystem::path target(path);
+  const std::filesystem::path dir = target.has_parent_path() ? target.parent_path() : ".";
+  std::string pattern = (dir / ("." + target.filename().string() + ".tmp.XXXXXX")).string();
+  std::vector<char> name(pattern.begin(), pattern.end());
+  name.push_back('\0');
+  FileDescriptor fd(::mkstemp(name.data()));
+  if (fd.get() < 0) return Fail(error, "cannot create a temporary file for " + path);
+  const std::string temp(name.data());
+  auto abandon = [&](const std::string& what) {
+    const bool r = Fail(error, what);
+    fd.Close();
+    ::unlink(temp.c_str());
+    return r;
+  };
+  std::size_t written = 0;
+  while (written < bytes.size()) {
+    const ssize_t n = ::write(fd.get(), bytes.data() + written, bytes.size() - written);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) return abandon("cannot write " + temp);
+    written += static_cast<std::size_t>(n);
   }
-  std::ostringstream s;
-  s << in.rdbuf();
-  *content = s.str();
+  if (::fchmod(fd.get(), 0644) != 0) return abandon("cannot set the mode of " + temp);
+  if (::fsync(fd.get()) != 0) return abandon("cannot fsync " + temp);
+  if (fd.Close() != 0) {
+    const bool r = Fail(error, "cannot close " + temp);
+    ::unlink(temp.c_str());
+    return r;
+  }
+  if (::rename(temp.c_str(), path.c_str()) != 0) {
+    const bool r = Fail(error, "cannot rename " + temp + " to " + path);
+    ::unlink(temp.c_str());
+    return r;
+  }
+  // The rename itself is durable only once the directory entry is on disk.
+  FileDescriptor dir_fd(::open(dir.c_str(), O_RDONLY | O_DIRECTORY));
+  if (dir_fd.get() >= 0) ::fsync(dir_fd.get());
   return true;
+}
+
+bool ReadFile(const std::string& path, std::string* bytes, std::string* error) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return Fail(error, "cannot open " + path);
+  std::ostringstream buffer;
+  buffer << in.rdbuf();
+  if (in.bad()) return Fail(error, "cannot read " + path);
+  *bytes = std::move(buffer).str();
+  return true;
+}
+
+}  // namespace zerog
+
+namespace zerog {
+
+void WriteFileOrThrow(const std::string& path, std::string_view bytes) {
+  const std::filesystem::path target(path);
+  if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
+  std::string error;
+  if (!WriteFileAtomically(path, bytes, &error)) throw std::runtime_error(error);
 }
 
 }  // namespace zerog

@@ -1,15 +1,19 @@
-// File output that never leaves a half-written file behind: write a temp file beside the target, flush it
-// to disk, then rename it over the target.
+// Whole-file reads and crash-safe writes: a reader sees the old file or the new one, never half of one.
 #pragma once
 
 #include <string>
+#include <string_view>
 
 namespace zerog {
 
-// Throws std::runtime_error naming the path and the OS error.
-void WriteFileAtomically(const std::string& path, const std::string& content);
+// Writes to a temporary file in the same directory, fsyncs it, renames it over `path` and fsyncs the
+// directory. On failure returns false, leaves `path` untouched and sets *error (naming the file).
+bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::string* error);
 
-// Reads a whole file; false with *error naming the path when it cannot be read.
-bool ReadFile(const std::string& path, std::string* content, std::string* error);
+// The same, creating missing parent folders; throws std::runtime_error with the message instead.
+void WriteFileOrThrow(const std::string& path, std::string_view bytes);
+
+// Reads the whole file; on failure returns false and sets *error (naming the file and the cause).
+bool ReadFile(const std::string& path, std::string* bytes, std::string* error);
 
 }  // namespace zerog

@@ -1,6 +1,8 @@
 #include "common/platform.h"
 
 #include <cmath>
+#include <stdexcept>
+#include <string>
 
 namespace zerog {
 
@@ -18,6 +20,9 @@ PlatformSim::PlatformSim(const pb::ExperimentConfig& config, const PlatformTruth
       inv_inertia_(1.0 / truth.inertia_kgm2),
       h_(1.0 / config.pwpf().rate_hz()),
       substeps_(static_cast<int>(std::lround(config.control_period_s() * config.pwpf().rate_hz()))) {
+  if (substeps_ < 1 || substeps_ > 255)
+    throw std::invalid_argument("pwpf.rate_hz * control_period_s = " + std::to_string(substeps_) +
+                                ": expected 1..255 modulation periods per control step");
   const ThrusterLayout layout(config.thrusters());
   std::array<Wrench, kNozzleCount> nozzle;
   for (int i = 0; i < kNozzleCount; ++i) {
@@ -51,49 +56,62 @@ void PlatformSim::Kick(const Eigen::Vector2d& dv_mps, double dw_radps) {
 }
 
 namespace {
-// Rotates (c, s) by a small angle d (|d| << 1 inside one modulation period): 5th-order series, exact to
-// rounding for the angles a sub-step sees, and far cheaper than sin/cos a hundred times a step.
-inline void RotateSmall(double d, double& c, double& s) {
+
+// cos and sin of a small angle (|d| <= 0.2 rad within one control step): series to d^8, d^9, exact to rounding
+// there, and several times cheaper than std::cos/std::sin, which a hundred sub-steps a step would pay.
+inline void CosSinSmall(double d, double& c, double& s) {
   const double d2 = d * d;
-  const double cd = 1.0 - d2 * (0.5 - d2 / 24.0);
-  const double sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 / 120.0));
-  const double nc = c * cd - s * sd;
-  s = s * cd + c * sd;
-  c = nc;
+  c = 1.0 - d2 * (1.0 / 2 - d2 * (1.0 / 24 - d2 * (1.0 / 720 - d2 / 40320)));
+  s = d * (1.0 - d2 * (1.0 / 6 - d2 * (1.0 / 120 - d2 * (1.0 / 5040 - d2 / 362880))));
 }
+
+// Byte i of kSpread[mask] is bit i of mask: adding these counts every nozzle's open sub-steps in one add.
+constexpr std::array<std::uint64_t, 256> MakeSpread() {
+  std::array<std::uint64_t, 256> t{};
+  for (int m = 0; m < 256; ++m)
+    for (int i = 0; i < kNozzleCount; ++i)
+      if (m & (1 << i)) t[m] |= std::uint64_t{1} << (8 * i);
+  return t;
+}
+constexpr std::array<std::uint64_t, 256> kSpread = MakeSpread();
+
 }  // namespace
 
 NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
-  double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy];
-  double theta = state_[kTheta], w = state_[kOmega];
-  double c = std::cos(theta), s = std::sin(theta);
-  std::array<int, kNozzleCount> open_count{};
+  double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
+  const double theta0 = state_[kTheta];
+  const double c0 = std::cos(theta0), s0 = std::sin(theta0);
+  double turned = 0;  // theta - theta0
+  std::uint64_t open_count = 0;  // 8 byte counters, <= 255 sub-steps per step (checked at construction)
   const double h = h_, hh = 0.5 * h * h;
   for (int k = 0; k < substeps_; ++k) {
     const std::uint8_t valves = pwpf_.Step(duty);
-    for (int i = 0; i < kNozzleCount; ++i) open_count[i] += (valves >> i) & 1;
+    open_count += kSpread[valves];
     const Wrench& u = wrench_of_valves_[valves];
     const double alpha = u[2] * inv_inertia_;
-    // Orientation at the sub-step's midpoint, for the thrust rotation B -> I.
-    double cm = c, sm = s;
-    RotateSmall(0.5 * w * h + 0.125 * alpha * h * h, cm, sm);
-    const double ax = (cm * u[0] - sm * u[1]) * inv_mass_ + tilt_.x();
-    const double ay = (sm * u[0] + cm * u[1]) * inv_mass_ + tilt_.y();
+    double ax = tilt_.x(), ay = tilt_.y();
+    if (valves != 0) {
+      // The thrust is rotated B -> I at the sub-step's midpoint orientation.
+      double cd, sd;
+      CosSinSmall(turned + 0.5 * w * h + 0.125 * alpha * h * h, cd, sd);
+      const double cm = c0 * cd - s0 * sd, sm = s0 * cd + c0 * sd;
+      ax += (cm * u[0] - sm * u[1]) * inv_mass_;
+      ay += (sm * u[0] + cm * u[1]) * inv_mass_;
+    }
     x += vx * h + ax * hh;
     y += vy * h + ay * hh;
     vx += ax * h;
     vy += ay * h;
-    const double dtheta = w * h + alpha * hh;
-    theta += dtheta;
-    RotateSmall(dtheta, c, s);
+    turned += w * h + alpha * hh;
     w += alpha * h;
   }
-  state_ << x, y, vx, vy, WrapAngle(theta), w;
+  state_ << x, y, vx, vy, WrapAngle(theta0 + turned), w;
   NozzleDuty open;
   int total = 0;
   for (int i = 0; i < kNozzleCount; ++i) {
-    open[i] = static_cast<double>(open_count[i]) / substeps_;
-    total += open_count[i];
+    const int n = static_cast<int>((open_count >> (8 * i)) & 0xff);
+    open[i] = static_cast<double>(n) / substeps_;
+    total += n;
   }
   nozzle_seconds_ += total * h;
   return open;

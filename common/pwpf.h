@@ -36,6 +36,7 @@ class PwpfModulator {
   double decay_;      // exp(-period / Tm)
   double gain_;       // Km (1 - decay)
   double u_on_, u_off_, period_s_;
+  double keep_open_;  // smallest f that keeps an open valve open (just above u_off)
   std::array<double, kNozzleCount> filter_{};
   std::array<double, kNozzleCount> open_{};  // valve states as 0/1, so that Step is branch-free
   std::uint8_t valves_ = 0;

@@ -43,6 +43,7 @@ class ThrusterLayout {
  private:
   std::array<Nozzle, kNozzleCount> nozzles_;
   double rotation_rad_;   // first_anchor_deg - 45 deg: the allocation works in the 45-deg-aligned frame
+  double cos_rotation_, sin_rotation_;  // of rotation_rad_, once: Allocate runs every control step
   double radius_m_;
   double force_n_;
 };

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
 #include <fstream>
 
 #include "common/files.h"
@@ -127,6 +128,22 @@ TEST(Config, PpoOnlyConfigDiffersOnlyInTheReference) {
   b.mutable_reward()->set_reference(pb::RewardParams::MPC);
   b.set_name(a.name());
   EXPECT_EQ(ConfigHash(a), ConfigHash(b));
+}
+
+}  // namespace
+}  // namespace zerog
+
+namespace zerog {
+namespace {
+
+TEST(Config, EveryShippedConfigLoads) {
+  int count = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs")) {
+    if (entry.path().extension() != ".pbtxt") continue;
+    EXPECT_NO_THROW(LoadConfig(entry.path().string())) << entry.path();
+    ++count;
+  }
+  EXPECT_GE(count, 3);
 }
 
 }  // namespace

@@ -15,6 +15,7 @@
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
 #include "deploy/cli/args.h"
+#include "deploy/cli/train.h"
 
 namespace zerog::cli {
 namespace {
@@ -24,7 +25,9 @@ constexpr const char* kUsage =
     "  mpc       --config FILE --states CSV          MPC input u*_0 (body frame) and s' for each state row\n"
     "  simulate  --config FILE [--controller mpc|zero] [--scenario paper-disturbance|random] [--seed N]\n"
     "            --out DIR                           one closed-loop episode through the nozzle chain\n"
-    "  train     --config FILE --out DIR             PPO training (arrives with the learner)\n";
+    "  train     --config FILE --out DIR [--episodes N] [--seed S] [--threads T]\n"
+    "                                                PPO training; resumes from DIR's checkpoint\n"
+    "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n";
 
 // Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
 std::vector<State> ReadStates(const std::string& path) {
@@ -100,15 +103,10 @@ int Simulate(const std::vector<std::string>& argv) {
   const Controller controller = controller_name == "mpc" ? MpcController(config) : ZeroController();
   const EpisodeResult result = runner.Run(conditions, controller, /*record=*/true);
   const std::string path = (std::filesystem::path(out) / "trajectory.csv").string();
-  WriteFileAtomically(path, TrajectoryCsv(result));
+  WriteFileOrThrow(path, TrajectoryCsv(result));
   std::printf("%s controller=%s scenario=%s seed=%llu trajectory=%s\n", EpisodeSummaryLine(result).c_str(),
               controller_name.c_str(), scenario.c_str(), static_cast<unsigned long long>(seed), path.c_str());
   return 0;
-}
-
-int Train(const std::vector<std::string>&) {
-  std::fprintf(stderr, "zerog train: not available yet: training arrives with the PPO learner (issue 3)\n");
-  return 2;
 }
 
 int Main(int argc, char** argv) {
@@ -122,11 +120,12 @@ int Main(int argc, char** argv) {
     if (command == "mpc") return Mpc(rest);
     if (command == "simulate") return Simulate(rest);
     if (command == "train") return Train(rest);
+    if (command == "plot") return Plot(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate or train; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train or plot; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {

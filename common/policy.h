@@ -1,0 +1,80 @@
+// A deployed policy: loads a PolicySnapshot (protos/policy.proto), checks it, and maps a platform state
+// to the Gaussian mean action. Stands alone (no learner code), for workers and the edge agent.
+//
+// Not thread-safe: evaluation uses preallocated scratch vectors, so that a control tick never allocates.
+// Give each thread its own Policy.
+#pragma once
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "common/observation.h"
+#include "policy.pb.h"
+
+namespace zerog {
+
+// The outcome of loading or reading a policy: ok, or the reason it was refused.
+class Status {
+ public:
+  static Status Ok() { return Status(); }
+  static Status Error(std::string message) { return Status(std::move(message)); }
+  bool ok() const { return ok_; }
+  const std::string& message() const { return message_; }
+
+ private:
+  Status() = default;
+  explicit Status(std::string message) : ok_(false), message_(std::move(message)) {}
+  bool ok_ = true;
+  std::string message_;
+};
+
+constexpr std::uint32_t kPolicyFormatVersion = 1;
+
+// The FNV-1a checksum that PolicySnapshot.weights_checksum documents.
+std::uint64_t PolicyChecksum(const pb::PolicySnapshot& snapshot);
+
+// Every check Policy::Load makes: format version, observation fields, layer shapes, finite values, checksum.
+Status ValidatePolicySnapshot(const pb::PolicySnapshot& snapshot);
+
+class Policy {
+ public:
+  Policy() = default;
+
+  // Replaces the current policy with `snapshot` if it is valid; otherwise keeps the current one.
+  Status Load(const pb::PolicySnapshot& snapshot);
+  bool loaded() const { return !layers_.empty(); }
+
+  // The Gaussian mean for a raw observation (not clipped to [-1, 1]). Requires loaded().
+  Eigen::Vector3f Mean(const Observation& raw_observation);
+  // clip(mean, -1, 1) for a state [x, y, vx, vy, theta, omega]: the normalized wrench command.
+  Eigen::Vector3d Act(const Eigen::Matrix<double, 6, 1>& state);
+  // Act(state) * action_scale: body-frame [Fx, Fy, M] in N, N, N m.
+  Eigen::Vector3d Wrench(const Eigen::Matrix<double, 6, 1>& state);
+
+  const Eigen::Vector3f& log_std() const { return log_std_; }
+  const Eigen::Vector3f& action_scale() const { return action_scale_; }
+  std::uint64_t policy_version() const { return policy_version_; }
+
+ private:
+  struct Layer {
+    Eigen::MatrixXf weight;  // out x in
+    Eigen::VectorXf bias;
+    Eigen::VectorXf output;  // scratch
+  };
+  std::vector<Layer> layers_;
+  Observation obs_mean_ = Observation::Zero();
+  Observation obs_std_ = Observation::Ones();
+  float obs_clip_ = 10.0f;
+  Eigen::VectorXf input_ = Eigen::VectorXf::Zero(kObservationSize);
+  Eigen::Vector3f log_std_ = Eigen::Vector3f::Zero();
+  Eigen::Vector3f action_scale_ = Eigen::Vector3f::Ones();
+  std::uint64_t policy_version_ = 0;
+};
+
+// policy.pb files: a plain serialized PolicySnapshot, written atomically. ReadPolicy also validates it.
+Status WritePolicy(const std::string& path, const pb::PolicySnapshot& snapshot);
+Status ReadPolicy(const std::string& path, pb::PolicySnapshot* snapshot);
+
+}  // namespace zerog

@@ -1,0 +1,15 @@
+// zerog train and zerog plot: the commands of the training workflow.
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace zerog::cli {
+
+// zerog train --config FILE --out DIR [--episodes N] [--seed S] [--threads T]
+int Train(const std::vector<std::string>& argv);
+
+// zerog plot compare RUN_A RUN_B [--out PNG]
+int Plot(const std::vector<std::string>& argv);
+
+}  // namespace zerog::cli

@@ -1,0 +1,118 @@
+// Learner kernels: the deployed actor at batch 1 and one PPO minibatch step (targets in design.md:
+// <= 1 us per actor evaluation, >= 300,000 samples/s per minibatch step on one core).
+#include <benchmark/benchmark.h>
+
+#include <Eigen/Core>
+#include <random>
+#include <vector>
+
+#include "learner/actor_critic.h"
+#include "learner/gaussian.h"
+#include "common/policy.h"
+#include "learner/ppo_learner.h"
+
+namespace zerog::learner {
+namespace {
+
+pb::PpoParams Params() {
+  pb::PpoParams p;  // deploy/configs/paper.pbtxt
+  p.set_gamma(0.98);
+  p.set_gae_lambda(0.95);
+  p.set_kl_target(0.01);
+  p.set_kl_adapt_factor(1.5);
+  p.set_clip_initial(0.2);
+  p.set_clip_min(0.02);
+  p.set_clip_max(0.3);
+  p.set_lr_initial(3e-4);
+  p.set_lr_min(1e-5);
+  p.set_lr_max(3e-3);
+  p.set_critic_lr(1e-3);
+  p.set_epochs(1);
+  p.set_minibatch_size(4096);
+  p.set_kl_early_stop(1e9);
+  p.set_initial_log_std(-0.5);
+  p.set_success_is_truncation(true);
+  return p;
+}
+
+std::vector<Observation> RandomObservations(int n, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(-1, 1);
+  std::vector<Observation> out;
+  for (int k = 0; k < n; ++k) {
+    Eigen::Matrix<double, 6, 1> s;
+    s << u(rng), u(rng), 0.1 * u(rng), 0.1 * u(rng), 3 * u(rng), 0.1 * u(rng);
+    out.push_back(FromState(s));
+  }
+  return out;
+}
+
+void BM_ActorForward(benchmark::State& state) {
+  LearnerOptions o;
+  o.ppo = Params();
+  PpoLearner learner(o);
+  Policy policy;
+  if (!policy.Load(learner.Snapshot()).ok()) state.SkipWithError("snapshot refused");
+  std::mt19937_64 rng(1);
+  const auto obs = RandomObservations(64, rng);
+  std::size_t k = 0;
+  for (auto _ : state) {
+    Eigen::Vector3f mean = policy.Mean(obs[k++ & 63]);
+    benchmark::DoNotOptimize(mean);
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["eigen_threads"] = Eigen::nbThreads();
+}
+BENCHMARK(BM_ActorForward);
+
+// One minibatch step: actor + critic forward and backward over 4096 samples in blocks, then Adam.
+void BM_PpoMinibatch(benchmark::State& state) {
+  const int n = 4096;
+  const int block = static_cast<int>(state.range(0));
+  std::mt19937_64 rng(2);
+  ActorCritic net(block, -0.5f, rng);
+  Eigen::MatrixXf obs = Eigen::MatrixXf::Random(kObservationSize, n);
+  Eigen::MatrixXf action = Eigen::MatrixXf::Random(kActionSize, n) * 0.5f;
+  Eigen::MatrixXf advantage = Eigen::MatrixXf::Random(1, n);
+  Eigen::MatrixXf target = Eigen::MatrixXf::Random(1, n);
+  Eigen::MatrixXf means(kActionSize, n), old_log_prob(1, n);
+  net.Means(obs, means);
+  for (int j = 0; j < n; ++j) old_log_prob(0, j) = GaussianLogProb(action.col(j), means.col(j), net.log_std);
+  for (auto _ : state) {
+    // A tiny learning rate keeps the ratios near 1 (the usual case) however many iterations run.
+    MinibatchStats s = net.TrainMinibatch(obs, action, old_log_prob, advantage, target, 0.2f, 1e-7, 1e-7);
+    benchmark::DoNotOptimize(s);
+  }
+  state.SetItemsProcessed(state.iterations() * n);
+  state.counters["eigen_threads"] = Eigen::nbThreads();
+}
+BENCHMARK(BM_PpoMinibatch)->Arg(64)->Arg(128)->Arg(256)->Arg(512)->Arg(4096)->Unit(benchmark::kMillisecond);
+
+// A whole update, one epoch, on 200 episodes of 100 steps: normalization, values, GAE, the minibatch
+// steps and the KL pass. Items are samples.
+void BM_PpoUpdateOneEpoch(benchmark::State& state) {
+  LearnerOptions o;
+  o.ppo = Params();
+  PpoLearner learner(o);
+  std::mt19937_64 rng(3);
+  std::normal_distribution<float> noise(0, 1);
+  std::vector<pb::Trajectory> batch(200);
+  for (auto& t : batch) {
+    for (const Observation& ob : RandomObservations(100, rng)) {
+      for (float v : ob) t.add_observation(v);
+      for (int i = 0; i < 3; ++i) t.add_action(0.6f * noise(rng));
+      t.add_log_prob(-1.0f);
+      t.add_reward(noise(rng));
+    }
+    t.set_truncated(true);
+    for (float v : RandomObservations(1, rng)[0]) t.add_final_observation(v);
+  }
+  for (auto _ : state) {
+    UpdateSummary s = learner.Update(batch);
+    benchmark::DoNotOptimize(s);
+  }
+  state.SetItemsProcessed(state.iterations() * 200 * 100);
+}
+BENCHMARK(BM_PpoUpdateOneEpoch)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace zerog::learner

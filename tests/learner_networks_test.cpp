@@ -1,0 +1,225 @@
+// The networks' gradients against finite differences, and Adam against its formula.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "learner/adam.h"
+#include "learner/gaussian.h"
+#include "learner/mlp.h"
+#include "learner/ppo_loss.h"
+
+namespace zerog::learner {
+namespace {
+
+using MatD = Eigen::MatrixXd;
+using VecD = Eigen::VectorXd;
+
+MatD Gaussian(int rows, int cols, std::mt19937_64& rng, double scale = 1.0) {
+  std::normal_distribution<double> n(0.0, scale);
+  MatD m(rows, cols);
+  for (int j = 0; j < cols; ++j)
+    for (int i = 0; i < rows; ++i) m(i, j) = n(rng);
+  return m;
+}
+
+// A PPO policy-loss problem on a small batch, evaluated in double so that central differences are exact
+// to ~1e-9 and any real gradient error stands out.
+struct PolicyProblem {
+  explicit PolicyProblem(std::mt19937_64& rng) : actor({7, 128, 64, 3}, kBatch) {
+    actor.Initialize(rng, std::sqrt(2.0), 1.0);  // output gain 1: gradients of every layer are sizeable
+    obs = Gaussian(7, kBatch, rng);
+    action = Gaussian(3, kBatch, rng);
+    log_std = VecD(3);
+    log_std << -0.5, 0.1, -1.0;
+    advantage = Gaussian(1, kBatch, rng);
+    // Old log-probs a little off the current ones, so that some ratios leave [1 - clip, 1 + clip].
+    const MatD mean = actor.Forward(obs);
+    old_log_prob.resize(1, kBatch);
+    std::uniform_real_distribution<double> shift(-0.4, 0.4);
+    for (int j = 0; j < kBatch; ++j)
+      old_log_prob(0, j) = GaussianLogProb(action.col(j), mean.col(j), log_std) + shift(rng);
+  }
+  double Loss() {
+    MatD mean_grad(3, kBatch);
+    VecD ls_grad = VecD::Zero(3);
+    return PolicyLossAndGradient<double>(actor.Forward(obs), log_std, action, old_log_prob, advantage, kClip, kBatch,
+                                         mean_grad, ls_grad)
+        .loss;
+  }
+  static constexpr int kBatch = 24;
+  static constexpr double kClip = 0.2;
+  MlpT<double> actor;
+  MatD obs, action, advantage, old_log_prob;
+  VecD log_std;
+};
+
+// Largest |analytic - numeric| / max(|numeric|, 1e-3 * max|analytic|) over the checked entries: relative,
+// except that entries a thousand times smaller than the largest are judged against the largest (central
+// differences carry ~eps * |loss| / h ~ 1e-9 of round-off, which would swamp tiny entries).
+template <typename LossFn>
+double WorstRelativeError(VecD& params, const VecD& analytic, LossFn loss, int stride) {
+  const double h = 1e-6;
+  const double scale_floor = 1e-3 * analytic.cwiseAbs().maxCoeff();
+  double worst = 0;
+  for (Eigen::Index i = 0; i < params.size(); i += stride) {
+    const double saved = params[i];
+    params[i] = saved + h;
+    const double up = loss();
+    params[i] = saved - h;
+    const double down = loss();
+    params[i] = saved;
+    const double numeric = (up - down) / (2 * h);
+    worst = std::max(worst, std::abs(analytic[i] - numeric) / std::max(scale_floor, std::abs(numeric)));
+  }
+  return worst;
+}
+
+TEST(MlpGradient, PolicyLossGradientMatchesFiniteDifferences) {
+  std::mt19937_64 rng(7);
+  PolicyProblem p(rng);
+  MatD mean_grad(3, PolicyProblem::kBatch);
+  VecD log_std_grad = VecD::Zero(3);
+  p.actor.ZeroGradients();
+  const PolicyLossStats stats =
+      PolicyLossAndGradient<double>(p.actor.Forward(p.obs), p.log_std, p.action, p.old_log_prob, p.advantage,
+                                    PolicyProblem::kClip, PolicyProblem::kBatch, mean_grad, log_std_grad);
+  p.actor.Backward(mean_grad);
+  // Both branches of the clipped surrogate are exercised.
+  ASSERT_GT(stats.clipped, 0);
+  ASSERT_LT(stats.clipped, PolicyProblem::kBatch);
+
+  const VecD analytic = p.actor.gradients();
+  EXPECT_LT(WorstRelativeError(p.actor.parameters(), analytic, [&] { return p.Loss(); }, 7), 1e-5);
+  // Every parameter of the output layer, where a transposition error would show first.
+  const int last = static_cast<int>(p.actor.parameters().size()) - 3 * 64 - 3;
+  VecD tail = p.actor.parameters().tail(3 * 64 + 3);
+  auto tail_loss = [&] {
+    p.actor.parameters().tail(3 * 64 + 3) = tail;
+    return p.Loss();
+  };
+  EXPECT_LT(WorstRelativeError(tail, analytic.segment(last, 3 * 64 + 3), tail_loss, 1), 1e-5);
+  p.actor.parameters().tail(3 * 64 + 3) = tail;
+  EXPECT_LT(WorstRelativeError(p.log_std, log_std_grad, [&] { return p.Loss(); }, 1), 1e-5);
+}
+
+TEST(MlpGradient, ValueLossGradientMatchesFiniteDifferences) {
+  std::mt19937_64 rng(11);
+  const int n = 20;
+  MlpT<double> critic({7, 128, 64, 8, 1}, n);
+  critic.Initialize(rng, std::sqrt(2.0), 1.0);
+  const MatD obs = Gaussian(7, n, rng);
+  const MatD target = Gaussian(1, n, rng, 3.0);
+  MatD value_grad(1, n);
+  auto loss = [&] { return ValueLossAndGradient<double>(critic.Forward(obs), target, n, value_grad); };
+  critic.ZeroGradients();
+  loss();
+  critic.Backward(value_grad);
+  const VecD analytic = critic.gradients();
+  EXPECT_LT(WorstRelativeError(critic.parameters(), analytic, loss, 5), 1e-5);
+}
+
+TEST(MlpGradient, FloatNetworkAgreesWithDoubleNetwork) {
+  std::mt19937_64 rng(3);
+  const int n = 32;
+  MlpT<double> ref({7, 128, 64, 8, 1}, n);
+  ref.Initialize(rng, std::sqrt(2.0), 1.0);
+  Mlp net({7, 128, 64, 8, 1}, n);
+  net.parameters() = ref.parameters().cast<float>();
+  const MatD obs = Gaussian(7, n, rng);
+  const MatD out_grad = Gaussian(1, n, rng);
+  ref.ZeroGradients();
+  net.ZeroGradients();
+  const MatD ref_out = ref.Forward(obs);
+  const Eigen::MatrixXf out = net.Forward(obs.cast<float>());
+  ref.Backward(out_grad);
+  net.Backward(out_grad.cast<float>());
+  EXPECT_LT((out.cast<double>() - ref_out).cwiseAbs().maxCoeff(), 1e-4);
+  const double rel = (net.gradients().cast<double>() - ref.gradients()).norm() / ref.gradients().norm();
+  EXPECT_LT(rel, 1e-5);
+}
+
+TEST(MlpGradient, BlocksAccumulateToTheWholeBatchGradient) {
+  std::mt19937_64 rng(5);
+  MlpT<double> whole({7, 16, 3}, 8), blocks({7, 16, 3}, 4);
+  whole.Initialize(rng, 1.0, 1.0);
+  blocks.parameters() = whole.parameters();
+  const MatD obs = Gaussian(7, 8, rng), g = Gaussian(3, 8, rng);
+  whole.ZeroGradients();
+  blocks.ZeroGradients();
+  whole.Forward(obs);
+  whole.Backward(g);
+  for (int b = 0; b < 8; b += 4) {
+    blocks.Forward(obs.middleCols(b, 4));
+    blocks.Backward(g.middleCols(b, 4));
+  }
+  EXPECT_LT((whole.gradients() - blocks.gradients()).cwiseAbs().maxCoeff(), 1e-12);
+}
+
+TEST(Mlp, ForwardRejectsABatchLargerThanItsBuffers) {
+  Mlp net({7, 4, 3}, 2);
+  EXPECT_THROW(net.Forward(Eigen::MatrixXf::Zero(7, 3)), std::invalid_argument);
+  EXPECT_THROW(net.Forward(Eigen::MatrixXf::Zero(6, 1)), std::invalid_argument);
+}
+
+TEST(Mlp, OrthogonalInitializationHasOrthonormalRowsOrColumnsScaledByTheGain) {
+  std::mt19937_64 rng(1);
+  MlpT<double> net({7, 128, 3}, 1);
+  net.Initialize(rng, 2.0, 0.5);
+  const MatD w0 = net.Weight(0);  // 128 x 7: orthogonal columns
+  EXPECT_LT((w0.transpose() * w0 - 4.0 * MatD::Identity(7, 7)).cwiseAbs().maxCoeff(), 1e-9);
+  const MatD w1 = net.Weight(1);  // 3 x 128: orthogonal rows
+  EXPECT_LT((w1 * w1.transpose() - 0.25 * MatD::Identity(3, 3)).cwiseAbs().maxCoeff(), 1e-9);
+  EXPECT_EQ(net.Bias(0).norm(), 0.0);
+}
+
+TEST(Adam, TwoStepsMatchTheFormulaByHand) {
+  Eigen::VectorXf p(2), g1(2), g2(2);
+  p << 1.0f, -2.0f;
+  g1 << 0.5f, -0.1f;
+  g2 << -0.2f, 0.3f;
+  Adam adam(2);
+  adam.Step(p, g1, 0.1);
+  adam.Step(p, g2, 0.1);
+  for (int i = 0; i < 2; ++i) {
+    double x = i == 0 ? 1.0 : -2.0, m = 0, v = 0;
+    const double grads[2] = {g1[i], g2[i]};
+    for (int t = 1; t <= 2; ++t) {
+      m = 0.9 * m + 0.1 * grads[t - 1];
+      v = 0.999 * v + 0.001 * grads[t - 1] * grads[t - 1];
+      const double m_hat = m / (1 - std::pow(0.9, t)), v_hat = v / (1 - std::pow(0.999, t));
+      x -= 0.1 * m_hat / (std::sqrt(v_hat) + 1e-8);
+    }
+    EXPECT_NEAR(p[i], x, 1e-6) << "component " << i;
+  }
+  EXPECT_EQ(adam.step(), 2u);
+  // The first step moves every coordinate by lr against the gradient's sign, whatever its size.
+  Eigen::VectorXf q = Eigen::VectorXf::Zero(2);
+  Adam fresh(2);
+  fresh.Step(q, g1, 0.1);
+  EXPECT_NEAR(q[0], -0.1f, 1e-6);
+  EXPECT_NEAR(q[1], 0.1f, 1e-6);
+}
+
+TEST(Adam, ConvergesOnAnIllConditionedQuadratic) {
+  Eigen::VectorXf a(3), c(3), p = Eigen::VectorXf::Zero(3);
+  a << 100.0f, 1.0f, 0.01f;  // curvatures over four decades
+  c << 1.0f, -2.0f, 0.5f;
+  Adam adam(3);
+  for (int k = 0; k < 5000; ++k) {
+    const Eigen::VectorXf grad = a.cwiseProduct(p - c);
+    adam.Step(p, grad, k < 4000 ? 0.01 : 0.001);
+  }
+  EXPECT_LT((p - c).cwiseAbs().maxCoeff(), 1e-2);
+}
+
+TEST(Adam, RestoreRejectsMomentsOfTheWrongSize) {
+  Adam adam(3);
+  EXPECT_FALSE(adam.Restore(Eigen::VectorXf::Zero(2), Eigen::VectorXf::Zero(3), 5));
+  EXPECT_EQ(adam.step(), 0u);
+  EXPECT_TRUE(adam.Restore(Eigen::VectorXf::Ones(3), Eigen::VectorXf::Ones(3), 5));
+  EXPECT_EQ(adam.step(), 5u);
+}
+
+}  // namespace
+}  // namespace zerog::learner

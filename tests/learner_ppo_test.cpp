@@ -1,0 +1,411 @@
+// The PPO learner end to end: updates, the KL adaptation, learning a bandit, snapshots and checkpoints.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "checkpoint.pb.h"
+#include "learner/gaussian.h"
+#include "common/policy.h"
+#include "learner/ppo_learner.h"
+#include "test_util.h"
+
+namespace zerog::learner {
+namespace {
+
+pb::PpoParams BanditParams() {
+  pb::PpoParams p;
+  p.set_episodes_per_batch(256);
+  p.set_gamma(0.98);
+  p.set_gae_lambda(0.95);
+  p.set_kl_target(0.01);
+  p.set_kl_adapt_factor(1.5);
+  p.set_clip_initial(0.2);
+  p.set_clip_min(0.02);
+  p.set_clip_max(0.3);
+  p.set_lr_initial(1e-3);
+  p.set_lr_min(1e-5);
+  p.set_lr_max(1e-2);
+  p.set_critic_lr(1e-3);
+  p.set_epochs(10);
+  p.set_minibatch_size(64);
+  p.set_kl_early_stop(4);
+  p.set_initial_log_std(-0.5);
+  p.set_success_is_truncation(true);
+  return p;
+}
+
+LearnerOptions Options(const pb::PpoParams& p, std::uint64_t seed = 1) {
+  LearnerOptions o;
+  o.ppo = p;
+  o.seed = seed;
+  o.action_scale = {1.0f, 1.0f, 0.5f};
+  o.config_hash = "test-config";
+  return o;
+}
+
+Eigen::Matrix<double, 6, 1> RandomState(std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(-1, 1);
+  Eigen::Matrix<double, 6, 1> s;
+  s << u(rng), u(rng), 0.1 * u(rng), 0.1 * u(rng), 3.0 * u(rng), 0.1 * u(rng);
+  return s;
+}
+
+// One-step episodes: the action is drawn from the learner's current policy (via its snapshot, as a worker
+// would) and rewarded by -(a - 0.5)^2 summed over the three components.
+std::vector<pb::Trajectory> BanditBatch(PpoLearner& learner, std::mt19937_64& rng, int episodes) {
+  Policy policy;
+  EXPECT_TRUE(policy.Load(learner.Snapshot()).ok());
+  std::normal_distribution<float> n(0, 1);
+  std::vector<pb::Trajectory> batch(episodes);
+  for (int e = 0; e < episodes; ++e) {
+    pb::Trajectory& t = batch[e];
+    t.set_episode_index(e);
+    t.set_policy_version(learner.policy_version());
+    const Observation obs = FromState(RandomState(rng));
+    const Eigen::Vector3f mean = policy.Mean(obs);
+    Eigen::Vector3f a;
+    for (int i = 0; i < 3; ++i) a[i] = mean[i] + std::exp(policy.log_std()[i]) * n(rng);
+    for (float v : obs) t.add_observation(v);
+    for (float v : a) t.add_action(v);
+    t.add_log_prob(GaussianLogProb(a, mean, policy.log_std()));
+    t.add_reward(-(a.array() - 0.5f).square().sum());
+  }
+  return batch;
+}
+
+std::string TempPath(const std::string& name) {
+  const auto dir = std::filesystem::temp_directory_path() /
+                   ("zerog_learner_test_" + std::to_string(::testing::UnitTest::GetInstance()->random_seed()) + "_" +
+                    ::testing::UnitTest::GetInstance()->current_test_info()->name());
+  std::filesystem::create_directories(dir);
+  return (dir / name).string();
+}
+
+TEST(PpoLearner, MovesTheMeanActionTowardTheBanditOptimum) {
+  PpoLearner learner(Options(BanditParams()));
+  std::mt19937_64 rng(9);
+  const Observation probe = FromState(RandomState(rng));
+  const Eigen::Vector3f before = learner.ActorMean(probe);
+  EXPECT_LT(before.cwiseAbs().maxCoeff(), 0.1f);
+  UpdateSummary last;
+  for (int u = 0; u < 40; ++u) {
+    const auto batch = BanditBatch(learner, rng, 256);
+    last = learner.Update(batch);
+    ASSERT_TRUE(last.updated) << last.message;
+  }
+  const Eigen::Vector3f after = learner.ActorMean(probe);
+  for (int i = 0; i < 3; ++i) EXPECT_NEAR(after[i], 0.5f, 0.15f) << "component " << i << ": " << last.BriefReport();
+  EXPECT_EQ(learner.update_count(), 40u);
+  EXPECT_EQ(learner.episode_count(), 40u * 256u);
+  EXPECT_EQ(learner.policy_version(), 40u);
+}
+
+TEST(PpoLearner, ShrinksLearningRateWhenKlOvershoots) {
+  pb::PpoParams p = BanditParams();
+  p.set_kl_target(1e-8);  // any real update overshoots 2 * target (and kl_early_stop * target)
+  PpoLearner learner(Options(p));
+  std::mt19937_64 rng(1);
+  const UpdateSummary s = learner.Update(BanditBatch(learner, rng, 128));
+  ASSERT_TRUE(s.updated);
+  EXPECT_GT(s.kl, 2 * p.kl_target());
+  EXPECT_TRUE(s.early_stopped);
+  EXPECT_EQ(s.epochs, 1);
+  EXPECT_NEAR(learner.learning_rate(), p.lr_initial() / 1.5, 1e-12);
+  EXPECT_NEAR(learner.clip(), p.clip_initial() / 1.5, 1e-12);
+}
+
+TEST(PpoLearner, GrowsLearningRateWhenKlUndershoots) {
+  pb::PpoParams p = BanditParams();
+  p.set_kl_target(1e3);
+  p.set_epochs(2);
+  PpoLearner learner(Options(p));
+  std::mt19937_64 rng(1);
+  const UpdateSummary s = learner.Update(BanditBatch(learner, rng, 128));
+  ASSERT_TRUE(s.updated);
+  EXPECT_FALSE(s.early_stopped);
+  EXPECT_EQ(s.epochs, 2);
+  EXPECT_NEAR(learner.learning_rate(), p.lr_initial() * 1.5, 1e-12);
+  EXPECT_NEAR(learner.clip(), p.clip_max(), 1e-12);  // 0.2 * 1.5 = 0.3 = clip_max
+}
+
+TEST(PpoLearner, SkipsMalformedEpisodesAndCountsThem) {
+  PpoLearner learner(Options(BanditParams()));
+  std::mt19937_64 rng(2);
+  auto batch = BanditBatch(learner, rng, 8);
+  batch[2].add_action(1.0f);                                         // 4 actions for 1 step
+  batch[5].set_reward(0, std::numeric_limits<float>::quiet_NaN());   // non-finite reward
+  batch[6].set_truncated(true);                                      // nothing to bootstrap from
+  const UpdateSummary s = learner.Update(batch);
+  EXPECT_TRUE(s.updated);
+  EXPECT_EQ(s.rejected_episodes, 3);
+  EXPECT_EQ(s.episodes, 5);
+  EXPECT_NE(s.message.find("episode 2: action has 4 values for 1 steps"), std::string::npos) << s.message;
+}
+
+TEST(PpoLearner, ReportsABatchWithoutUsableEpisodesInsteadOfUpdating) {
+  PpoLearner learner(Options(BanditParams()));
+  pb::Trajectory empty;
+  const UpdateSummary s = learner.Update({&empty, 1});
+  EXPECT_FALSE(s.updated);
+  EXPECT_NE(s.message.find("no usable episode"), std::string::npos) << s.message;
+  EXPECT_EQ(learner.update_count(), 0u);
+}
+
+TEST(PpoLearner, BootstrapsOnTimeLimitAndOnSuccessOnlyWhenSuccessIsTruncation) {
+  pb::PpoParams p = BanditParams();
+  pb::Trajectory t;
+  EXPECT_FALSE(BootstrapsValue(t, p));  // ended for real: terminal value 0
+  t.set_truncated(true);
+  EXPECT_TRUE(BootstrapsValue(t, p));
+  t.set_truncated(false);
+  t.set_success(true);
+  EXPECT_TRUE(BootstrapsValue(t, p));
+  p.set_success_is_truncation(false);
+  EXPECT_FALSE(BootstrapsValue(t, p));
+}
+
+TEST(PpoLearner, RejectsInvalidParamsNamingTheField) {
+  pb::PpoParams p = BanditParams();
+  p.set_gamma(1.5);
+  try {
+    PpoLearner learner(Options(p));
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_STREQ(e.what(), "ppo.gamma: 1.5: expected in (0, 1]");
+  }
+}
+
+TEST(PpoLearner, AcceptsThePaperConfig) {
+  const pb::ExperimentConfig config = testing::PaperConfig();
+  std::string error;
+  EXPECT_TRUE(ValidatePpoParams(config.ppo(), &error)) << error;
+  const LearnerOptions o = OptionsFromConfig(config, "hash");
+  EXPECT_EQ(o.action_scale[2], static_cast<float>(config.limits().torque_nm()));
+  PpoLearner learner(o);
+  EXPECT_EQ(learner.learning_rate(), config.ppo().lr_initial());
+}
+
+TEST(PolicySnapshot, EvaluatesToTheLearnersActorMean) {
+  PpoLearner learner(Options(BanditParams()));
+  std::mt19937_64 rng(3);
+  for (int u = 0; u < 3; ++u) learner.Update(BanditBatch(learner, rng, 64));  // a normalizer that is not identity
+  Policy policy;
+  const Status status = policy.Load(learner.Snapshot());
+  ASSERT_TRUE(status.ok()) << status.message();
+  EXPECT_EQ(policy.policy_version(), 3u);
+  for (int k = 0; k < 50; ++k) {
+    const auto s = RandomState(rng);
+    const Eigen::Vector3f expected = learner.ActorMean(FromState(s));
+    const Eigen::Vector3f got = policy.Mean(FromState(s));
+    EXPECT_LT((got - expected).cwiseAbs().maxCoeff(), 1e-5f) << "state " << s.transpose();
+    const Eigen::Vector3d act = policy.Act(s);
+    EXPECT_NEAR(act[0], std::clamp(expected[0], -1.0f, 1.0f), 1e-5);
+    EXPECT_NEAR(policy.Wrench(s)[2], act[2] * 0.5, 1e-6);
+  }
+}
+
+pb::PolicySnapshot Sealed(pb::PolicySnapshot s) {
+  s.set_weights_checksum(PolicyChecksum(s));
+  return s;
+}
+
+TEST(Policy, RejectsSnapshotsWithWrongShapesNonFiniteWeightsOrAnotherFormat) {
+  PpoLearner learner(Options(BanditParams()));
+  const pb::PolicySnapshot good = learner.Snapshot();
+  Policy policy;
+  ASSERT_TRUE(policy.Load(good).ok());
+  const Eigen::Vector3f before = policy.Mean(Observation::Ones());
+
+  pb::PolicySnapshot s = good;
+  s.mutable_layers(1)->mutable_weight()->RemoveLast();
+  Status st = policy.Load(Sealed(s));
+  EXPECT_FALSE(st.ok());
+  EXPECT_EQ(st.message(), "policy snapshot: layer 1 weight has 8191 values, expected 64 x 128 = 8192");
+
+  s = good;
+  s.set_layer_sizes(1, 100);
+  st = policy.Load(Sealed(s));
+  EXPECT_EQ(st.message(), "policy snapshot: layer 0 is 128 x 7, layer_sizes say 100 x 7");
+
+  s = good;
+  s.mutable_layers(0)->set_weight(5, std::numeric_limits<float>::quiet_NaN());
+  st = policy.Load(Sealed(s));
+  EXPECT_EQ(st.message(), "policy snapshot: layer 0 weight[5] is not finite (nan)");
+
+  s = good;
+  s.set_format_version(2);
+  st = policy.Load(Sealed(s));
+  EXPECT_EQ(st.message(), "policy snapshot: format_version 2, expected 1");
+
+  s = good;
+  s.mutable_layers(2)->set_bias(0, 0.25f);  // changed without resealing: corrupted in transit
+  st = policy.Load(s);
+  EXPECT_NE(st.message().find("weights_checksum"), std::string::npos) << st.message();
+
+  s = good;
+  s.set_obs_std(2, 0.0f);
+  st = policy.Load(Sealed(s));
+  EXPECT_EQ(st.message(), "policy snapshot: obs_std[2] is not > 0");
+
+  s = good;
+  s.set_observation_fields(4, "theta");
+  st = policy.Load(Sealed(s));
+  EXPECT_NE(st.message().find("observation_fields"), std::string::npos) << st.message();
+
+  // A refused snapshot leaves the loaded policy in place.
+  EXPECT_EQ(policy.Mean(Observation::Ones()), before);
+}
+
+TEST(Policy, IsInertUntilLoaded) {
+  Policy policy;
+  EXPECT_FALSE(policy.loaded());
+  EXPECT_EQ(policy.Act(Eigen::Matrix<double, 6, 1>::Ones()), Eigen::Vector3d::Zero());
+}
+
+TEST(PolicyFile, RoundTripsAndReportsTruncatedOrMissingFiles) {
+  PpoLearner learner(Options(BanditParams()));
+  const pb::PolicySnapshot snapshot = learner.Snapshot();
+  const std::string path = TempPath("policy.pb");
+  ASSERT_TRUE(WritePolicy(path, snapshot).ok());
+  pb::PolicySnapshot read;
+  Status st = ReadPolicy(path, &read);
+  ASSERT_TRUE(st.ok()) << st.message();
+  EXPECT_EQ(read.SerializeAsString(), snapshot.SerializeAsString());
+
+  std::filesystem::resize_file(path, std::filesystem::file_size(path) / 2);
+  st = ReadPolicy(path, &read);
+  EXPECT_FALSE(st.ok());
+  EXPECT_NE(st.message().find(path), std::string::npos) << st.message();
+
+  st = ReadPolicy(TempPath("absent.pb"), &read);
+  EXPECT_FALSE(st.ok());
+  EXPECT_NE(st.message().find("cannot open"), std::string::npos) << st.message();
+}
+
+std::string ReadBytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), {}};
+}
+
+void WriteBytes(const std::string& path, const std::string& bytes) {
+  std::ofstream(path, std::ios::binary) << bytes;
+}
+
+TEST(Checkpoint, RoundTripRestoresEveryParameterCounterAndTheRng) {
+  PpoLearner a(Options(BanditParams(), 1));
+  std::mt19937_64 rng(5);
+  for (int u = 0; u < 2; ++u) a.Update(BanditBatch(a, rng, 128));
+  const std::string path = TempPath("learner.ckpt");
+  std::string error;
+  ASSERT_TRUE(a.SaveCheckpoint(path, &error)) << error;
+
+  PpoLearner b(Options(BanditParams(), 99));  // other seed: other weights and RNG until loaded
+  ASSERT_NE(a.actor_parameters(), b.actor_parameters());
+  ASSERT_TRUE(b.LoadCheckpoint(path, &error)) << error;
+  EXPECT_EQ(a.actor_parameters(), b.actor_parameters());
+  EXPECT_EQ(a.critic_parameters(), b.critic_parameters());
+  EXPECT_EQ(a.log_std(), b.log_std());
+  EXPECT_EQ(a.learning_rate(), b.learning_rate());
+  EXPECT_EQ(a.clip(), b.clip());
+  EXPECT_EQ(a.update_count(), b.update_count());
+  EXPECT_EQ(a.episode_count(), b.episode_count());
+  EXPECT_EQ(a.policy_version(), b.policy_version());
+  EXPECT_EQ(a.Snapshot().SerializeAsString(), b.Snapshot().SerializeAsString());  // normalizer too
+  // Saved again, the state is byte-identical: Adam moments, normalizer accumulators and RNG included.
+  ASSERT_TRUE(b.SaveCheckpoint(TempPath("again.ckpt"), &error)) << error;
+  EXPECT_EQ(ReadBytes(path), ReadBytes(TempPath("again.ckpt")));
+  // And both go on identically: the same shuffles and the same steps.
+  std::mt19937_64 rng_a(6), rng_b(6);
+  a.Update(BanditBatch(a, rng_a, 128));
+  b.Update(BanditBatch(b, rng_b, 128));
+  EXPECT_EQ(a.actor_parameters(), b.actor_parameters());
+  EXPECT_EQ(a.critic_parameters(), b.critic_parameters());
+}
+
+TEST(Checkpoint, TruncatedGarbageCorruptOrMissingFilesGiveAClearErrorAndChangeNothing) {
+  PpoLearner a(Options(BanditParams()));
+  const std::string path = TempPath("learner.ckpt");
+  std::string error;
+  ASSERT_TRUE(a.SaveCheckpoint(path, &error)) << error;
+  const std::string bytes = ReadBytes(path);
+  PpoLearner b(Options(BanditParams(), 2));
+  const Eigen::VectorXf before = b.actor_parameters();
+
+  WriteBytes(path, bytes.substr(0, bytes.size() / 2));
+  EXPECT_FALSE(b.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("checkpoint " + path + ": truncated: the header promises"), std::string::npos) << error;
+
+  WriteBytes(path, "this is not a checkpoint at all, just some text that is long enough");
+  EXPECT_FALSE(b.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("checkpoint " + path + ": not a zerog learner checkpoint"), std::string::npos) << error;
+
+  std::string flipped = bytes;
+  flipped[flipped.size() / 2] ^= 0x5a;
+  WriteBytes(path, flipped);
+  EXPECT_FALSE(b.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("corrupt: checksum mismatch"), std::string::npos) << error;
+
+  EXPECT_FALSE(b.LoadCheckpoint(TempPath("missing.ckpt"), &error));
+  EXPECT_NE(error.find("missing.ckpt: cannot open"), std::string::npos) << error;
+  EXPECT_NE(error.find("No such file"), std::string::npos) << error;
+
+  EXPECT_EQ(b.actor_parameters(), before);
+  EXPECT_EQ(b.update_count(), 0u);
+}
+
+// The envelope of learner/ppo_learner.cpp, written by hand: a well-formed file with the wrong contents.
+std::string Envelope(const std::string& payload) {
+  std::string out = "ZGLEARN1";
+  auto put = [&](std::uint64_t v) {
+    for (int i = 0; i < 8; ++i) out.push_back(static_cast<char>((v >> (8 * i)) & 0xff));
+  };
+  std::uint64_t h = 0xcbf29ce484222325ull;
+  for (unsigned char c : payload) h = (h ^ c) * 0x100000001b3ull;
+  put(payload.size());
+  put(h);
+  return out + payload;
+}
+
+TEST(Checkpoint, MismatchedShapesOrConfigAreRejectedByName) {
+  PpoLearner a(Options(BanditParams()));
+  const std::string path = TempPath("learner.ckpt");
+  std::string error;
+  ASSERT_TRUE(a.SaveCheckpoint(path, &error));
+  pb::LearnerCheckpoint c;
+  ASSERT_TRUE(c.ParseFromString(ReadBytes(path).substr(24)));
+
+  pb::LearnerCheckpoint bad = c;
+  bad.mutable_actor_params()->RemoveLast();
+  WriteBytes(path, Envelope(bad.SerializeAsString()));
+  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("actor_params has 9474 values, expected 9475"), std::string::npos) << error;
+
+  bad = c;
+  bad.set_format_version(7);
+  WriteBytes(path, Envelope(bad.SerializeAsString()));
+  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("format_version 7, expected 1"), std::string::npos) << error;
+
+  bad = c;
+  bad.set_config_hash("another-config");
+  WriteBytes(path, Envelope(bad.SerializeAsString()));
+  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("config_hash another-config differs"), std::string::npos) << error;
+
+  bad = c;
+  bad.set_rng_state("not a generator");
+  WriteBytes(path, Envelope(bad.SerializeAsString()));
+  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
+  EXPECT_NE(error.find("rng_state"), std::string::npos) << error;
+
+  WriteBytes(path, Envelope(c.SerializeAsString()));
+  EXPECT_TRUE(a.LoadCheckpoint(path, &error)) << error;
+}
+
+}  // namespace
+}  // namespace zerog::learner

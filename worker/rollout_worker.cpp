@@ -1,0 +1,69 @@
+#include "worker/rollout_worker.h"
+
+#include <cmath>
+#include <numbers>
+
+#include "common/uncertainty.h"
+
+namespace zerog::worker {
+
+RolloutWorker::RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t worker_index)
+    : config_(config), index_(worker_index), runner_(config) {}
+
+Status RolloutWorker::SetPolicy(const pb::PolicySnapshot& snapshot) { return policy_.Load(snapshot); }
+
+Controller RolloutWorker::PolicyController() {
+  return [this](const State& observed, const MpcSolution&, double) -> Action {
+    return policy_.Mean(FromState(observed)).cast<double>();
+  };
+}
+
+EpisodeResult RolloutWorker::RunTestEpisode(const EpisodeConditions& conditions, bool record) {
+  return runner_.Run(conditions, PolicyController(), record);
+}
+
+pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
+  const std::uint64_t seed = EpisodeSeed(config_.seed(), index_, episode_index);
+  const EpisodeConditions conditions = SampleConditions(config_, seed, /*training=*/true);
+  pb::Trajectory t;
+  t.set_policy_version(policy_.policy_version());
+  t.set_worker(index_);
+  t.set_episode_index(episode_index);
+
+  // Exploration noise has its own stream, so the episode's conditions do not depend on the policy.
+  std::mt19937_64 rng(seed ^ 0x5eedf00dcafe1234ull);
+  std::normal_distribution<float> normal(0.0f, 1.0f);
+  const Eigen::Vector3f log_std = policy_.log_std();
+  const Eigen::Vector3f std_dev = log_std.array().exp();
+  const float log_norm = log_std.sum() + 1.5f * std::log(2.0f * std::numbers::pi_v<float>);
+  const Controller sample = [&](const State& observed, const MpcSolution&, double) -> Action {
+    const Observation obs = FromState(observed);
+    const Eigen::Vector3f mean = policy_.Mean(obs);
+    const Eigen::Vector3f eps(normal(rng), normal(rng), normal(rng));
+    const Eigen::Vector3f a = mean + std_dev.cwiseProduct(eps);
+    for (int i = 0; i < kObservationSize; ++i) t.add_observation(obs[i]);
+    for (int i = 0; i < 3; ++i) t.add_action(a[i]);
+    t.add_log_prob(-0.5f * eps.squaredNorm() - log_norm);
+    return a.cast<double>();  // the runner clips to [-1, 1]
+  };
+  const EpisodeResult r = runner_.Run(conditions, sample, /*record=*/true);
+
+  auto* terms = t.mutable_reward_terms();
+  for (const StepRecord& s : r.steps) {
+    t.add_reward(static_cast<float>(s.reward.total));
+    terms->set_derivative_error(terms->derivative_error() + s.reward.derivative);
+    terms->set_action_cost(terms->action_cost() + s.reward.action);
+    terms->set_attitude_bonus(terms->attitude_bonus() + s.reward.attitude_bonus);
+    terms->set_position_bonus(terms->position_bonus() + s.reward.position_bonus);
+  }
+  t.set_success(r.success);
+  t.set_truncated(!r.success);
+  const Observation last = FromState(r.final_state);
+  for (int i = 0; i < kObservationSize; ++i) t.add_final_observation(last[i]);
+  t.set_duration_s(r.duration_s);
+  t.set_final_position_error_m(r.final_position_error_m);
+  t.set_final_attitude_error_deg(r.final_attitude_error_deg);
+  return t;
+}
+
+}  // namespace zerog::worker
