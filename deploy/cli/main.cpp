@@ -27,6 +27,8 @@ constexpr const char* kUsage =
     "            --out DIR                           one closed-loop episode through the nozzle chain\n"
     "  train     --config FILE --out DIR [--episodes N] [--seed S] [--threads T]\n"
     "                                                PPO training; resumes from DIR's checkpoint\n"
+    "  eval      POLICY --scenario paper-disturbance --out DIR | POLICY --episodes N [--seed S]\n"
+    "            [--controller mpc] [--config FILE] [--json]  the policy (or MPC) on test episodes\n"
     "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n";
 
 // Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
@@ -121,11 +123,12 @@ int Main(int argc, char** argv) {
     if (command == "simulate") return Simulate(rest);
     if (command == "train") return Train(rest);
     if (command == "plot") return Plot(rest);
+    if (command == "eval") return Eval(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train or plot; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train, eval or plot; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {

@@ -1,4 +1,4 @@
-// zerog train and zerog plot: the commands of the training workflow.
+// zerog train, eval and plot: the commands of the training workflow.
 #pragma once
 
 #include <string>
@@ -8,6 +8,9 @@ namespace zerog::cli {
 
 // zerog train --config FILE --out DIR [--episodes N] [--seed S] [--threads T]
 int Train(const std::vector<std::string>& argv);
+
+// zerog eval POLICY (--scenario paper-disturbance --out DIR | --episodes N [--seed S]) [--config FILE] [--json]
+int Eval(const std::vector<std::string>& argv);
 
 // zerog plot compare RUN_A RUN_B [--out PNG]
 int Plot(const std::vector<std::string>& argv);
