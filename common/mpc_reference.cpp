@@ -176,16 +176,12 @@ void BuildAxis(Axis& ax) {
 
 // Writes the unconstrained plan from z_j = (p, v) at step j into s.u[j..n) and returns its largest |w|.
 double TailPlan(const Axis& ax, int j, double p, double v, AxisScratch& s) {
-  const double* t0 = ax.t0.data() + ax.tail_at[j];
-  const double* t1 = ax.t1.data() + ax.tail_at[j];
-  double* u = s.u.data() + j;
+  // Eigen's packet max vectorizes the reduction that a std::max loop would leave serial.
   const int len = ax.n - j;
-  double m = 0;
-  for (int i = 0; i < len; ++i) {
-    u[i] = t0[i] * p + t1[i] * v;
-    m = std::max(m, std::abs(u[i]));
-  }
-  return m;
+  const Eigen::Map<const Eigen::ArrayXd> t0(ax.t0.data() + ax.tail_at[j], len), t1(ax.t1.data() + ax.tail_at[j], len);
+  Eigen::Map<Eigen::ArrayXd> u(s.u.data() + j, len);
+  u = t0 * p + t1 * v;
+  return u.abs().maxCoeff();
 }
 
 // p_{k+1} of the plan in s.u, into s.pos.

@@ -1,6 +1,13 @@
 // Helpers shared by the tests: the default config and a config edited in text form.
 #pragma once
 
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
 #include <string>
 
 #include "common/config.h"
@@ -9,5 +16,40 @@ namespace zerog::testing {
 
 inline std::string PaperConfigPath() { return std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt"; }
 inline pb::ExperimentConfig PaperConfig() { return LoadConfig(PaperConfigPath()); }
+
+// The zerog tool as a user runs it: a real process, its exit code, stdout and stderr together.
+struct CliRun {
+  int code;
+  std::string out;
+};
+
+inline CliRun Zerog(const std::string& args) {
+  const std::string cmd = std::string(ZEROG_CLI) + " " + args + " 2>&1";
+  FILE* p = popen(cmd.c_str(), "r");
+  std::string out;
+  std::array<char, 4096> buf;
+  while (std::size_t n = std::fread(buf.data(), 1, buf.size(), p)) out.append(buf.data(), n);
+  const int status = pclose(p);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+// A fresh folder under the system's temp directory, unique per test process.
+inline std::string TempDir(const std::string& name) {
+  const auto dir = std::filesystem::temp_directory_path() / ("zerog_test_" + name + "_" + std::to_string(getpid()));
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir.string();
+}
+
+inline std::string WriteText(const std::string& dir, const std::string& name, const std::string& text) {
+  const std::string path = dir + "/" + name;
+  std::ofstream(path) << text;
+  return path;
+}
+
+inline std::string ReadText(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
 
 }  // namespace zerog::testing

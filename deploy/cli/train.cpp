@@ -154,7 +154,10 @@ int Train(const std::vector<std::string>& argv) {
   }
   WriteFileOrThrow(config_path, ConfigToText(config));
 
-  learner::PpoLearner learner(learner::OptionsFromConfig(config, ConfigHash(config)));
+  // The checkpoint is tied to the config less the episode budget, which a resumed run may raise.
+  pb::ExperimentConfig identity = config;
+  identity.mutable_ppo()->clear_total_episodes();
+  learner::PpoLearner learner(learner::OptionsFromConfig(config, ConfigHash(identity)));
   if (fs::exists(checkpoint_path)) {
     if (!learner.LoadCheckpoint(checkpoint_path, &error)) throw std::runtime_error("cannot resume: " + error);
     std::printf("resuming %s at update %llu, episode %llu\n", out.c_str(),

@@ -1,0 +1,72 @@
+#include "worker/rollout_worker.h"
+
+#include <gtest/gtest.h>
+
+#include "learner/ppo_learner.h"
+#include "tests/test_util.h"
+
+namespace zerog::worker {
+namespace {
+
+pb::PolicySnapshot FreshPolicy(const pb::ExperimentConfig& config) {
+  learner::PpoLearner learner(learner::OptionsFromConfig(config, ConfigHash(config)));
+  return learner.Snapshot();
+}
+
+TEST(RolloutWorker, ReportsAWellFormedTrajectoryTaggedWithThePolicyVersion) {
+  const auto config = testing::PaperConfig();
+  RolloutWorker worker(config, 3);
+  ASSERT_TRUE(worker.SetPolicy(FreshPolicy(config)).ok());
+  const pb::Trajectory t = worker.RunTrainingEpisode(17);
+  std::string error;
+  EXPECT_TRUE(learner::ValidateTrajectory(t, config.ppo(), &error)) << error;
+  EXPECT_EQ(t.worker(), 3u);
+  EXPECT_EQ(t.episode_index(), 17u);
+  EXPECT_EQ(t.policy_version(), worker.policy_version());
+  const int steps = t.reward_size();
+  EXPECT_GT(steps, 0);
+  EXPECT_EQ(t.observation_size(), 7 * steps);
+  EXPECT_EQ(t.action_size(), 3 * steps);
+  EXPECT_EQ(t.log_prob_size(), steps);
+  EXPECT_NEAR(t.duration_s(), steps * config.control_period_s(), 1e-9);
+  EXPECT_NE(t.success(), t.truncated());
+}
+
+TEST(RolloutWorker, AnEpisodeDependsOnlyOnItsIndex) {
+  const auto config = testing::PaperConfig();
+  const auto policy = FreshPolicy(config);
+  RolloutWorker a(config, 0), b(config, 0);
+  ASSERT_TRUE(a.SetPolicy(policy).ok());
+  ASSERT_TRUE(b.SetPolicy(policy).ok());
+  b.RunTrainingEpisode(4);  // b has run another episode first
+  const auto ta = a.RunTrainingEpisode(5), tb = b.RunTrainingEpisode(5);
+  ASSERT_EQ(ta.reward_size(), tb.reward_size());
+  for (int i = 0; i < ta.reward_size(); ++i) ASSERT_EQ(ta.reward(i), tb.reward(i));
+  EXPECT_NE(a.RunTrainingEpisode(6).observation(0), ta.observation(0));
+}
+
+TEST(RolloutWorker, RefusesAnInvalidPolicyAndKeepsTheCurrentOne) {
+  const auto config = testing::PaperConfig();
+  RolloutWorker worker(config, 0);
+  const auto good = FreshPolicy(config);
+  ASSERT_TRUE(worker.SetPolicy(good).ok());
+  pb::PolicySnapshot bad = good;
+  bad.mutable_layers(0)->set_rows(5);
+  const Status s = worker.SetPolicy(bad);
+  EXPECT_FALSE(s.ok());
+  EXPECT_FALSE(s.message().empty());
+  EXPECT_TRUE(worker.has_policy());
+}
+
+TEST(RolloutWorker, TestEpisodesUseTheMeanAction) {
+  const auto config = testing::PaperConfig();
+  RolloutWorker worker(config, 0);
+  ASSERT_TRUE(worker.SetPolicy(FreshPolicy(config)).ok());
+  const auto cond = SampleConditions(config, 8, false);
+  const auto r1 = worker.RunTestEpisode(cond, true), r2 = worker.RunTestEpisode(cond, true);
+  ASSERT_EQ(r1.steps.size(), r2.steps.size());
+  EXPECT_EQ(r1.steps.back().action, r2.steps.back().action);
+}
+
+}  // namespace
+}  // namespace zerog::worker
