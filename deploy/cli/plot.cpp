@@ -20,6 +20,8 @@ namespace fs = std::filesystem;
 struct Curve {
   std::string label;
   std::vector<std::pair<double, double>> points;  // episodes, mean return
+  std::vector<std::pair<double, double>> success;  // episodes, training success rate
+  double low = 0, high = 0;                         // lowest and highest mean return of the run
 };
 
 bool ReadCurve(const std::string& dir, Curve* curve, std::string* error) {
@@ -34,8 +36,12 @@ bool ReadCurve(const std::string& dir, Curve* curve, std::string* error) {
   }
   while (std::getline(lines, line)) {
     double update, episodes, success, ret;
-    if (std::sscanf(line.c_str(), "%lf,%lf,%lf,%lf", &update, &episodes, &success, &ret) == 4 && std::isfinite(ret))
+    if (std::sscanf(line.c_str(), "%lf,%lf,%lf,%lf", &update, &episodes, &success, &ret) == 4 && std::isfinite(ret)) {
       curve->points.emplace_back(episodes, ret);
+      curve->success.emplace_back(episodes, 100 * success);
+      curve->low = curve->points.size() == 1 ? ret : std::min(curve->low, ret);
+      curve->high = curve->points.size() == 1 ? ret : std::max(curve->high, ret);
+    }
   }
   if (curve->points.empty()) {
     *error = dir + "/metrics.csv: no rows";
@@ -71,26 +77,32 @@ bool RunGnuplot(const std::string& script, std::string* error) {
 
 bool PlotTraining(const std::vector<std::string>& run_dirs, const std::string& png, std::string* error) {
   std::vector<Curve> curves(run_dirs.size());
-  double scale = 0;
-  for (std::size_t i = 0; i < run_dirs.size(); ++i) {
+  for (std::size_t i = 0; i < run_dirs.size(); ++i)
     if (!ReadCurve(run_dirs[i], &curves[i], error)) return false;
-    for (const auto& [e, r] : curves[i].points) scale = std::max(scale, std::abs(r));
-  }
-  if (scale == 0) scale = 1;
+  // Runs with different rewards (PPO-MPC, PPO-only) have returns on different scales, so each curve is
+  // normalized to its own range (0 = worst batch, 1 = best); the success rate below is the yardstick they share.
   std::ostringstream gp;
-  gp << "set terminal pngcairo size 1000,600 font ',11'\n"
+  gp << "set terminal pngcairo size 1000,800 font ',11'\n"
      << "set output '" << png << "'\n"
-     << "set title 'Normalized average cumulative reward in training (paper Fig. 3)'\n"
-     << "set xlabel 'episodes'\nset ylabel 'mean episode return / max |mean return| (-)'\n"
-     << "set grid\nset key bottom right\n";
-  gp << "plot ";
-  for (std::size_t i = 0; i < curves.size(); ++i)
-    gp << (i ? ", " : "") << "'-' using 1:2 with lines lw 2 title '" << curves[i].label << "'";
-  gp << "\n";
-  for (const auto& c : curves) {
-    for (const auto& [e, r] : c.points) gp << e << " " << r / scale << "\n";
-    gp << "e\n";
-  }
+     << "set multiplot layout 2,1 title 'Training (paper Fig. 3)'\n"
+     << "set grid\nset key bottom right\nset xlabel 'episodes'\n"
+     << "set ylabel 'normalized mean return (0 worst, 1 best batch)'\n";
+  const auto series = [&](auto member, const char* ylabel) {
+    if (ylabel) gp << "set ylabel '" << ylabel << "'\n";
+    gp << "plot ";
+    for (std::size_t i = 0; i < curves.size(); ++i)
+      gp << (i ? ", " : "") << "'-' using 1:2 with lines lw 2 title '" << curves[i].label << "'";
+    gp << "\n";
+    for (const auto& c : curves) {
+      const bool normalize = member == &Curve::points && c.high > c.low;
+      for (const auto& [e, v] : c.*member) gp << e << " " << (normalize ? (v - c.low) / (c.high - c.low) : v) << "\n";
+      gp << "e\n";
+    }
+  };
+  series(&Curve::points, nullptr);
+  gp << "set yrange [0:100]\n";
+  series(&Curve::success, "training success rate (%)");
+  gp << "unset multiplot\n";
   return RunGnuplot(gp.str(), error);
 }
 

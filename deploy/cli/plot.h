@@ -6,8 +6,8 @@
 
 namespace zerog::cli {
 
-// Fig. 3 of the paper: normalized average cumulative reward (each batch's mean return divided by the
-// largest |mean return| over all the runs drawn) against episodes, one line per run folder.
+// Fig. 3 of the paper: each batch's mean return, normalized to the run's own range, against episodes, and
+// below it the training success rate, one line per run folder.
 bool PlotTraining(const std::vector<std::string>& run_dirs, const std::string& png, std::string* error);
 
 // Runs a gnuplot script; false with the reason when gnuplot is missing or fails.
