@@ -8,16 +8,7 @@
 namespace zerog {
 namespace {
 
-pb::ExperimentConfig NominalConfig() {
-  auto config = testing::PaperConfig();
-  auto* u = config.mutable_uncertainty();
-  u->mutable_tilt()->set_enabled(false);
-  u->mutable_pushes()->set_enabled(false);
-  u->mutable_model_error()->set_enabled(false);
-  u->mutable_nozzles()->set_enabled(false);
-  u->mutable_sensing()->set_enabled(false);
-  return config;
-}
+using testing::NominalConfig;
 
 TEST(IsStabilized, AppliesEveryCriterion) {
   const auto c = testing::PaperConfig().success();

@@ -604,6 +604,46 @@ TEST(MpcReference, SolveWarmMatchesSolveAlongAClosedLoopAndOnFreshStates) {
   }
 }
 
+// The mirrored state's active set is this one's with every sign flipped: the worst warm start there is, so
+// every bound has to move by its multiplier's sign.
+TEST(MpcReference, SolveWarmRecoversFromTheOppositeActiveSet) {
+  const auto config = StressConfig();
+  MpcReference warm(config);
+  int index = 0;
+  for (const State& s : TrainingStates(10, 17)) {
+    const DenseQp qp = BuildDenseQp(config, s);
+    int active = 0;
+    const VectorXd u = SolveBoxActiveSet(qp, &active);
+    MpcSolution mirrored, sol;
+    std::string error;
+    ASSERT_TRUE(warm.SolveWarm(-s, &mirrored, &error)) << error;
+    ASSERT_TRUE(warm.SolveWarm(s, &sol, &error)) << error;
+    EXPECT_GT(sol.iterations, 0) << index;
+    ExpectMatches(qp, u, sol, 1e-6, index++);
+  }
+}
+
+// Warm starts from a slightly larger state: the bounds at the ends of the saturated runs are then held with
+// small wrong-sign multipliers, which only the exact gradient releases.
+TEST(MpcReference, SolveWarmReleasesBoundsWithSmallWrongSignMultipliers) {
+  const auto config = StressConfig();
+  MpcReference warm(config);
+  int index = 0;
+  for (const State& s : TrainingStates(10, 18)) {
+    const DenseQp qp = BuildDenseQp(config, s);
+    int active = 0;
+    const VectorXd u = SolveBoxActiveSet(qp, &active);
+    MpcSolution sol;
+    std::string error;
+    for (double c : {1.3, 1.2, 1.1, 1.05, 1.0}) {
+      State t = s;
+      t.head<4>() *= c;
+      ASSERT_TRUE(warm.SolveWarm(t, &sol, &error)) << error;
+    }
+    ExpectMatches(qp, u, sol, 1e-6, index++);
+  }
+}
+
 // design.md: read in SI units the paper's weights ask for about 8 mN from 1 m away (an independent numpy solve).
 // For a double integrator the infinite-horizon LQR asks for sqrt(q_x / r) newtons per metre whatever the mass;
 // the 10 s horizon asks for less when it is shorter than the closed loop's time constant (SI: about 13 s), and

@@ -17,6 +17,18 @@ namespace zerog::testing {
 inline std::string PaperConfigPath() { return std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt"; }
 inline pb::ExperimentConfig PaperConfig() { return LoadConfig(PaperConfigPath()); }
 
+// The paper config with every source of uncertainty switched off: the nominal platform.
+inline pb::ExperimentConfig NominalConfig() {
+  auto config = PaperConfig();
+  auto* u = config.mutable_uncertainty();
+  u->mutable_tilt()->set_enabled(false);
+  u->mutable_pushes()->set_enabled(false);
+  u->mutable_model_error()->set_enabled(false);
+  u->mutable_nozzles()->set_enabled(false);
+  u->mutable_sensing()->set_enabled(false);
+  return config;
+}
+
 // The zerog tool as a user runs it: a real process, its exit code, stdout and stderr together.
 struct CliRun {
   int code;

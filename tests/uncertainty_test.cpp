@@ -54,13 +54,7 @@ TEST(Uncertainty, DrawsStayInsideTheConfiguredRanges) {
 }
 
 TEST(Uncertainty, EachSourceCanBeSwitchedOff) {
-  auto config = testing::PaperConfig();
-  auto* u = config.mutable_uncertainty();
-  u->mutable_tilt()->set_enabled(false);
-  u->mutable_pushes()->set_enabled(false);
-  u->mutable_model_error()->set_enabled(false);
-  u->mutable_nozzles()->set_enabled(false);
-  u->mutable_sensing()->set_enabled(false);
+  const auto config = testing::NominalConfig();
   for (std::uint64_t seed = 0; seed < 50; ++seed) {
     const auto c = SampleConditions(config, seed, false);
     EXPECT_EQ(c.truth.tilt_accel_mps2.norm(), 0.0);

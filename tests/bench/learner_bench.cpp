@@ -6,32 +6,20 @@
 #include <random>
 #include <vector>
 
+#include "common/config.h"
+#include "common/policy.h"
 #include "learner/actor_critic.h"
 #include "learner/gaussian.h"
-#include "common/policy.h"
 #include "learner/ppo_learner.h"
 
 namespace zerog::learner {
 namespace {
 
+// The paper config's PPO parameters, one epoch and no early stop: every iteration does the same work.
 pb::PpoParams Params() {
-  pb::PpoParams p;  // deploy/configs/paper.pbtxt
-  p.set_gamma(0.98);
-  p.set_gae_lambda(0.95);
-  p.set_kl_target(0.01);
-  p.set_kl_adapt_factor(1.5);
-  p.set_clip_initial(0.2);
-  p.set_clip_min(0.02);
-  p.set_clip_max(0.3);
-  p.set_lr_initial(3e-4);
-  p.set_lr_min(1e-5);
-  p.set_lr_max(3e-3);
-  p.set_critic_lr(1e-3);
+  pb::PpoParams p = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt").ppo();
   p.set_epochs(1);
-  p.set_minibatch_size(4096);
   p.set_kl_early_stop(1e9);
-  p.set_initial_log_std(-0.5);
-  p.set_success_is_truncation(true);
   return p;
 }
 
