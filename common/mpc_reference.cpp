@@ -36,8 +36,9 @@ namespace {
 
 constexpr int kAxes = 3;
 constexpr double kInf = std::numeric_limits<double>::infinity();
-// PDAS iterations before the primal active-set fallback takes over.
+// PDAS iterations before the primal active-set fallback takes over, and those a warm start gets.
 constexpr int kMaxPdasIterations = 12;
+constexpr int kWarmPdasIterations = 3;
 // How far past the full-braking envelope a relaxed wall sits, so that the relaxed QP is not degenerate.
 constexpr double kWallRelaxMarginM = 1e-6;
 
@@ -304,11 +305,11 @@ bool SolvePrimalActiveSet(const Axis& ax, double p0, double v0, AxisScratch& s, 
   return false;
 }
 
-// Input box for one axis: PDAS from the active set in s.act, then the primal fallback if it has not settled.
-bool SolveBox(const Axis& ax, double p0, double v0, AxisScratch& s, int* iterations) {
+// PDAS on the input box from the active set in s.act; true once it has settled (exact KKT).
+bool RunPdas(const Axis& ax, double p0, double v0, AxisScratch& s, int max_iterations, int* iterations) {
   const int n = ax.n;
   const double tol_u = 1e-10 * ax.ub;
-  for (int it = 0; it < kMaxPdasIterations; ++it) {
+  for (int it = 0; it < max_iterations; ++it) {
     double tail_max;
     const int last = SolveFixed(ax, p0, v0, s, &tail_max);
     ++*iterations;
@@ -331,7 +332,7 @@ bool SolveBox(const Axis& ax, double p0, double v0, AxisScratch& s, int* iterati
     }
     if (!changed) return true;
   }
-  return SolvePrimalActiveSet(ax, p0, v0, s, iterations);
+  return false;
 }
 
 // Dense Goldfarb-Idnani on one axis with the box and the walls [s.lo, s.hi] on p_{k+1}. Constraint id
@@ -541,14 +542,20 @@ AxisResult SolveAxis(const Axis& ax, double p0, double v0, AxisScratch& s, const
   if (TailPlan(ax, 0, p0, v0, s) <= ax.ub * (1 + 1e-10)) {
     std::fill(s.act.begin(), s.act.begin() + n, int8_t{0});
   } else {
+    // Receding horizon: the previous plan's step k + 1 is this plan's step k. That guess is near exact along a
+    // closed loop and poor after a jump (a new episode), so it gets only a few iterations before the cold start.
+    bool settled = false;
     if (warm != nullptr && std::any_of(warm, warm + n, [](int8_t a) { return a != 0; })) {
-      // Receding horizon: the previous plan's step k + 1 is this plan's step k.
       std::copy(warm + 1, warm + n, s.act.begin());
       s.act[n - 1] = warm[n - 1];
-    } else {
-      ClippedRolloutGuess(ax, p0, v0, s);
+      settled = RunPdas(ax, p0, v0, s, kWarmPdasIterations, iterations);
     }
-    if (!SolveBox(ax, p0, v0, s, iterations)) {
+    if (!settled) {
+      ClippedRolloutGuess(ax, p0, v0, s);
+      settled = RunPdas(ax, p0, v0, s, kMaxPdasIterations, iterations) ||
+                SolvePrimalActiveSet(ax, p0, v0, s, iterations);
+    }
+    if (!settled) {
       *why = "input-box active set did not converge";
       for (int k = 0; k < n; ++k) s.u[k] = std::clamp(s.u[k], -ax.ub, ax.ub);
       return {s.u[0], true, false};

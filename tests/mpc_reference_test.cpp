@@ -188,9 +188,10 @@ VectorXd SolveBoxActiveSet(const DenseQp& qp, int* active_count) {
     const int nf = static_cast<int>(free.size());
     MatrixXd hff(nf, nf);
     VectorXd rhs(nf);
-    const VectorXd fixed_part = qp.h * (u.array() * VectorXd::NullaryExpr(m, [&](Eigen::Index i) {
-                                          return state[i] != 0 ? 1.0 : 0.0;
-                                        }).array()).matrix();
+    VectorXd fixed_u = VectorXd::Zero(m);
+    for (int i = 0; i < m; ++i)
+      if (state[i] != 0) fixed_u[i] = u[i];
+    const VectorXd fixed_part = qp.h * fixed_u;
     for (int a = 0; a < nf; ++a) {
       rhs[a] = -(qp.g[free[a]] + fixed_part[free[a]]);
       for (int c = 0; c < nf; ++c) hff(a, c) = qp.h(free[a], free[c]);
@@ -379,11 +380,12 @@ TEST(MpcReference, DiscreteModelIsTheExactZeroOrderHoldOfThreeDoubleIntegrators)
   ZeroOrderHold(config, &a_series, &b_series);
   EXPECT_LT((a_series - a).cwiseAbs().maxCoeff(), 1e-15);
   EXPECT_LT((b_series - b).cwiseAbs().maxCoeff(), 1e-15);
-  EXPECT_EQ(m.horizon, 100);
-  EXPECT_DOUBLE_EQ(m.step_s, 0.1);
-  EXPECT_NEAR(m.input_bound[0], 1 / std::sqrt(2.0), 1e-15);
-  EXPECT_NEAR(m.input_bound[1], 1 / std::sqrt(2.0), 1e-15);
-  EXPECT_DOUBLE_EQ(m.input_bound[2], 0.5);
+  EXPECT_EQ(m.horizon, static_cast<int>(config.mpc().horizon_steps()));
+  EXPECT_EQ(m.step_s, dt);
+  // The lab-frame box: any rotation of it into the body frame stays inside the body-frame force limits.
+  EXPECT_NEAR(m.input_bound[0], config.limits().force_n() / std::sqrt(2.0), 1e-15);
+  EXPECT_NEAR(m.input_bound[1], config.limits().force_n() / std::sqrt(2.0), 1e-15);
+  EXPECT_EQ(m.input_bound[2], config.limits().torque_nm());
   EXPECT_TRUE(std::isinf(m.position_bound[0]) && std::isinf(m.position_bound[1]));
 }
 
@@ -437,6 +439,23 @@ TEST(MpcReference, MatchesDenseSolveWhenInputBoundsAreActive) {
     ExpectMatches(qp, u, sol, 1e-6, index++);
   }
   EXPECT_GE(constrained, 10);
+}
+
+// With rho = 1 the box is active on most of the horizon and PDAS cycles on about a quarter of the axes; the
+// primal active-set fallback must still land on the exact optimum.
+TEST(MpcReference, MatchesDenseSolveWhenTheInputWeightIsTiny) {
+  auto config = StressConfig();
+  for (int j = 0; j < 3; ++j) config.mutable_mpc()->set_input_weight(j, 1);
+  const MpcReference mpc(config);
+  int index = 0;
+  for (const State& s : TrainingStates(12, 19)) {
+    const DenseQp qp = BuildDenseQp(config, s);
+    int active = 0;
+    const VectorXd u = SolveBoxActiveSet(qp, &active);
+    const MpcSolution sol = SolveOrFail(mpc, s);
+    EXPECT_TRUE(sol.constrained) << index;
+    ExpectMatches(qp, u, sol, 1e-6, index++);
+  }
 }
 
 // States just inside a wall, moving toward it: |x| in [1.8, 2.1] m (wall at 2.19 m) or |y| in [0.8, 1.1] m
