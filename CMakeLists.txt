@@ -21,6 +21,9 @@ find_package(Protobuf REQUIRED)
 find_package(Threads REQUIRED)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
+# ZeroMQ between the learner and the rollout workers (cppzmq is header-only over libzmq).
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(ZMQ REQUIRED IMPORTED_TARGET libzmq)
 
 # protos/: every wire and file format.
 file(GLOB ZEROG_PROTOS CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.proto)
@@ -50,23 +53,35 @@ target_link_libraries(zerog_common PUBLIC zerog_protos Eigen3::Eigen Threads::Th
 file(GLOB ZEROG_LEARNER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/learner/*.cpp)
 if(ZEROG_LEARNER_SRC)
   add_library(zerog_learner STATIC ${ZEROG_LEARNER_SRC})
-  target_link_libraries(zerog_learner PUBLIC zerog_common)
+  target_link_libraries(zerog_learner PUBLIC zerog_common PkgConfig::ZMQ)
 endif()
 file(GLOB ZEROG_WORKER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/worker/*.cpp)
 if(ZEROG_WORKER_SRC)
   add_library(zerog_worker STATIC ${ZEROG_WORKER_SRC})
-  target_link_libraries(zerog_worker PUBLIC zerog_common)
+  target_link_libraries(zerog_worker PUBLIC zerog_common PkgConfig::ZMQ)
 endif()
 
-# deploy/: the programs a user runs.
+# deploy/: the programs a user runs. zerog_deploy holds what several of them share: the run folder, the
+# argument parser and the plots.
+set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/args.cpp
+    ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp)
+add_library(zerog_deploy STATIC ${ZEROG_DEPLOY_SHARED_SRC})
+target_link_libraries(zerog_deploy PUBLIC zerog_learner zerog_worker)
 file(GLOB ZEROG_CLI_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/cli/*.cpp)
+list(REMOVE_ITEM ZEROG_CLI_SRC ${ZEROG_DEPLOY_SHARED_SRC})
 add_executable(zerog ${ZEROG_CLI_SRC})
-target_link_libraries(zerog PRIVATE zerog_common)
+target_link_libraries(zerog PRIVATE zerog_common zerog_deploy)
 foreach(lib zerog_learner zerog_worker)
   if(TARGET ${lib})
     target_link_libraries(zerog PRIVATE ${lib})
   endif()
 endforeach()
+# The learner and rollout worker processes of distributed training (protos/distributed.proto).
+add_executable(zerog-learner ${CMAKE_SOURCE_DIR}/deploy/learner_main.cpp)
+target_link_libraries(zerog-learner PRIVATE zerog_deploy)
+add_executable(zerog-worker ${CMAKE_SOURCE_DIR}/deploy/worker_main.cpp)
+target_link_libraries(zerog-worker PRIVATE zerog_deploy)
+add_dependencies(zerog zerog-learner zerog-worker)
 
 # tests/: GoogleTest, one binary, every test registered with ctest.
 enable_testing()
@@ -79,8 +94,9 @@ foreach(lib zerog_learner zerog_worker)
   endif()
 endforeach()
 target_compile_definitions(zerog-tests PRIVATE
-  ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}" ZEROG_CLI="$<TARGET_FILE:zerog>")
-add_dependencies(zerog-tests zerog)
+  ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}" ZEROG_CLI="$<TARGET_FILE:zerog>"
+  ZEROG_LEARNER_BIN="$<TARGET_FILE:zerog-learner>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>")
+add_dependencies(zerog-tests zerog zerog-learner zerog-worker)
 include(GoogleTest)
 gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
 

@@ -11,28 +11,9 @@ namespace {
 
 using testing::ReadText;
 using testing::TempDir;
+using testing::TinyConfig;
 using testing::WriteText;
 using testing::Zerog;
-
-// The paper config scaled down: batches of 10 short episodes, evaluation and checkpoint every update.
-std::string TinyConfig(const std::string& dir, const std::string& name = "tiny.pbtxt",
-                       const std::string& extra_from = "", const std::string& extra_to = "") {
-  std::string text = ReadText(testing::PaperConfigPath());
-  const auto replace = [&](const std::string& from, const std::string& to) {
-    const auto at = text.find(from);
-    EXPECT_NE(at, std::string::npos) << from;
-    if (at != std::string::npos) text.replace(at, from.size(), to);
-  };
-  replace("episodes_per_batch: 200", "episodes_per_batch: 10");
-  replace("train_time_limit_s: 60", "train_time_limit_s: 5");
-  replace("test_time_limit_s: 100", "test_time_limit_s: 5");
-  replace("eval_every: 10", "eval_every: 1");
-  replace("eval_episodes: 100", "eval_episodes: 4");
-  replace("checkpoint_every: 10", "checkpoint_every: 1");
-  replace("minibatch_size: 4096", "minibatch_size: 128");
-  if (!extra_from.empty()) replace(extra_from, extra_to);
-  return WriteText(dir, name, text);
-}
 
 int Lines(const std::string& path) {
   const std::string t = ReadText(path);

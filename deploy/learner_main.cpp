@@ -1,0 +1,107 @@
+// zerog-learner: the learner process of distributed training (protos/distributed.proto). It binds a ROUTER
+// socket, hands episodes to the rollout workers that connect (zerog-worker), updates the policy on each
+// batch and writes the same run folder as `zerog train` (deploy/run_folder.h); run again with the same
+// command it resumes from the folder's checkpoint, and the workers re-join by themselves.
+//
+//   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
+//                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
+//                 [--eval-threads T] [--ready-fd FD]
+//
+// --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
+// FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
+// the learner exits with 130 (the last checkpoint stays). Errors: one line on stderr, exit code 2.
+#include <signal.h>
+#include <unistd.h>
+
+#include <csignal>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "common/config.h"
+#include "deploy/cli/args.h"
+#include "deploy/run_folder.h"
+#include "learner/learner_server.h"
+
+namespace {
+
+volatile std::sig_atomic_t g_stop = 0;  // set by SIGINT/SIGTERM; signal handlers can reach nothing else
+void OnSignal(int) { g_stop = 1; }
+
+int Run(const std::vector<std::string>& argv) {
+  using zerog::cli::UsageError;
+  const zerog::cli::Args args(argv, {"config", "bind", "out", "episodes", "seed", "worker-timeout", "max-lag",
+                                     "max-message-mib", "eval-threads", "ready-fd"},
+                              {});
+  zerog::pb::ExperimentConfig config = zerog::LoadConfig(args.Require("config"));
+  if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
+  if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
+  std::string error;
+  if (!zerog::ValidateConfig(config, &error)) throw UsageError(error);
+
+  zerog::learner::ServerOptions options;
+  options.bind = args.Require("bind");
+  if (const auto t = args.Get("worker-timeout")) {
+    try {
+      options.worker_timeout_s = std::stod(*t);
+    } catch (const std::exception&) {
+      throw UsageError("--worker-timeout: '" + *t + "': expected seconds");
+    }
+    options.heartbeat_interval_s = std::min(0.5, options.worker_timeout_s / 4);
+  }
+  options.max_policy_lag = args.GetUint("max-lag", 0);
+  options.max_message_bytes = args.GetUint("max-message-mib", 64) << 20;
+  if (!options.IsValid(&error)) throw UsageError(error);
+  const unsigned eval_threads = static_cast<unsigned>(args.GetUint("eval-threads", 1));
+  if (eval_threads < 1 || eval_threads > 256) throw UsageError("--eval-threads: expected 1..256");
+
+  zerog::deploy::RunFolder folder(args.Require("out"), config, eval_threads);
+  zerog::learner::LearnerServer server(folder.config(), options);
+  std::printf("learner: listening on %s\n", server.endpoint().c_str());
+  std::fflush(stdout);
+  if (const auto fd = args.Get("ready-fd")) {
+    const int n = static_cast<int>(args.GetUint("ready-fd", 0));
+    const std::string line = server.endpoint() + "\n";
+    if (write(n, line.data(), line.size()) != static_cast<ssize_t>(line.size()))
+      std::fprintf(stderr, "zerog-learner: cannot write the endpoint to --ready-fd %s\n", fd->c_str());
+    close(n);
+  }
+
+  folder.Start("rollout workers over " + server.endpoint());
+  std::vector<zerog::pb::Trajectory> batch;
+  const auto stop = [] { return g_stop != 0; };
+  while (!folder.done()) {
+    auto& learner = folder.learner();
+    if (!server.CollectBatch(learner.Snapshot(), learner.episode_count(), folder.NextBatchSize(), &batch, stop)) {
+      server.Shutdown("learner stopped by a signal");
+      std::printf("learner: stopped by a signal at update %llu; counters: %s\n",
+                  static_cast<unsigned long long>(learner.update_count()), server.counters().BriefReport().c_str());
+      return 130;
+    }
+    const zerog::learner::UpdateSummary summary = learner.Update(batch);
+    if (!summary.updated) {
+      server.Shutdown("learner failed");
+      throw std::runtime_error("update failed: " + summary.message);
+    }
+    folder.Record(summary, batch);
+  }
+  server.Shutdown("run complete");
+  folder.Finish();
+  std::printf("learner: counters: %s\n", server.counters().BriefReport().c_str());
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  struct sigaction sa = {};
+  sa.sa_handler = OnSignal;
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+  try {
+    return Run(std::vector<std::string>(argv + 1, argv + argc));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "zerog-learner: %s\n", e.what());
+  }
+  return 2;
+}

@@ -1,0 +1,58 @@
+// zerog-worker: a rollout worker process of distributed training (protos/distributed.proto). It needs no
+// config of its own: the learner sends the experiment config and the policy when it welcomes the worker.
+//
+//   zerog-worker --connect tcp://HOST:PORT [--id NAME] [--learner-timeout SECONDS] [--give-up SECONDS]
+//
+// Exit codes: 0 after the learner's Shutdown, 1 when the learner has been gone for --give-up seconds
+// (default 300), 130 on SIGINT/SIGTERM, 2 for usage errors.
+#include <signal.h>
+
+#include <csignal>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "deploy/cli/args.h"
+#include "worker/worker_client.h"
+
+namespace {
+
+volatile std::sig_atomic_t g_stop = 0;  // set by SIGINT/SIGTERM; signal handlers can reach nothing else
+void OnSignal(int) { g_stop = 1; }
+
+double Seconds(const zerog::cli::Args& args, const std::string& name, double fallback) {
+  const auto v = args.Get(name);
+  if (!v) return fallback;
+  try {
+    const double s = std::stod(*v);
+    if (s > 0) return s;
+  } catch (const std::exception&) {
+  }
+  throw zerog::cli::UsageError("--" + name + ": '" + *v + "': expected seconds > 0");
+}
+
+int Run(const std::vector<std::string>& argv) {
+  const zerog::cli::Args args(argv, {"connect", "id", "learner-timeout", "give-up"}, {});
+  zerog::worker::ClientOptions options;
+  options.connect = args.Require("connect");
+  options.worker_id = args.GetOr("id", "");
+  options.learner_timeout_s = Seconds(args, "learner-timeout", options.learner_timeout_s);
+  options.give_up_s = Seconds(args, "give-up", options.give_up_s);
+  const auto summary = zerog::worker::RunWorkerClient(options, [] { return g_stop != 0; });
+  return summary.exit_code;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  struct sigaction sa = {};
+  sa.sa_handler = OnSignal;
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+  try {
+    return Run(std::vector<std::string>(argv + 1, argv + argc));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "zerog-worker: %s\n", e.what());
+  }
+  return 2;
+}

@@ -1,0 +1,384 @@
+#include "learner/learner_server.h"
+
+#include <zmq.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <deque>
+#include <map>
+#include <optional>
+#include <stdexcept>
+
+#include "distributed.pb.h"
+#include "learner/ppo_learner.h"
+
+namespace zerog::learner {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+// Routing ids are the workers' names; ones ZeroMQ made up (a zero byte first) are shown in hex.
+std::string PeerName(const std::string& id) {
+  const bool printable = !id.empty() && std::all_of(id.begin(), id.end(), [](char c) { return c >= 32 && c < 127; });
+  if (printable) return id;
+  std::string hex = "0x";
+  char buf[3];
+  for (unsigned char c : id) {
+    std::snprintf(buf, sizeof buf, "%02x", c);
+    hex += buf;
+  }
+  return hex;
+}
+
+void Log(const char* fmt, const std::string& a, const std::string& b = "") {
+  std::printf("learner: ");
+  std::printf(fmt, a.c_str(), b.c_str());
+  std::printf("\n");
+  std::fflush(stdout);
+}
+
+}  // namespace
+
+bool ServerOptions::IsValid(std::string* error) const {
+  if (bind.empty()) *error = "bind: empty endpoint";
+  else if (!(worker_timeout_s > 0)) *error = "worker_timeout_s: expected > 0";
+  else if (!(heartbeat_interval_s > 0) || heartbeat_interval_s >= worker_timeout_s)
+    *error = "heartbeat_interval_s: expected > 0 and < worker_timeout_s";
+  else if (max_message_bytes < 1024) *error = "max_message_bytes: expected >= 1024";
+  else return true;
+  return false;
+}
+
+std::string ServerCounters::BriefReport() const {
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "malformed %llu, wrong version %llu, oversized %llu, invalid trajectories %llu, unknown peer %llu, "
+                "stale %llu, unexpected %llu, workers joined %llu, workers dropped %llu, episodes reassigned %llu",
+                (unsigned long long)malformed, (unsigned long long)wrong_version, (unsigned long long)oversized,
+                (unsigned long long)invalid_trajectories, (unsigned long long)unknown_peer, (unsigned long long)stale,
+                (unsigned long long)unexpected, (unsigned long long)joined, (unsigned long long)dropped_workers,
+                (unsigned long long)reassigned_episodes);
+  return buf;
+}
+
+class LearnerServer::Impl {
+ public:
+  Impl(const pb::ExperimentConfig& config, const ServerOptions& options)
+      : config_(config), options_(options), socket_(context_, zmq::socket_type::router) {
+    std::string error;
+    if (!options_.IsValid(&error)) throw std::invalid_argument("learner server: " + error);
+    socket_.set(zmq::sockopt::router_handover, 1);
+    socket_.set(zmq::sockopt::router_mandatory, 1);
+    socket_.set(zmq::sockopt::linger, 0);
+    // ZeroMQ itself cuts off peers sending far more than the limit; the learner counts those up to twice it.
+    socket_.set(zmq::sockopt::maxmsgsize, static_cast<std::int64_t>(2 * options_.max_message_bytes));
+    try {
+      socket_.bind(options_.bind);
+    } catch (const zmq::error_t& e) {
+      throw std::runtime_error("cannot bind " + options_.bind + ": " + e.what());
+    }
+    endpoint_ = socket_.get(zmq::sockopt::last_endpoint);
+  }
+
+  std::string endpoint() const { return endpoint_; }
+  const ServerCounters& counters() const { return counters_; }
+  int worker_count() const { return static_cast<int>(peers_.size()); }
+
+  bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+                    std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop) {
+    policy_ = policy;
+    first_ = first;
+    received_.assign(count, std::nullopt);
+    missing_ = count;
+    pending_.clear();
+    for (int i = 0; i < count; ++i) pending_.push_back(first + i);
+    pb::Envelope update;
+    *update.mutable_policy()->mutable_policy() = policy_;
+    const std::string update_bytes = Serialize(update);
+    const auto now = Clock::now();
+    for (auto& [id, peer] : peers_) {
+      // The socket was not read during the update: nobody's silence counts from before now.
+      peer.last_seen = now;
+      peer.outstanding.clear();
+      Send(id, update_bytes);
+    }
+    last_heartbeat_ = now;
+
+    while (missing_ > 0) {
+      if (should_stop && should_stop()) return false;
+      Assign();
+      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
+      zmq::poll(items, 1, std::chrono::milliseconds(50));
+      if (items[0].revents & ZMQ_POLLIN) Drain();
+      DropSilentWorkers();
+      SendHeartbeats();
+    }
+    batch->clear();
+    batch->reserve(count);
+    for (auto& t : received_) batch->push_back(std::move(*t));
+    return true;
+  }
+
+  void Shutdown(const std::string& reason) {
+    pb::Envelope e;
+    e.mutable_shutdown()->set_reason(reason);
+    const std::string bytes = Serialize(e);
+    for (const auto& [id, peer] : peers_) Send(id, bytes);
+    // Give the I/O thread a moment to flush (bounded: linger is what closing the socket waits for).
+    socket_.set(zmq::sockopt::linger, 1000);
+  }
+
+ private:
+  struct Peer {
+    std::uint32_t index = 0;
+    std::string host;
+    std::uint32_t pid = 0;
+    Clock::time_point last_seen;
+    std::vector<std::uint64_t> outstanding;  // assigned episodes not yet received, ascending
+  };
+
+  std::string Serialize(pb::Envelope& e) {
+    e.set_protocol_version(pb::PROTOCOL_V1);
+    return e.SerializeAsString();
+  }
+
+  // Never blocks: a peer that is gone or cannot take more is skipped (its timeout will tell).
+  void Send(const std::string& id, const std::string& bytes) {
+    try {
+      if (!socket_.send(zmq::buffer(id), zmq::send_flags::sndmore | zmq::send_flags::dontwait)) return;
+      (void)socket_.send(zmq::buffer(bytes), zmq::send_flags::dontwait);
+    } catch (const zmq::error_t& e) {
+      if (e.num() != EHOSTUNREACH) Log("cannot send to %s: %s", PeerName(id), e.what());
+    }
+  }
+
+  void SendReject(const std::string& id, pb::RejectReason reason, const std::string& detail) {
+    pb::Envelope e;
+    e.mutable_reject()->set_reason(reason);
+    e.mutable_reject()->set_detail(detail);
+    Send(id, Serialize(e));
+  }
+
+  void Assign() {
+    if (pending_.empty() || peers_.empty()) return;
+    const int total = static_cast<int>(received_.size());
+    const std::size_t chunk = std::max<std::size_t>(1, (total + 4 * peers_.size() - 1) / (4 * peers_.size()));
+    for (auto& [id, peer] : peers_) {
+      while (!pending_.empty() && peer.outstanding.size() < 2 * chunk) {
+        // The longest run of consecutive indices at the front, up to one chunk.
+        const std::uint64_t start = pending_.front();
+        std::uint32_t n = 0;
+        while (!pending_.empty() && n < chunk && pending_.front() == start + n) {
+          peer.outstanding.push_back(pending_.front());
+          pending_.pop_front();
+          ++n;
+        }
+        pb::Envelope e;
+        auto* a = e.mutable_assignment();
+        a->set_policy_version(policy_.policy_version());
+        a->set_first_episode(start);
+        a->set_episode_count(n);
+        a->set_seed_stream(0);
+        Send(id, Serialize(e));
+      }
+    }
+  }
+
+  void Drain() {
+    for (;;) {
+      zmq::message_t id_frame;
+      if (!socket_.recv(id_frame, zmq::recv_flags::dontwait)) return;
+      const std::string id = id_frame.to_string();
+      std::vector<zmq::message_t> parts;
+      for (bool more = id_frame.more(); more;) {
+        zmq::message_t part;
+        if (!socket_.recv(part, zmq::recv_flags::dontwait)) break;  // frames of a message arrive together
+        more = part.more();
+        parts.push_back(std::move(part));
+      }
+      Handle(id, parts);
+    }
+  }
+
+  void Handle(const std::string& id, const std::vector<zmq::message_t>& parts) {
+    const std::string name = PeerName(id);
+    if (parts.size() != 1) {
+      ++counters_.malformed;
+      Log("rejected a message from %s: %s", name, std::to_string(parts.size()) + " frames, expected 1 [malformed]");
+      SendReject(id, pb::MALFORMED, "expected one frame holding a zerog.pb.Envelope");
+      return;
+    }
+    const zmq::message_t& m = parts[0];
+    if (m.size() > options_.max_message_bytes) {
+      ++counters_.oversized;
+      Log("rejected a message from %s: %s", name, std::to_string(m.size()) + " bytes, more than the limit [oversized]");
+      SendReject(id, pb::OVERSIZED, "message larger than " + std::to_string(options_.max_message_bytes) + " bytes");
+      return;
+    }
+    pb::Envelope e;
+    if (!e.ParseFromArray(m.data(), static_cast<int>(m.size()))) {
+      ++counters_.malformed;
+      Log("rejected a message from %s: %s", name,
+          "not a zerog.pb.Envelope (" + std::to_string(m.size()) + " bytes) [malformed]");
+      SendReject(id, pb::MALFORMED, "not a zerog.pb.Envelope");
+      return;
+    }
+    if (e.protocol_version() != pb::PROTOCOL_V1) {
+      ++counters_.wrong_version;
+      Log("rejected a message from %s: %s", name,
+          "protocol_version " + std::to_string(e.protocol_version()) + ", expected 1 [wrong version]");
+      SendReject(id, pb::WRONG_PROTOCOL_VERSION, "expected protocol_version 1");
+      return;
+    }
+    if (e.has_hello()) return OnHello(id, e.hello());
+    auto it = peers_.find(id);
+    if (it == peers_.end() && (e.has_trajectory() || e.has_heartbeat())) {
+      ++counters_.unknown_peer;
+      SendReject(id, pb::UNKNOWN_PEER, "send Hello first");
+      return;
+    }
+    if (e.has_heartbeat()) {
+      it->second.last_seen = Clock::now();
+      return;
+    }
+    if (e.has_trajectory()) {
+      it->second.last_seen = Clock::now();
+      return OnTrajectory(id, it->second, e.trajectory());
+    }
+    ++counters_.malformed;
+    Log("rejected a message from %s: %s", name, "no body, or a body only the learner sends [malformed]");
+    SendReject(id, pb::MALFORMED, "expected hello, trajectory or heartbeat");
+  }
+
+  void OnHello(const std::string& id, const pb::Hello& hello) {
+    auto it = peers_.find(id);
+    if (it != peers_.end()) {
+      Reclaim(it->second);
+      Log("worker %s rejoined (%s)", PeerName(id), "index " + std::to_string(it->second.index));
+    } else {
+      Peer peer;
+      peer.index = next_index_++;
+      it = peers_.emplace(id, peer).first;
+      ++counters_.joined;
+      Log("worker %s joined (%s)", PeerName(id),
+          "index " + std::to_string(peer.index) + ", host " + hello.host() + ", pid " + std::to_string(hello.pid()) +
+              ", " + std::to_string(peers_.size()) + " workers");
+    }
+    it->second.host = hello.host();
+    it->second.pid = hello.pid();
+    it->second.last_seen = Clock::now();
+    pb::Envelope e;
+    auto* w = e.mutable_welcome();
+    w->set_worker_index(it->second.index);
+    *w->mutable_config() = config_;
+    *w->mutable_policy() = policy_;
+    w->set_heartbeat_interval_s(options_.heartbeat_interval_s);
+    w->set_worker_timeout_s(options_.worker_timeout_s);
+    Send(id, Serialize(e));
+  }
+
+  void OnTrajectory(const std::string& id, Peer& peer, const pb::Trajectory& t) {
+    const std::uint64_t current = policy_.policy_version();
+    if (t.policy_version() > current || current - t.policy_version() > options_.max_policy_lag) {
+      ++counters_.stale;
+      if (counters_.stale <= 10 || counters_.stale % 100 == 0)
+        Log("dropped a trajectory from %s: %s", PeerName(id),
+            "policy version " + std::to_string(t.policy_version()) + ", current " + std::to_string(current) +
+                " [stale " + std::to_string(counters_.stale) + "]");
+      return;
+    }
+    const std::uint64_t k = t.episode_index();
+    if (k < first_ || k >= first_ + received_.size() || received_[k - first_]) {
+      ++counters_.unexpected;
+      return;
+    }
+    std::string error;
+    if (!ValidateTrajectory(t, config_.ppo(), &error)) {
+      ++counters_.invalid_trajectories;
+      Log("rejected a trajectory from %s: %s", PeerName(id), error + " [invalid trajectory]");
+      SendReject(id, pb::INVALID_TRAJECTORY, error);
+      return;  // its episode stays outstanding and is reassigned if the worker dies
+    }
+    received_[k - first_] = t;
+    received_[k - first_]->set_worker(peer.index);
+    --missing_;
+    auto& out = peer.outstanding;
+    out.erase(std::remove(out.begin(), out.end(), k), out.end());
+    pending_.erase(std::remove(pending_.begin(), pending_.end(), k), pending_.end());
+  }
+
+  // A worker's unfinished episodes go back to the front of the queue, in order.
+  void Reclaim(Peer& peer) {
+    for (std::uint64_t k : peer.outstanding) {
+      if (k < first_ || k >= first_ + received_.size() || received_[k - first_]) continue;
+      pending_.push_back(k);
+      ++counters_.reassigned_episodes;
+    }
+    peer.outstanding.clear();
+    std::sort(pending_.begin(), pending_.end());
+    pending_.erase(std::unique(pending_.begin(), pending_.end()), pending_.end());
+  }
+
+  void DropSilentWorkers() {
+    const auto now = Clock::now();
+    for (auto it = peers_.begin(); it != peers_.end();) {
+      const double silent = Seconds(now - it->second.last_seen);
+      if (silent <= options_.worker_timeout_s) {
+        ++it;
+        continue;
+      }
+      const std::size_t unfinished = it->second.outstanding.size();
+      Reclaim(it->second);
+      ++counters_.dropped_workers;
+      char why[160];
+      std::snprintf(why, sizeof why, "silent for %.1f s; %zu unfinished episodes reassigned; %zu workers left", silent,
+                    unfinished, peers_.size() - 1);
+      Log("worker %s dropped: %s", PeerName(it->first), why);
+      it = peers_.erase(it);
+    }
+  }
+
+  void SendHeartbeats() {
+    const auto now = Clock::now();
+    if (Seconds(now - last_heartbeat_) < options_.heartbeat_interval_s) return;
+    last_heartbeat_ = now;
+    pb::Envelope e;
+    e.mutable_heartbeat()->set_policy_version(policy_.policy_version());
+    const std::string bytes = Serialize(e);
+    for (const auto& [id, peer] : peers_) Send(id, bytes);
+  }
+
+  pb::ExperimentConfig config_;
+  ServerOptions options_;
+  zmq::context_t context_;
+  zmq::socket_t socket_;
+  std::string endpoint_;
+  ServerCounters counters_;
+  std::map<std::string, Peer> peers_;
+  std::uint32_t next_index_ = 0;
+  pb::PolicySnapshot policy_;
+  std::uint64_t first_ = 0;
+  std::vector<std::optional<pb::Trajectory>> received_;
+  int missing_ = 0;
+  std::deque<std::uint64_t> pending_;  // unassigned episodes, ascending
+  Clock::time_point last_heartbeat_;
+};
+
+LearnerServer::LearnerServer(const pb::ExperimentConfig& config, const ServerOptions& options)
+    : impl_(std::make_unique<Impl>(config, options)) {}
+LearnerServer::~LearnerServer() = default;
+LearnerServer::LearnerServer(LearnerServer&&) noexcept = default;
+LearnerServer& LearnerServer::operator=(LearnerServer&&) noexcept = default;
+std::string LearnerServer::endpoint() const { return impl_->endpoint(); }
+bool LearnerServer::CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+                                 std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop) {
+  return impl_->CollectBatch(policy, first, count, batch, should_stop);
+}
+void LearnerServer::Shutdown(const std::string& reason) { impl_->Shutdown(reason); }
+int LearnerServer::worker_count() const { return impl_->worker_count(); }
+const ServerCounters& LearnerServer::counters() const { return impl_->counters(); }
+
+}  // namespace zerog::learner

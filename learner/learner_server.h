@@ -1,0 +1,79 @@
+// The learner's side of distributed training (protos/distributed.proto): a ROUTER socket that rollout
+// workers join, and the collection of one batch of episodes from them.
+//
+//   socket:  ROUTER, bound to options.bind (e.g. tcp://*:5555; tcp://127.0.0.1:0 picks a free port, see
+//            endpoint())
+//   inputs:  Hello, Trajectory, Heartbeat from workers
+//   outputs: Welcome, PolicyUpdate, Assignment, Heartbeat, Shutdown, Reject to workers; a log line on
+//            stdout for every join, leave, drop and rejected message; Counters
+//   params:  ServerOptions
+//
+// CollectBatch hands the batch's episode indices to the workers in small contiguous chunks, takes a dead
+// worker's unfinished chunks back for the others, and returns the episodes sorted by index, so that the
+// batch does not depend on the workers or the arrival order. Bad input is logged and counted, never fatal.
+// Not thread-safe; the socket is only read inside CollectBatch.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "experiment.pb.h"
+#include "policy.pb.h"
+#include "trajectory.pb.h"
+
+namespace zerog::learner {
+
+struct ServerOptions {
+  std::string bind = "tcp://*:5555";
+  double worker_timeout_s = 3;          // a worker silent for longer is dropped
+  double heartbeat_interval_s = 0.5;
+  std::uint64_t max_policy_lag = 0;     // 0: on-policy
+  std::size_t max_message_bytes = 64u << 20;
+  bool IsValid(std::string* error) const;
+};
+
+struct ServerCounters {
+  std::uint64_t malformed = 0;          // unparseable, multi-frame, no body or a body a worker must not send
+  std::uint64_t wrong_version = 0;
+  std::uint64_t oversized = 0;
+  std::uint64_t invalid_trajectories = 0;
+  std::uint64_t unknown_peer = 0;       // messages from peers that never said Hello (answered UNKNOWN_PEER)
+  std::uint64_t stale = 0;              // trajectories older than the allowed lag
+  std::uint64_t unexpected = 0;         // trajectories outside the current batch or already received
+  std::uint64_t joined = 0;
+  std::uint64_t dropped_workers = 0;    // silent for longer than the timeout
+  std::uint64_t reassigned_episodes = 0;
+  std::string BriefReport() const;      // "malformed 1, wrong version 1, ..."
+};
+
+class LearnerServer {
+ public:
+  // Binds the socket; throws std::runtime_error naming the endpoint when it cannot.
+  LearnerServer(const pb::ExperimentConfig& config, const ServerOptions& options);
+  ~LearnerServer();
+  LearnerServer(LearnerServer&&) noexcept;
+  LearnerServer& operator=(LearnerServer&&) noexcept;
+
+  // The endpoint actually bound (the port filled in).
+  std::string endpoint() const;
+
+  // Collects training episodes [first, first + count) acted by `policy` into *batch, sorted by episode index.
+  // Returns false without a full batch when should_stop() turns true (checked every 50 ms).
+  bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+                    std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop);
+
+  // Tells every known worker to exit.
+  void Shutdown(const std::string& reason);
+
+  int worker_count() const;
+  const ServerCounters& counters() const;
+
+ private:
+  class Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace zerog::learner

@@ -1,0 +1,341 @@
+// Distributed training as a user runs it: real zerog-learner and zerog-worker processes over real sockets on
+// 127.0.0.1, on the tiny config. Every wait is bounded, and every process a test starts is gone at its end.
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <gtest/gtest.h>
+#include <zmq.hpp>
+
+#include <cerrno>
+#include <chrono>
+#include <functional>
+#include <regex>
+#include <set>
+#include <thread>
+
+#include "common/policy.h"
+#include "distributed.pb.h"
+#include "tests/test_util.h"
+
+namespace zerog {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using testing::ReadText;
+using testing::TempDir;
+using testing::TinyConfig;
+
+// Polls `done` every 20 ms for at most `seconds`.
+bool WaitFor(const std::function<bool()>& done, double seconds) {
+  const auto deadline = Clock::now() + std::chrono::duration<double>(seconds);
+  while (Clock::now() < deadline) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return done();
+}
+
+bool Gone(pid_t pid) { return kill(pid, 0) == -1 && errno == ESRCH; }
+
+// A child process with stdout and stderr in a log file; killed and reaped when it goes out of scope.
+class Process {
+ public:
+  Process(const std::vector<std::string>& argv, const std::string& log) : log_(log) {
+    pid_ = fork();
+    if (pid_ == 0) {
+      const int fd = open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+      dup2(fd, 1);
+      dup2(fd, 2);
+      std::vector<char*> args;
+      for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+      args.push_back(nullptr);
+      execv(args[0], args.data());
+      _exit(127);
+    }
+  }
+  ~Process() {
+    if (running()) {
+      kill(pid_, SIGKILL);
+      Wait(10);
+    }
+  }
+  Process(const Process&) = delete;
+  Process& operator=(const Process&) = delete;
+
+  pid_t pid() const { return pid_; }
+  bool running() const { return pid_ > 0 && !reaped_; }
+  std::string log() const { return ReadText(log_); }
+  // The exit code, -SIGNAL when killed, or nullopt when still running after `seconds`.
+  std::optional<int> Wait(double seconds) {
+    if (reaped_) return code_;
+    int status = 0;
+    const bool ended = WaitFor([&] { return waitpid(pid_, &status, WNOHANG) == pid_; }, seconds);
+    if (!ended) return std::nullopt;
+    reaped_ = true;
+    code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
+    return code_;
+  }
+  void Kill(int sig) { kill(pid_, sig); }
+
+ private:
+  pid_t pid_ = -1;
+  std::string log_;
+  bool reaped_ = false;
+  int code_ = 0;
+};
+
+bool LogHas(const Process& p, const std::string& text) { return p.log().find(text) != std::string::npos; }
+
+// The port from the learner's "listening on tcp://127.0.0.1:PORT" line; empty until it is printed.
+std::string Endpoint(const Process& learner) {
+  std::smatch m;
+  const std::string log = learner.log();
+  if (std::regex_search(log, m, std::regex("listening on (tcp://127\\.0\\.0\\.1:[0-9]+)"))) return m[1];
+  return "";
+}
+
+std::unique_ptr<Process> StartLearner(const std::string& config, const std::string& run, int episodes,
+                                      const std::string& log, const std::string& bind = "tcp://127.0.0.1:0",
+                                      const std::vector<std::string>& extra = {}) {
+  std::vector<std::string> argv = {ZEROG_LEARNER_BIN, "--config", config, "--out", run, "--bind", bind,
+                                   "--episodes", std::to_string(episodes), "--worker-timeout", "1"};
+  argv.insert(argv.end(), extra.begin(), extra.end());
+  return std::make_unique<Process>(argv, log);
+}
+
+std::unique_ptr<Process> StartWorker(const std::string& endpoint, const std::string& log) {
+  return std::make_unique<Process>(std::vector<std::string>{ZEROG_WORKER_BIN, "--connect", endpoint, "--give-up", "30"},
+                                   log);
+}
+
+std::uint64_t Checksum(const std::string& policy) {
+  pb::PolicySnapshot s;
+  const Status status = ReadPolicy(policy, &s);
+  EXPECT_TRUE(status.ok()) << status.message();
+  return s.weights_checksum();
+}
+
+// The in-process run with the same config and episodes: what every distributed run must reproduce.
+std::uint64_t InProcessChecksum(const std::string& dir, const std::string& config, int episodes) {
+  const auto r = testing::Zerog("train --config " + config + " --out " + dir + "/in_process --episodes " +
+                                std::to_string(episodes) + " --threads 2");
+  EXPECT_EQ(r.code, 0) << r.out;
+  return Checksum(dir + "/in_process/last_policy.pb");
+}
+
+struct Cluster {
+  std::unique_ptr<Process> learner;
+  std::vector<std::unique_ptr<Process>> workers;
+  std::string endpoint;
+};
+
+Cluster StartCluster(const std::string& dir, const std::string& config, int episodes, int workers,
+                     const std::vector<std::string>& learner_extra = {}) {
+  Cluster c;
+  c.learner = StartLearner(config, dir + "/run", episodes, dir + "/learner.log", "tcp://127.0.0.1:0", learner_extra);
+  EXPECT_TRUE(WaitFor([&] { return !Endpoint(*c.learner).empty(); }, 20)) << c.learner->log();
+  c.endpoint = Endpoint(*c.learner);
+  for (int i = 0; i < workers; ++i)
+    c.workers.push_back(StartWorker(c.endpoint, dir + "/worker" + std::to_string(i) + ".log"));
+  return c;
+}
+
+// The learner ends with 0, every worker with 0 after the Shutdown, and none of them is left.
+void ExpectCleanEnd(Cluster& c) {
+  const auto code = c.learner->Wait(120);
+  ASSERT_TRUE(code.has_value()) << "learner still running:\n" << c.learner->log();
+  EXPECT_EQ(*code, 0) << c.learner->log();
+  for (auto& w : c.workers) {
+    const auto wc = w->Wait(15);
+    ASSERT_TRUE(wc.has_value()) << w->log();
+    EXPECT_EQ(*wc, 0) << w->log();
+  }
+  EXPECT_TRUE(Gone(c.learner->pid()));
+  for (auto& w : c.workers) EXPECT_TRUE(Gone(w->pid()));
+}
+
+TEST(DistributedTraining, LearnerAndTwoWorkersCompleteARun) {
+  const std::string dir = TempDir("dist_run");
+  Cluster c = StartCluster(dir, TinyConfig(dir), 30, 2);
+  ExpectCleanEnd(c);
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("update    3  episodes     30/30"), std::string::npos) << log;
+  EXPECT_NE(log.find("joined (index 0"), std::string::npos) << log;
+  EXPECT_NE(log.find("joined (index 1"), std::string::npos) << log;
+  for (const char* f : {"config.pbtxt", "checkpoint.pb", "metrics.csv", "policy.pb", "last_policy.pb"})
+    EXPECT_TRUE(std::filesystem::exists(dir + "/run/" + f)) << f;
+  EXPECT_NE(c.workers[0]->log().find("learner said Shutdown"), std::string::npos) << c.workers[0]->log();
+}
+
+TEST(DistributedTraining, SameSeedSamePolicyWhateverTheWorkerCountAndAsInProcess) {
+  const std::string dir = TempDir("dist_seed");
+  const std::string config = TinyConfig(dir);
+  const std::uint64_t reference = InProcessChecksum(dir, config, 30);
+  for (int workers : {1, 2, 3}) {
+    const std::string sub = dir + "/w" + std::to_string(workers);
+    std::filesystem::create_directories(sub);
+    Cluster c = StartCluster(sub, config, 30, workers);
+    ExpectCleanEnd(c);
+    EXPECT_EQ(Checksum(sub + "/run/last_policy.pb"), reference) << workers << " workers";
+  }
+}
+
+TEST(DistributedTraining, KilledWorkerIsDroppedAndTheRunCompletesWithTheSamePolicy) {
+  const std::string dir = TempDir("dist_kill_worker");
+  const std::string config = TinyConfig(dir);
+  const int episodes = 300;
+  const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
+  Cluster c = StartCluster(dir, config, episodes, 2);
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*c.learner, "update    2 "); }, 60)) << c.learner->log();
+  c.workers[1]->Kill(SIGKILL);
+  EXPECT_EQ(c.workers[1]->Wait(10), -SIGKILL);
+  c.workers.pop_back();
+  ExpectCleanEnd(c);
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("dropped: silent for"), std::string::npos) << log;
+  EXPECT_NE(log.find("workers dropped 1"), std::string::npos) << log;
+  EXPECT_NE(log.find("episodes    300/300"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+// Sends one frame (or several) on a DEALER and returns the learner's answer (a Reject or a Welcome), if any
+// comes within 5 s.
+std::optional<pb::Envelope> Exchange(zmq::socket_t& s, const std::vector<std::string>& frames) {
+  for (std::size_t i = 0; i < frames.size(); ++i)
+    (void)s.send(zmq::buffer(frames[i]), i + 1 < frames.size() ? zmq::send_flags::sndmore : zmq::send_flags::none);
+  zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
+  for (const auto deadline = Clock::now() + std::chrono::seconds(5); Clock::now() < deadline;) {
+    zmq::poll(items, 1, std::chrono::milliseconds(100));
+    if (!(items[0].revents & ZMQ_POLLIN)) continue;
+    zmq::message_t m;
+    if (!s.recv(m)) continue;
+    pb::Envelope e;
+    if (!e.ParseFromArray(m.data(), static_cast<int>(m.size()))) return std::nullopt;
+    if (e.has_reject() || e.has_welcome()) return e;  // the answer; skip beats, assignments, policies
+
+  }
+  return std::nullopt;
+}
+
+std::string Serialized(pb::Envelope e, std::uint32_t version = pb::PROTOCOL_V1) {
+  e.set_protocol_version(version);
+  return e.SerializeAsString();
+}
+
+TEST(DistributedTraining, MalformedMessagesAreRejectedAndCountedAndTheRunCompletes) {
+  const std::string dir = TempDir("dist_garbage");
+  const std::string config = TinyConfig(dir);
+  const std::uint64_t reference = InProcessChecksum(dir, config, 30);
+  Cluster c = StartCluster(dir, config, 30, 0, {"--max-message-mib", "1"});
+  zmq::context_t context;
+  zmq::socket_t s(context, zmq::socket_type::dealer);
+  s.set(zmq::sockopt::routing_id, std::string("intruder"));
+  s.set(zmq::sockopt::linger, 0);
+  s.connect(c.endpoint);
+
+  auto r = Exchange(s, {"\xff\xfe garbage, not a protobuf \x01\x02"});
+  ASSERT_TRUE(r && r->has_reject());
+  EXPECT_EQ(r->reject().reason(), pb::MALFORMED);
+  pb::Envelope hello;
+  hello.mutable_hello()->set_worker_id("intruder");
+  r = Exchange(s, {Serialized(hello, 7)});
+  ASSERT_TRUE(r && r->has_reject());
+  EXPECT_EQ(r->reject().reason(), pb::WRONG_PROTOCOL_VERSION);
+  r = Exchange(s, {Serialized(hello), "second frame"});
+  ASSERT_TRUE(r && r->has_reject());
+  EXPECT_EQ(r->reject().reason(), pb::MALFORMED);
+  r = Exchange(s, {std::string(1536 * 1024, 'x')});
+  ASSERT_TRUE(r && r->has_reject());
+  EXPECT_EQ(r->reject().reason(), pb::OVERSIZED);
+  pb::Envelope beat;
+  beat.mutable_heartbeat();
+  r = Exchange(s, {Serialized(beat)});
+  ASSERT_TRUE(r && r->has_reject());
+  EXPECT_EQ(r->reject().reason(), pb::UNKNOWN_PEER);
+  // Joins properly, then sends an episode of the wrong shape and falls silent: rejected, then dropped.
+  r = Exchange(s, {Serialized(hello)});
+  ASSERT_TRUE(r && r->has_welcome());
+  pb::Envelope bad;
+  bad.mutable_trajectory()->set_episode_index(0);
+  bad.mutable_trajectory()->add_observation(1.0f);
+  bad.mutable_trajectory()->add_reward(1.0f);
+  r = Exchange(s, {Serialized(bad)});
+  ASSERT_TRUE(r && r->has_reject());
+  EXPECT_EQ(r->reject().reason(), pb::INVALID_TRAJECTORY);
+
+  c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
+  ExpectCleanEnd(c);
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("counters: malformed 2, wrong version 1, oversized 1, invalid trajectories 1, unknown peer 1"),
+            std::string::npos)
+      << log;
+  EXPECT_NE(log.find("worker intruder dropped"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+TEST(DistributedTraining, RestartedLearnerResumesFromItsCheckpointAndWorkersRejoin) {
+  const std::string dir = TempDir("dist_restart");
+  const std::string config = TinyConfig(dir);
+  const int episodes = 300;
+  const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
+  Cluster c = StartCluster(dir, config, episodes, 2);
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*c.learner, "update    3 "); }, 60)) << c.learner->log();
+  c.learner->Kill(SIGKILL);
+  ASSERT_EQ(c.learner->Wait(10), -SIGKILL);
+  const pid_t first_learner = c.learner->pid();
+  EXPECT_TRUE(Gone(first_learner));
+  // The same command on the port it had.
+  c.learner = StartLearner(config, dir + "/run", episodes, dir + "/learner2.log", c.endpoint);
+  ExpectCleanEnd(c);
+  const std::string log = c.learner->log();
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(log, m, std::regex("resuming \\S+ at update ([0-9]+)"))) << log;
+  EXPECT_GE(std::stoi(m[1]), 3);
+  EXPECT_NE(log.find("update   30  episodes    300/300"), std::string::npos) << log;
+  EXPECT_NE(log.find("joined (index 1"), std::string::npos) << log;  // both workers came back
+  EXPECT_NE(c.workers[0]->log().find("joining again"), std::string::npos) << c.workers[0]->log();
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+// Pids of the workers the learner saw join, from its "joined (... pid N ...)" lines.
+std::set<pid_t> WorkerPids(const std::string& log) {
+  std::set<pid_t> pids;
+  const std::regex re("joined \\(index [0-9]+, host \\S+, pid ([0-9]+)");
+  for (auto it = std::sregex_iterator(log.begin(), log.end(), re); it != std::sregex_iterator(); ++it)
+    pids.insert(std::stoi((*it)[1]));
+  return pids;
+}
+
+TEST(DistributedTraining, ZerogTrainWithWorkersLeavesNoProcessBehind) {
+  const std::string dir = TempDir("dist_cli");
+  const std::string config = TinyConfig(dir);
+  const auto r = testing::Zerog("train --config " + config + " --out " + dir + "/run --episodes 30 --workers 2");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("update    3  episodes     30/30"), std::string::npos) << r.out;
+  const auto pids = WorkerPids(r.out);
+  EXPECT_EQ(pids.size(), 2u) << r.out;
+  for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), InProcessChecksum(dir, config, 30));
+}
+
+TEST(DistributedTraining, ZerogTrainStopsEveryProcessOnSigterm) {
+  const std::string dir = TempDir("dist_sigterm");
+  Process train({ZEROG_CLI, "train", "--config", TinyConfig(dir), "--out", dir + "/run", "--episodes", "100000",
+                 "--workers", "2"},
+                dir + "/train.log");
+  ASSERT_TRUE(WaitFor([&] { return LogHas(train, "update    2 "); }, 60)) << train.log();
+  train.Kill(SIGTERM);
+  const auto code = train.Wait(30);
+  ASSERT_TRUE(code.has_value()) << train.log();
+  EXPECT_EQ(*code, 130) << train.log();
+  const auto pids = WorkerPids(train.log());
+  EXPECT_EQ(pids.size(), 2u) << train.log();
+  for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
+  const std::string log = train.log();
+  EXPECT_NE(log.find("stopped by a signal"), std::string::npos) << log;
+}
+
+}  // namespace
+}  // namespace zerog

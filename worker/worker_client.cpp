@@ -1,0 +1,234 @@
+#include "worker/worker_client.h"
+
+#include <unistd.h>
+
+#include <zmq.hpp>
+
+#include <chrono>
+#include <cstdio>
+#include <deque>
+#include <optional>
+
+#include "common/config.h"
+#include "distributed.pb.h"
+#include "worker/rollout_worker.h"
+
+namespace zerog::worker {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+std::string HostName() {
+  char host[256] = {};
+  if (gethostname(host, sizeof host - 1) != 0) return "unknown";
+  return host;
+}
+
+class Client {
+ public:
+  explicit Client(const ClientOptions& options) : options_(options), socket_(context_, zmq::socket_type::dealer) {
+    host_ = HostName();
+    id_ = options_.worker_id.empty() ? host_ + ":" + std::to_string(getpid()) : options_.worker_id;
+    socket_.set(zmq::sockopt::routing_id, id_);
+    socket_.set(zmq::sockopt::linger, 0);
+    socket_.set(zmq::sockopt::maxmsgsize, std::int64_t{256} << 20);
+    socket_.set(zmq::sockopt::reconnect_ivl, 100);
+    socket_.set(zmq::sockopt::reconnect_ivl_max, 1000);
+    socket_.connect(options_.connect);
+  }
+
+  ClientSummary Run(const std::function<bool()>& should_stop) {
+    last_rx_ = Clock::now();
+    for (;;) {
+      if (should_stop && should_stop()) return Done(130, "stopped");
+      const auto now = Clock::now();
+      if (Seconds(now - last_rx_) > options_.give_up_s)
+        return Done(1, "learner at " + options_.connect + " silent for " + std::to_string(options_.give_up_s) + " s");
+      if (welcomed_ && Seconds(now - last_rx_) > options_.learner_timeout_s) {
+        Log("learner silent for %.1f s: joining again", Seconds(now - last_rx_));
+        welcomed_ = false;
+      }
+      if (!welcomed_ && (!last_hello_ || Seconds(now - *last_hello_) >= options_.hello_interval_s)) SendHello();
+
+      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
+      const bool busy = welcomed_ && !queue_.empty();
+      zmq::poll(items, 1, std::chrono::milliseconds(busy ? 0 : 100));
+      if (items[0].revents & ZMQ_POLLIN) {
+        if (const auto code = Drain()) return Done(*code, "learner said Shutdown");
+      }
+      if (welcomed_ && !queue_.empty()) RunOneEpisode();
+      if (welcomed_ && Seconds(Clock::now() - last_tx_) >= heartbeat_interval_s_) {
+        pb::Envelope e;
+        e.mutable_heartbeat()->set_policy_version(rollout_ ? rollout_->policy_version() : 0);
+        e.mutable_heartbeat()->set_queued_episodes(static_cast<std::uint32_t>(queue_.size()));
+        Send(e);
+      }
+    }
+  }
+
+ private:
+  struct Episode {
+    std::uint64_t version;
+    std::uint64_t index;
+    std::uint32_t seed_stream;
+  };
+
+  void Log(const char* fmt, double value) {
+    std::printf("worker %s: ", id_.c_str());
+    std::printf(fmt, value);
+    std::printf("\n");
+    std::fflush(stdout);
+  }
+  void Log(const std::string& line) {
+    std::printf("worker %s: %s\n", id_.c_str(), line.c_str());
+    std::fflush(stdout);
+  }
+
+  ClientSummary Done(int code, const std::string& why) {
+    Log(why + "; exiting after " + std::to_string(episodes_) + " episodes");
+    return {code, episodes_, welcomes_, why};
+  }
+
+  void Send(pb::Envelope& e) {
+    e.set_protocol_version(pb::PROTOCOL_V1);
+    const std::string bytes = e.SerializeAsString();
+    try {
+      // Never blocks: with the learner gone the message is dropped and the learner re-runs the episode.
+      (void)socket_.send(zmq::buffer(bytes), zmq::send_flags::dontwait);
+    } catch (const zmq::error_t& err) {
+      Log(std::string("cannot send: ") + err.what());
+    }
+    last_tx_ = Clock::now();
+  }
+
+  void SendHello() {
+    pb::Envelope e;
+    e.mutable_hello()->set_worker_id(id_);
+    e.mutable_hello()->set_host(host_);
+    e.mutable_hello()->set_pid(static_cast<std::uint32_t>(getpid()));
+    Send(e);
+    last_hello_ = Clock::now();
+  }
+
+  // Handles every waiting message; an exit code when the learner said Shutdown.
+  std::optional<int> Drain() {
+    for (;;) {
+      zmq::message_t m;
+      if (!socket_.recv(m, zmq::recv_flags::dontwait)) return std::nullopt;
+      if (m.more()) {  // the learner sends one frame: drop the rest of this message
+        Log("ignored a multi-frame message");
+        while (m.more() && socket_.recv(m, zmq::recv_flags::dontwait)) {
+        }
+        continue;
+      }
+      pb::Envelope e;
+      if (!e.ParseFromArray(m.data(), static_cast<int>(m.size())) || e.protocol_version() != pb::PROTOCOL_V1) {
+        Log("ignored a message that is not a protocol 1 zerog.pb.Envelope (" + std::to_string(m.size()) + " bytes)");
+        continue;
+      }
+      last_rx_ = Clock::now();
+      switch (e.body_case()) {
+        case pb::Envelope::kWelcome: OnWelcome(e.welcome()); break;
+        case pb::Envelope::kPolicy: OnPolicy(e.policy().policy()); break;
+        case pb::Envelope::kAssignment: OnAssignment(e.assignment()); break;
+        case pb::Envelope::kHeartbeat: break;
+        case pb::Envelope::kShutdown: return 0;
+        case pb::Envelope::kReject:
+          if (e.reject().reason() == pb::UNKNOWN_PEER) {
+            if (welcomed_) Log("learner does not know this worker (restarted?): joining again");
+            welcomed_ = false;
+            if (!last_hello_ || Seconds(Clock::now() - *last_hello_) > 0.2) SendHello();
+          } else {
+            Log("learner rejected a message: " + pb::RejectReason_Name(e.reject().reason()) + ": " +
+                e.reject().detail());
+          }
+          break;
+        default: Log("ignored a message with no body or a body only workers send"); break;
+      }
+    }
+  }
+
+  void OnWelcome(const pb::Welcome& w) {
+    std::string error;
+    if (!ValidateConfig(w.config(), &error)) {
+      Log("refused the learner's config: " + error);
+      return;
+    }
+    RolloutWorker fresh(w.config(), 0);
+    const Status s = fresh.SetPolicy(w.policy());
+    if (!s.ok()) {
+      Log("refused the learner's policy: " + s.message());
+      return;
+    }
+    config_ = w.config();
+    last_policy_ = w.policy();
+    rollout_.emplace(std::move(fresh));
+    seed_stream_ = 0;
+    index_ = w.worker_index();
+    if (w.heartbeat_interval_s() > 0) heartbeat_interval_s_ = w.heartbeat_interval_s();
+    queue_.clear();
+    welcomed_ = true;
+    ++welcomes_;
+    Log("welcomed as worker " + std::to_string(index_) + ", policy version " +
+        std::to_string(rollout_->policy_version()));
+  }
+
+  void OnPolicy(const pb::PolicySnapshot& policy) {
+    if (!rollout_) return;
+    const Status s = rollout_->SetPolicy(policy);
+    if (!s.ok()) {
+      Log("refused policy version " + std::to_string(policy.policy_version()) + ": " + s.message());
+      return;
+    }
+    last_policy_ = policy;
+    std::erase_if(queue_, [&](const Episode& e) { return e.version != rollout_->policy_version(); });
+  }
+
+  void OnAssignment(const pb::Assignment& a) {
+    if (!rollout_ || a.policy_version() != rollout_->policy_version()) return;  // outdated: the learner moved on
+    for (std::uint32_t i = 0; i < a.episode_count(); ++i)
+      queue_.push_back({a.policy_version(), a.first_episode() + i, a.seed_stream()});
+  }
+
+  void RunOneEpisode() {
+    const Episode ep = queue_.front();
+    queue_.pop_front();
+    if (ep.seed_stream != seed_stream_) {
+      RolloutWorker other(config_, ep.seed_stream);
+      if (!other.SetPolicy(last_policy_).ok()) return;
+      rollout_.emplace(std::move(other));
+      seed_stream_ = ep.seed_stream;
+    }
+    pb::Envelope e;
+    *e.mutable_trajectory() = rollout_->RunTrainingEpisode(ep.index);
+    e.mutable_trajectory()->set_worker(index_);
+    Send(e);
+    ++episodes_;
+  }
+
+  ClientOptions options_;
+  zmq::context_t context_;
+  zmq::socket_t socket_;
+  std::string host_, id_;
+  bool welcomed_ = false;
+  std::optional<Clock::time_point> last_hello_;
+  Clock::time_point last_rx_, last_tx_;
+  double heartbeat_interval_s_ = 0.5;
+  pb::ExperimentConfig config_;
+  std::optional<RolloutWorker> rollout_;
+  pb::PolicySnapshot last_policy_;
+  std::uint32_t seed_stream_ = 0, index_ = 0;
+  std::deque<Episode> queue_;
+  std::uint64_t episodes_ = 0, welcomes_ = 0;
+};
+
+}  // namespace
+
+ClientSummary RunWorkerClient(const ClientOptions& options, const std::function<bool()>& should_stop) {
+  Client client(options);
+  return client.Run(should_stop);
+}
+
+}  // namespace zerog::worker
