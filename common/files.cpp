@@ -41,7 +41,7 @@ bool Fail(std::string* error, const std::string& what) {
 
 }  // namespace
 
-bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::string* error) {
+bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::string* error, unsigned mode) {
   const std::filesystem::path target(path);
   const std::filesystem::path dir = target.has_parent_path() ? target.parent_path() : ".";
   std::string pattern = (dir / ("." + target.filename().string() + ".tmp.XXXXXX")).string();
@@ -63,7 +63,7 @@ bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::s
     if (n < 0) return abandon("cannot write " + temp);
     written += static_cast<std::size_t>(n);
   }
-  if (::fchmod(fd.get(), 0644) != 0) return abandon("cannot set the mode of " + temp);
+  if (::fchmod(fd.get(), static_cast<mode_t>(mode)) != 0) return abandon("cannot set the mode of " + temp);
   if (::fsync(fd.get()) != 0) return abandon("cannot fsync " + temp);
   if (fd.Close() != 0) {
     const bool r = Fail(error, "cannot close " + temp);

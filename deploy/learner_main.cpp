@@ -5,11 +5,15 @@
 //
 //   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
-//                 [--eval-threads T] [--ready-fd FD]
+//                 [--eval-threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
 // the learner exits with 130 (the last checkpoint stays). Errors: one line on stderr, exit code 2.
+//
+// --curve-secret/--curve-authorized: CURVE authentication and encryption (common/curve_keys.h for the files):
+// the learner's secret key, and the public keys of the workers it lets in (a key file, or a folder whose
+// *.pub files are read). Every other peer's handshake is refused, logged and counted.
 #include <signal.h>
 #include <unistd.h>
 
@@ -19,6 +23,7 @@
 #include <vector>
 
 #include "common/config.h"
+#include "common/curve_keys.h"
 #include "deploy/cli/args.h"
 #include "deploy/run_folder.h"
 #include "learner/learner_server.h"
@@ -31,7 +36,8 @@ void OnSignal(int) { g_stop = 1; }
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   const zerog::cli::Args args(argv, {"config", "bind", "out", "episodes", "seed", "worker-timeout", "max-lag",
-                                     "max-message-mib", "eval-threads", "ready-fd"},
+                                     "max-message-mib", "eval-threads", "ready-fd", "curve-secret",
+                                     "curve-authorized"},
                               {});
   zerog::pb::ExperimentConfig config = zerog::LoadConfig(args.Require("config"));
   if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
@@ -51,13 +57,23 @@ int Run(const std::vector<std::string>& argv) {
   }
   options.max_policy_lag = args.GetUint("max-lag", 0);
   options.max_message_bytes = args.GetUint("max-message-mib", 64) << 20;
+  const auto secret = args.Get("curve-secret"), authorized = args.Get("curve-authorized");
+  if (secret.has_value() != authorized.has_value())
+    throw UsageError("--curve-secret and --curve-authorized: give both (CURVE) or neither (plain TCP)");
+  if (secret) {
+    if (!zerog::ReadCurveKey(*secret, "secret key", &options.curve_secret_key, &error) ||
+        !zerog::ReadAuthorizedKeys(*authorized, &options.curve_authorized, &error))
+      throw UsageError(error);
+  }
   if (!options.IsValid(&error)) throw UsageError(error);
   const unsigned eval_threads = static_cast<unsigned>(args.GetUint("eval-threads", 1));
   if (eval_threads < 1 || eval_threads > 256) throw UsageError("--eval-threads: expected 1..256");
 
   zerog::deploy::RunFolder folder(args.Require("out"), config, eval_threads);
   zerog::learner::LearnerServer server(folder.config(), options);
-  std::printf("learner: listening on %s\n", server.endpoint().c_str());
+  std::printf("learner: listening on %s%s\n", server.endpoint().c_str(),
+              secret ? (" (CURVE, " + std::to_string(options.curve_authorized.size()) + " authorized worker keys)").c_str()
+                     : "");
   std::fflush(stdout);
   if (const auto fd = args.Get("ready-fd")) {
     const int n = static_cast<int>(args.GetUint("ready-fd", 0));

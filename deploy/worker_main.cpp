@@ -2,6 +2,10 @@
 // config of its own: the learner sends the experiment config and the policy when it welcomes the worker.
 //
 //   zerog-worker --connect tcp://HOST:PORT [--id NAME] [--learner-timeout SECONDS] [--give-up SECONDS]
+//                [--curve-server-pub FILE --curve-secret FILE --curve-public FILE]
+//
+// --curve-*: CURVE authentication and encryption (common/curve_keys.h for the files): the learner's public
+// key and this worker's keypair, whose public key the learner must list in its --curve-authorized.
 //
 // Exit codes: 0 after the learner's Shutdown, 1 when the learner has been gone for --give-up seconds
 // (default 300), 130 on SIGINT/SIGTERM, 2 for usage errors.
@@ -12,6 +16,9 @@
 #include <string>
 #include <vector>
 
+#include <zmq.h>
+
+#include "common/curve_keys.h"
 #include "deploy/cli/args.h"
 #include "worker/worker_client.h"
 
@@ -32,12 +39,28 @@ double Seconds(const zerog::cli::Args& args, const std::string& name, double fal
 }
 
 int Run(const std::vector<std::string>& argv) {
-  const zerog::cli::Args args(argv, {"connect", "id", "learner-timeout", "give-up"}, {});
+  const zerog::cli::Args args(argv, {"connect", "id", "learner-timeout", "give-up", "curve-server-pub", "curve-secret",
+                                          "curve-public"}, {});
   zerog::worker::ClientOptions options;
   options.connect = args.Require("connect");
   options.worker_id = args.GetOr("id", "");
   options.learner_timeout_s = Seconds(args, "learner-timeout", options.learner_timeout_s);
   options.give_up_s = Seconds(args, "give-up", options.give_up_s);
+  const auto server = args.Get("curve-server-pub"), secret = args.Get("curve-secret"),
+             pub = args.Get("curve-public");
+  if (server || secret || pub) {
+    if (!server || !secret || !pub)
+      throw zerog::cli::UsageError("--curve-server-pub, --curve-secret and --curve-public: give all three or none");
+    std::string error;
+    if (!zerog::ReadCurveKey(*server, "public key", &options.curve_server_key, &error) ||
+        !zerog::ReadCurveKey(*secret, "secret key", &options.curve_secret_key, &error) ||
+        !zerog::ReadCurveKey(*pub, "public key", &options.curve_public_key, &error))
+      throw zerog::cli::UsageError(error);
+    char derived[41] = {};
+    if (zmq_curve_public(derived, options.curve_secret_key.c_str()) != 0 || options.curve_public_key != derived)
+      throw zerog::cli::UsageError(*pub + ": not the public key of the secret key in " + *secret +
+                                   " (expected the .pub written with it by zerog keygen)");
+  }
   const auto summary = zerog::worker::RunWorkerClient(options, [] { return g_stop != 0; });
   return summary.exit_code;
 }

@@ -1,15 +1,23 @@
 #include "learner/learner_server.h"
 
+#include <pthread.h>
+#include <signal.h>
+
 #include <zmq.hpp>
 
 #include <algorithm>
+#include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cstdio>
 #include <deque>
 #include <map>
 #include <optional>
+#include <set>
 #include <stdexcept>
+#include <thread>
 
+#include "common/curve_keys.h"
 #include "distributed.pb.h"
 #include "learner/ppo_learner.h"
 
@@ -48,19 +56,26 @@ bool ServerOptions::IsValid(std::string* error) const {
   else if (!(heartbeat_interval_s > 0) || heartbeat_interval_s >= worker_timeout_s)
     *error = "heartbeat_interval_s: expected > 0 and < worker_timeout_s";
   else if (max_message_bytes < 1024) *error = "max_message_bytes: expected >= 1024";
+  else if (!curve_secret_key.empty() && !IsZ85Key(curve_secret_key))
+    *error = "curve_secret_key: expected 40 Z85 characters";
+  else if (!curve_secret_key.empty() && curve_authorized.empty())
+    *error = "curve_authorized: expected at least one worker public key";
+  else if (!std::all_of(curve_authorized.begin(), curve_authorized.end(), [](const auto& k) { return IsZ85Key(k); }))
+    *error = "curve_authorized: expected keys of 40 Z85 characters";
   else return true;
   return false;
 }
 
 std::string ServerCounters::BriefReport() const {
-  char buf[512];
+  char buf[640];
   std::snprintf(buf, sizeof buf,
                 "malformed %llu, wrong version %llu, oversized %llu, invalid trajectories %llu, unknown peer %llu, "
-                "stale %llu, unexpected %llu, workers joined %llu, workers dropped %llu, episodes reassigned %llu",
+                "stale %llu, unexpected %llu, workers joined %llu, workers dropped %llu, episodes reassigned %llu, "
+                "refused handshakes %llu",
                 (unsigned long long)malformed, (unsigned long long)wrong_version, (unsigned long long)oversized,
                 (unsigned long long)invalid_trajectories, (unsigned long long)unknown_peer, (unsigned long long)stale,
                 (unsigned long long)unexpected, (unsigned long long)joined, (unsigned long long)dropped_workers,
-                (unsigned long long)reassigned_episodes);
+                (unsigned long long)reassigned_episodes, (unsigned long long)refused_handshakes);
   return buf;
 }
 
@@ -75,16 +90,27 @@ class LearnerServer::Impl {
     socket_.set(zmq::sockopt::linger, 0);
     // ZeroMQ itself cuts off peers sending far more than the limit; the learner counts those up to twice it.
     socket_.set(zmq::sockopt::maxmsgsize, static_cast<std::int64_t>(2 * options_.max_message_bytes));
+    if (!options_.curve_secret_key.empty()) StartCurve();
     try {
       socket_.bind(options_.bind);
     } catch (const zmq::error_t& e) {
+      stop_zap_ = true;  // no destructor runs for a constructor that throws
+      if (zap_thread_.joinable()) zap_thread_.join();
       throw std::runtime_error("cannot bind " + options_.bind + ": " + e.what());
     }
     endpoint_ = socket_.get(zmq::sockopt::last_endpoint);
   }
 
+  ~Impl() {
+    stop_zap_ = true;
+    if (zap_thread_.joinable()) zap_thread_.join();
+  }
+
   std::string endpoint() const { return endpoint_; }
-  const ServerCounters& counters() const { return counters_; }
+  const ServerCounters& counters() const {
+    counters_.refused_handshakes = refused_.load();
+    return counters_;
+  }
   int worker_count() const { return static_cast<int>(peers_.size()); }
 
   bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
@@ -111,7 +137,12 @@ class LearnerServer::Impl {
       if (should_stop && should_stop()) return false;
       Assign();
       zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
-      zmq::poll(items, 1, std::chrono::milliseconds(50));
+      try {
+        zmq::poll(items, 1, std::chrono::milliseconds(50));
+      } catch (const zmq::error_t& e) {
+        if (e.num() != EINTR) throw;
+        continue;  // a signal: should_stop() decides
+      }
       if (items[0].revents & ZMQ_POLLIN) Drain();
       DropSilentWorkers();
       SendHeartbeats();
@@ -139,6 +170,71 @@ class LearnerServer::Impl {
     Clock::time_point last_seen;
     std::vector<std::uint64_t> outstanding;  // assigned episodes not yet received, ascending
   };
+
+  // The ZAP handler must be bound before the first handshake, so before the ROUTER binds.
+  void StartCurve() {
+    char public_key[41] = {};
+    if (zmq_curve_public(public_key, options_.curve_secret_key.c_str()) != 0)
+      throw std::invalid_argument("learner server: curve_secret_key is not a CURVE secret key");
+    zap_socket_ = zmq::socket_t(context_, zmq::socket_type::rep);
+    zap_socket_.set(zmq::sockopt::linger, 0);
+    zap_socket_.bind("inproc://zeromq.zap.01");
+    socket_.set(zmq::sockopt::curve_server, 1);
+    socket_.set(zmq::sockopt::curve_secretkey, options_.curve_secret_key);
+    socket_.set(zmq::sockopt::curve_publickey, std::string(public_key));
+    authorized_.insert(options_.curve_authorized.begin(), options_.curve_authorized.end());
+    zap_thread_ = std::thread([this] { ServeZap(); });
+  }
+
+  // ZAP (RFC 27): [version, request id, domain, address, routing id, mechanism, credentials...] in,
+  // [version, request id, status code, status text, user id, metadata] out. The socket is this thread's only.
+  void ServeZap() {
+    sigset_t all;  // signals are the main thread's business (its should_stop)
+    sigfillset(&all);
+    pthread_sigmask(SIG_BLOCK, &all, nullptr);
+    std::map<std::string, std::uint64_t> refusals;  // per key: log the first and then every 100th
+    while (!stop_zap_) {
+      zmq::pollitem_t items[] = {{zap_socket_.handle(), 0, ZMQ_POLLIN, 0}};
+      try {
+        zmq::poll(items, 1, std::chrono::milliseconds(100));
+      } catch (const zmq::error_t&) {
+        continue;
+      }
+      if (!(items[0].revents & ZMQ_POLLIN)) continue;
+      std::vector<std::string> request;
+      for (bool more = true; more;) {
+        zmq::message_t part;
+        if (!zap_socket_.recv(part)) break;
+        more = part.more();
+        request.push_back(part.to_string());
+      }
+      std::string key;
+      if (request.size() >= 7 && request[5] == "CURVE" && request[6].size() == 32) {
+        char z85[41] = {};
+        zmq_z85_encode(z85, reinterpret_cast<const std::uint8_t*>(request[6].data()), 32);
+        key = z85;
+      }
+      const bool ok = !key.empty() && authorized_.count(key) > 0;
+      if (!ok) {
+        ++refused_;
+        const std::uint64_t n = ++refusals[key];
+        if (n == 1 || n % 100 == 0) {  // one printf: the main thread logs too
+          const std::string why = key.empty() ? "no CURVE key" : "public key " + key + " is not authorized";
+          std::printf("learner: refused a CURVE handshake from %s: %s [refused handshakes %llu]\n",
+                      request.size() > 3 ? request[3].c_str() : "?", why.c_str(),
+                      static_cast<unsigned long long>(refused_.load()));
+          std::fflush(stdout);
+        }
+      }
+      const std::string version = request.empty() ? "1.0" : request[0];
+      const std::string id = request.size() > 1 ? request[1] : "";
+      const std::vector<std::string> reply = {version, id, ok ? "200" : "400", ok ? "OK" : "not authorized",
+                                              ok ? key : "", ""};
+      for (std::size_t i = 0; i < reply.size(); ++i)
+        (void)zap_socket_.send(zmq::buffer(reply[i]),
+                               i + 1 < reply.size() ? zmq::send_flags::sndmore : zmq::send_flags::none);
+    }
+  }
 
   std::string Serialize(pb::Envelope& e) {
     e.set_protocol_version(pb::PROTOCOL_V1);
@@ -355,8 +451,13 @@ class LearnerServer::Impl {
   ServerOptions options_;
   zmq::context_t context_;
   zmq::socket_t socket_;
+  zmq::socket_t zap_socket_;         // CURVE only; used by zap_thread_ alone once it runs
+  std::set<std::string> authorized_;
+  std::thread zap_thread_;
+  std::atomic<bool> stop_zap_{false};
+  std::atomic<std::uint64_t> refused_{0};
   std::string endpoint_;
-  ServerCounters counters_;
+  mutable ServerCounters counters_;
   std::map<std::string, Peer> peers_;
   std::uint32_t next_index_ = 0;
   pb::PolicySnapshot policy_;

@@ -7,6 +7,10 @@
 //   outputs: Welcome, PolicyUpdate, Assignment, Heartbeat, Shutdown, Reject to workers; a log line on
 //            stdout for every join, leave, drop and rejected message; Counters
 //   params:  ServerOptions
+//   CURVE:   with options.curve_secret_key set the socket is a CURVE server (authenticated, encrypted) and a
+//            ZAP handler thread (inproc://zeromq.zap.01) admits only the clients whose public key is in
+//            options.curve_authorized; each refused handshake is logged and counted (a refused peer never
+//            reaches the ROUTER, so it never gets a Welcome).
 //
 // CollectBatch hands the batch's episode indices to the workers in small contiguous chunks, takes a dead
 // worker's unfinished chunks back for the others, and returns the episodes sorted by index, so that the
@@ -32,6 +36,8 @@ struct ServerOptions {
   double heartbeat_interval_s = 0.5;
   std::uint64_t max_policy_lag = 0;     // 0: on-policy
   std::size_t max_message_bytes = 64u << 20;
+  std::string curve_secret_key;                // Z85; empty: no CURVE (plain TCP)
+  std::vector<std::string> curve_authorized;   // Z85 public keys of the workers let in
   bool IsValid(std::string* error) const;
 };
 
@@ -46,6 +52,7 @@ struct ServerCounters {
   std::uint64_t joined = 0;
   std::uint64_t dropped_workers = 0;    // silent for longer than the timeout
   std::uint64_t reassigned_episodes = 0;
+  std::uint64_t refused_handshakes = 0; // CURVE clients not authorized (a refused peer keeps retrying)
   std::string BriefReport() const;      // "malformed 1, wrong version 1, ..."
 };
 

@@ -2,6 +2,7 @@
 // 127.0.0.1, on the tiny config. Every wait is bounded, and every process a test starts is gone at its end.
 #include <fcntl.h>
 #include <signal.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -15,6 +16,7 @@
 #include <set>
 #include <thread>
 
+#include "common/curve_keys.h"
 #include "common/policy.h"
 #include "distributed.pb.h"
 #include "tests/test_util.h"
@@ -105,9 +107,11 @@ std::unique_ptr<Process> StartLearner(const std::string& config, const std::stri
   return std::make_unique<Process>(argv, log);
 }
 
-std::unique_ptr<Process> StartWorker(const std::string& endpoint, const std::string& log) {
-  return std::make_unique<Process>(std::vector<std::string>{ZEROG_WORKER_BIN, "--connect", endpoint, "--give-up", "30"},
-                                   log);
+std::unique_ptr<Process> StartWorker(const std::string& endpoint, const std::string& log,
+                                     const std::vector<std::string>& extra = {}) {
+  std::vector<std::string> argv = {ZEROG_WORKER_BIN, "--connect", endpoint, "--give-up", "30"};
+  argv.insert(argv.end(), extra.begin(), extra.end());
+  return std::make_unique<Process>(argv, log);
 }
 
 std::uint64_t Checksum(const std::string& policy) {
@@ -335,6 +339,128 @@ TEST(DistributedTraining, ZerogTrainStopsEveryProcessOnSigterm) {
   for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
   const std::string log = train.log();
   EXPECT_NE(log.find("stopped by a signal"), std::string::npos) << log;
+}
+
+// --- CURVE ------------------------------------------------------------------------------------------------
+
+std::string Keygen(const std::string& dir) {
+  const auto r = testing::Zerog("keygen --out " + dir);
+  EXPECT_EQ(r.code, 0) << r.out;
+  return dir;
+}
+
+// A worker's CURVE arguments: the learner's public key from `learner_keys`, its keypair from `own_keys`.
+std::vector<std::string> WorkerCurve(const std::string& learner_keys, const std::string& own_keys) {
+  return {"--curve-server-pub", learner_keys + "/learner.pub", "--curve-secret", own_keys + "/worker.key",
+          "--curve-public", own_keys + "/worker.pub"};
+}
+
+TEST(DistributedCurve, KeygenWritesMatchingZ85KeypairsWithPrivateSecrets) {
+  const std::string dir = Keygen(TempDir("curve_keygen") + "/keys");
+  for (const char* role : {"learner", "worker"}) {
+    std::string secret, pub, error;
+    ASSERT_TRUE(ReadCurveKey(dir + "/" + role + ".key", "secret key", &secret, &error)) << error;
+    ASSERT_TRUE(ReadCurveKey(dir + "/" + role + ".pub", "public key", &pub, &error)) << error;
+    char derived[41] = {};
+    ASSERT_EQ(zmq_curve_public(derived, secret.c_str()), 0);
+    EXPECT_EQ(pub, derived) << role;
+    struct stat st {};
+    ASSERT_EQ(stat((dir + "/" + role + ".key").c_str(), &st), 0);
+    EXPECT_EQ(st.st_mode & 0777, 0600u) << role;
+    ASSERT_EQ(stat((dir + "/" + role + ".pub").c_str(), &st), 0);
+    EXPECT_EQ(st.st_mode & 0777, 0644u) << role;
+  }
+  // Keys are never overwritten by accident.
+  const auto again = testing::Zerog("keygen --out " + dir);
+  EXPECT_EQ(again.code, 2) << again.out;
+  EXPECT_NE(again.out.find(dir + "/learner.key: exists"), std::string::npos) << again.out;
+}
+
+TEST(DistributedCurve, AuthorizedWorkerCompletesTheRunAndAnotherKeyIsRefused) {
+  const std::string dir = TempDir("curve_run");
+  const std::string config = TinyConfig(dir);
+  const std::string good = Keygen(dir + "/good"), bad = Keygen(dir + "/bad");
+  const std::uint64_t reference = InProcessChecksum(dir, config, 30);
+  Cluster c = StartCluster(dir, config, 30, 0,
+                           {"--curve-secret", good + "/learner.key", "--curve-authorized", good + "/worker.pub"});
+  ASSERT_TRUE(LogHas(*c.learner, "(CURVE, 1 authorized worker keys)")) << c.learner->log();
+  // Another keypair (a valid one, just not listed): refused at the handshake, before any message.
+  auto intruder = StartWorker(c.endpoint, dir + "/intruder.log", WorkerCurve(good, bad));
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*c.learner, "refused a CURVE handshake"); }, 20)) << c.learner->log();
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*intruder, "does not authorize this key"); }, 10)) << intruder->log();
+  c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log", WorkerCurve(good, good)));
+  ExpectCleanEnd(c);
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("update    3  episodes     30/30"), std::string::npos) << log;
+  EXPECT_NE(log.find("workers joined 1,"), std::string::npos) << log;  // the intruder never joined
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(log, m, std::regex("refused handshakes ([0-9]+)\n"))) << log;
+  EXPECT_GE(std::stoi(m[1]), 1) << log;
+  std::string bad_pub, error;
+  ASSERT_TRUE(ReadCurveKey(bad + "/worker.pub", "public key", &bad_pub, &error)) << error;
+  EXPECT_NE(log.find("public key " + bad_pub + " is not authorized"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+  // The intruder never got a Welcome and is still knocking: stopped like any worker.
+  EXPECT_FALSE(LogHas(*intruder, "welcomed")) << intruder->log();
+  intruder->Kill(SIGTERM);
+  EXPECT_EQ(intruder->Wait(10), 130) << intruder->log();
+  EXPECT_TRUE(Gone(intruder->pid()));
+}
+
+TEST(DistributedCurve, ZerogTrainWithCurveDirCompletes) {
+  const std::string dir = TempDir("curve_cli");
+  const std::string config = TinyConfig(dir);
+  const std::string keys = Keygen(dir + "/keys");
+  const auto r = testing::Zerog("train --config " + config + " --out " + dir + "/run --episodes 30 --workers 2 " +
+                                "--curve-dir " + keys);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("(CURVE, 1 authorized worker keys)"), std::string::npos) << r.out;
+  const auto pids = WorkerPids(r.out);
+  EXPECT_EQ(pids.size(), 2u) << r.out;
+  for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
+}
+
+TEST(DistributedCurve, MalformedOrMissingKeyFilesGiveOneClearLineAndExitCode2) {
+  const std::string dir = TempDir("curve_bad_keys");
+  const std::string config = TinyConfig(dir);
+  const std::string keys = Keygen(dir + "/keys");
+  const std::string garbage = testing::WriteText(dir, "garbage.key", "# a comment\nnot a key at all\n");
+  const std::string two = testing::WriteText(dir, "two.key", ReadText(keys + "/worker.pub") +
+                                                                 ReadText(keys + "/learner.pub"));
+  struct Case {
+    std::vector<std::string> argv;
+    std::string expected;
+  };
+  const std::vector<Case> cases = {
+      {{ZEROG_LEARNER_BIN, "--config", config, "--out", dir + "/run", "--bind", "tcp://127.0.0.1:0",
+        "--curve-secret", garbage, "--curve-authorized", keys},
+       garbage + ":2: not a CURVE key (16 characters); expected one key per line, 40 Z85 characters"},
+      {{ZEROG_LEARNER_BIN, "--config", config, "--out", dir + "/run", "--bind", "tcp://127.0.0.1:0",
+        "--curve-secret", two, "--curve-authorized", keys},
+       two + ": 2 keys, expected one secret key"},
+      {{ZEROG_LEARNER_BIN, "--config", config, "--out", dir + "/run", "--bind", "tcp://127.0.0.1:0",
+        "--curve-secret", keys + "/learner.key", "--curve-authorized", dir + "/missing"},
+       "cannot open " + dir + "/missing"},
+      {{ZEROG_LEARNER_BIN, "--config", config, "--out", dir + "/run", "--bind", "tcp://127.0.0.1:0",
+        "--curve-secret", keys + "/learner.key"},
+       "--curve-secret and --curve-authorized: give both"},
+      {{ZEROG_WORKER_BIN, "--connect", "tcp://127.0.0.1:1", "--curve-server-pub", keys + "/learner.pub",
+        "--curve-secret", dir + "/nope.key", "--curve-public", keys + "/worker.pub"},
+       "cannot open " + dir + "/nope.key"},
+      {{ZEROG_WORKER_BIN, "--connect", "tcp://127.0.0.1:1", "--curve-server-pub", keys + "/learner.pub",
+        "--curve-secret", keys + "/worker.key", "--curve-public", keys + "/learner.pub"},
+       keys + "/learner.pub: not the public key of the secret key in " + keys + "/worker.key"},
+  };
+  for (std::size_t i = 0; i < cases.size(); ++i) {
+    const std::string log = dir + "/case" + std::to_string(i) + ".log";
+    Process p(cases[i].argv, log);
+    const auto code = p.Wait(20);
+    ASSERT_TRUE(code.has_value()) << i;
+    EXPECT_EQ(*code, 2) << i << ": " << p.log();
+    const std::string out = p.log();
+    EXPECT_NE(out.find(cases[i].expected), std::string::npos) << i << ": " << out;
+    EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << i << ": " << out;
+  }
 }
 
 }  // namespace

@@ -4,10 +4,14 @@
 
 #include <zmq.hpp>
 
+#include <cerrno>
 #include <chrono>
+#include <cstdint>
 #include <cstdio>
+#include <cstring>
 #include <deque>
 #include <optional>
+#include <set>
 
 #include "common/config.h"
 #include "distributed.pb.h"
@@ -36,6 +40,20 @@ class Client {
     socket_.set(zmq::sockopt::maxmsgsize, std::int64_t{256} << 20);
     socket_.set(zmq::sockopt::reconnect_ivl, 100);
     socket_.set(zmq::sockopt::reconnect_ivl_max, 1000);
+    if (!options_.curve_server_key.empty()) {
+      socket_.set(zmq::sockopt::curve_serverkey, options_.curve_server_key);
+      socket_.set(zmq::sockopt::curve_secretkey, options_.curve_secret_key);
+      socket_.set(zmq::sockopt::curve_publickey, options_.curve_public_key);
+      // The only sign of a refused key is the monitor's handshake event: without it the worker is just silent.
+      const std::string monitor = "inproc://monitor." + std::to_string(reinterpret_cast<std::uintptr_t>(this));
+      if (zmq_socket_monitor(socket_.handle(), monitor.c_str(), ZMQ_EVENT_HANDSHAKE_FAILED_AUTH |
+                                                                  ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL |
+                                                                  ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) == 0) {
+        monitor_ = zmq::socket_t(context_, zmq::socket_type::pair);
+        monitor_.set(zmq::sockopt::linger, 0);
+        monitor_.connect(monitor);
+      }
+    }
     socket_.connect(options_.connect);
   }
 
@@ -52,9 +70,15 @@ class Client {
       }
       if (!welcomed_ && (!last_hello_ || Seconds(now - *last_hello_) >= options_.hello_interval_s)) SendHello();
 
-      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
+      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}, {monitor_.handle(), 0, ZMQ_POLLIN, 0}};
       const bool busy = welcomed_ && !queue_.empty();
-      zmq::poll(items, 1, std::chrono::milliseconds(busy ? 0 : 100));
+      try {
+        zmq::poll(items, monitor_ ? 2 : 1, std::chrono::milliseconds(busy ? 0 : 100));
+      } catch (const zmq::error_t& e) {
+        if (e.num() != EINTR) throw;
+        continue;  // a signal: should_stop() decides
+      }
+      if (monitor_ && (items[1].revents & ZMQ_POLLIN)) ReadMonitor();
       if (items[0].revents & ZMQ_POLLIN) {
         if (const auto code = Drain()) return Done(*code, "learner said Shutdown");
       }
@@ -110,6 +134,23 @@ class Client {
     e.mutable_hello()->set_pid(static_cast<std::uint32_t>(getpid()));
     Send(e);
     last_hello_ = Clock::now();
+  }
+
+  // Monitor events are [uint16 event, uint32 value][endpoint]; each kind of failure is logged once.
+  void ReadMonitor() {
+    for (;;) {
+      zmq::message_t event, address;
+      if (!monitor_.recv(event, zmq::recv_flags::dontwait)) return;
+      if (event.more()) (void)monitor_.recv(address, zmq::recv_flags::dontwait);
+      if (event.size() < 2) continue;
+      std::uint16_t id = 0;
+      std::memcpy(&id, event.data(), sizeof id);
+      if (!logged_events_.insert(id).second) continue;
+      Log(id == ZMQ_EVENT_HANDSHAKE_FAILED_AUTH
+              ? "CURVE handshake with " + options_.connect + " refused: the learner does not authorize this key"
+              : "CURVE handshake with " + options_.connect + " failed (wrong learner key --curve-server-pub, or "
+                "a learner without CURVE?)");
+    }
   }
 
   // Handles every waiting message; an exit code when the learner said Shutdown.
@@ -211,6 +252,8 @@ class Client {
   ClientOptions options_;
   zmq::context_t context_;
   zmq::socket_t socket_;
+  zmq::socket_t monitor_;  // CURVE only: handshake failures
+  std::set<std::uint16_t> logged_events_;
   std::string host_, id_;
   bool welcomed_ = false;
   std::optional<Clock::time_point> last_hello_;

@@ -6,6 +6,9 @@
 //   inputs:  Welcome, PolicyUpdate, Assignment, Heartbeat, Shutdown, Reject
 //   outputs: Hello, Trajectory, Heartbeat; a log line on stdout for every join, re-join and refusal
 //   params:  ClientOptions
+//   CURVE:   with options.curve_server_key set the socket is a CURVE client (authenticated, encrypted); a
+//            learner that refuses its key, or a learner whose key differs, never answers: the worker logs
+//            the failed handshake once and keeps retrying until give_up_s.
 #pragma once
 
 #include <cstdint>
@@ -20,6 +23,9 @@ struct ClientOptions {
   double hello_interval_s = 1;         // Hello resent this often until a Welcome comes
   double learner_timeout_s = 10;       // learner silent this long: say Hello again
   double give_up_s = 300;              // learner silent this long: Run returns 1
+  std::string curve_server_key;        // Z85 public key of the learner; empty: no CURVE (plain TCP)
+  std::string curve_secret_key;        // Z85, this worker's keypair
+  std::string curve_public_key;
 };
 
 struct ClientSummary {

@@ -97,10 +97,11 @@ bool PlotScenario(const EpisodeResult& r, const EpisodeConditions& cond, const s
      << "5 with lines dt 2 lc rgb 'black' title '5 deg'\n"
      << "unset multiplot\nunset arrow\n";
   gp << "set output '" << (fs::path(dir) / "nozzles.png").string() << "'\n"
-     << "set multiplot layout 8,1 title 'nozzle pulses (fraction of each 0.1 s step open)'\n"
-     << "set lmargin 10\nset yrange [0:1.05]\nset ytics 1\nunset xlabel\n";
+     << "set multiplot layout 8,1 margins 0.07,0.98,0.08,0.94 spacing 0,0.015 "
+        "title 'nozzle pulses (fraction of each 0.1 s step open)'\n"
+     << "set yrange [0:1.05]\nset ytics 1\nunset xlabel\nset format x ''\n";
   for (int i = 0; i < kNozzleCount; ++i) {
-    if (i == kNozzleCount - 1) gp << "set xlabel 'time (s)'\n";
+    if (i == kNozzleCount - 1) gp << "set xlabel 'time (s)'\nset format x '%g'\n";
     gp << "set ylabel 'n" << i << "'\nplot '" << csv << "' every ::1 using 1:" << 11 + i
        << " with impulses lc rgb 'navy' notitle\n";
   }

@@ -15,6 +15,7 @@
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
 #include "deploy/cli/args.h"
+#include "deploy/cli/keygen.h"
 #include "deploy/cli/train.h"
 
 namespace zerog::cli {
@@ -29,7 +30,9 @@ constexpr const char* kUsage =
     "                                                PPO training; resumes from DIR's checkpoint\n"
     "  eval      POLICY --scenario paper-disturbance --out DIR | POLICY --episodes N [--seed S]\n"
     "            [--controller mpc] [--config FILE] [--json]  the policy (or MPC) on test episodes\n"
-    "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n";
+    "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n"
+    "  keygen    --out DIR [--force]                 CURVE keys for distributed training: learner.key/.pub,\n"
+    "                                                worker.key/.pub\n";
 
 // Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
 std::vector<State> ReadStates(const std::string& path) {
@@ -124,11 +127,12 @@ int Main(int argc, char** argv) {
     if (command == "train") return Train(rest);
     if (command == "plot") return Plot(rest);
     if (command == "eval") return Eval(rest);
+    if (command == "keygen") return Keygen(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train, eval or plot; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train, eval, plot or keygen; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {

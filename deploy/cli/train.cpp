@@ -1,7 +1,8 @@
 // zerog train: the paper's protocol. In one process (default): rollout threads run episodes with the current
 // policy (batches of ppo.episodes_per_batch), the learner updates on each batch, deterministic evaluations
 // keep the best policy. With --workers N: the same run as processes, one zerog-learner and N zerog-worker
-// on this machine talking over ZeroMQ (protos/distributed.proto); the result is the same policy.
+// on this machine talking over ZeroMQ (protos/distributed.proto); the result is the same policy. --curve-dir DIR
+// (written by zerog keygen) turns on CURVE between them.
 //
 // Run folder (deploy/run_folder.h): config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb
 // (best by deterministic evaluation), last_policy.pb, reward.png.
@@ -167,9 +168,22 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   fcntl(ready[0], F_SETFD, FD_CLOEXEC);  // only the learner gets the write end
   std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out",
                                            args.Require("out"), "--bind", "tcp://127.0.0.1:0",
-                                           "--ready-fd", std::to_string(ready[1])};
+                                           "--ready-fd", std::to_string(ready[1]),
+                                           // On one machine the workers wait while the learner evaluates, so
+                                           // the evaluation may take every core.
+                                           "--eval-threads",
+                                           std::to_string(std::max(1u, std::thread::hardware_concurrency()))};
   for (const char* name : {"episodes", "seed"})
     if (const auto v = args.Get(name)) learner_argv.insert(learner_argv.end(), {std::string("--") + name, *v});
+  // --curve-dir: the folder zerog keygen wrote; the learner admits worker.pub only.
+  std::vector<std::string> worker_curve;
+  if (const auto curve = args.Get("curve-dir")) {
+    const fs::path d = *curve;
+    learner_argv.insert(learner_argv.end(), {"--curve-secret", (d / "learner.key").string(), "--curve-authorized",
+                                             (d / "worker.pub").string()});
+    worker_curve = {"--curve-server-pub", (d / "learner.pub").string(), "--curve-secret", (d / "worker.key").string(),
+                    "--curve-public", (d / "worker.pub").string()};
+  }
   Children children;
   children.learner = Spawn(learner_argv, original);
   close(ready[1]);
@@ -196,8 +210,9 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
     return WIFEXITED(s) && WEXITSTATUS(s) != 0 ? WEXITSTATUS(s) : 1;
   }
   endpoint.resize(endpoint.find('\n'));
-  for (unsigned i = 0; i < workers; ++i)
-    children.workers.push_back(Spawn({worker_bin, "--connect", endpoint}, original));
+  std::vector<std::string> worker_argv = {worker_bin, "--connect", endpoint};
+  worker_argv.insert(worker_argv.end(), worker_curve.begin(), worker_curve.end());
+  for (unsigned i = 0; i < workers; ++i) children.workers.push_back(Spawn(worker_argv, original));
 
   int code = 0;
   for (;;) {
@@ -231,7 +246,7 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
 }  // namespace
 
 int Train(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers"}, {});
+  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers", "curve-dir"}, {});
   pb::ExperimentConfig config = LoadConfig(args.Require("config"));
   if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
   if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
@@ -243,6 +258,7 @@ int Train(const std::vector<std::string>& argv) {
     if (args.Get("threads")) throw UsageError("--threads and --workers: choose one");
     return TrainWithWorkers(args, static_cast<unsigned>(workers));
   }
+  if (args.Get("curve-dir")) throw UsageError("--curve-dir: only with --workers");
   const unsigned threads = static_cast<unsigned>(
       args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
   if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");

@@ -6,7 +6,7 @@
 
 namespace zerog::cli {
 
-// zerog train --config FILE --out DIR [--episodes N] [--seed S] [--threads T | --workers N]
+// zerog train --config FILE --out DIR [--episodes N] [--seed S] [--threads T | --workers N [--curve-dir DIR]]
 int Train(const std::vector<std::string>& argv);
 
 // zerog eval POLICY (--scenario paper-disturbance --out DIR | --episodes N [--seed S]) [--config FILE] [--json]
