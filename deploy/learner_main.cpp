@@ -30,8 +30,6 @@
 
 namespace {
 
-volatile std::sig_atomic_t g_stop = 0;  // set by SIGINT/SIGTERM; signal handlers can reach nothing else
-void OnSignal(int) { g_stop = 1; }
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
@@ -85,7 +83,7 @@ int Run(const std::vector<std::string>& argv) {
 
   folder.Start("rollout workers over " + server.endpoint());
   std::vector<zerog::pb::Trajectory> batch;
-  const auto stop = [] { return g_stop != 0; };
+  const auto stop = zerog::cli::StopRequested;
   while (!folder.done()) {
     auto& learner = folder.learner();
     if (!server.CollectBatch(learner.Snapshot(), learner.episode_count(), folder.NextBatchSize(), &batch, stop)) {
@@ -109,15 +107,4 @@ int Run(const std::vector<std::string>& argv) {
 
 }  // namespace
 
-int main(int argc, char** argv) {
-  struct sigaction sa = {};
-  sa.sa_handler = OnSignal;
-  sigaction(SIGINT, &sa, nullptr);
-  sigaction(SIGTERM, &sa, nullptr);
-  try {
-    return Run(std::vector<std::string>(argv + 1, argv + argc));
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "zerog-learner: %s\n", e.what());
-  }
-  return 2;
-}
+int main(int argc, char** argv) { return zerog::cli::RunProgram("zerog-learner", argc, argv, Run); }

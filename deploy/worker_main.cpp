@@ -24,8 +24,6 @@
 
 namespace {
 
-volatile std::sig_atomic_t g_stop = 0;  // set by SIGINT/SIGTERM; signal handlers can reach nothing else
-void OnSignal(int) { g_stop = 1; }
 
 double Seconds(const zerog::cli::Args& args, const std::string& name, double fallback) {
   const auto v = args.Get(name);
@@ -61,21 +59,10 @@ int Run(const std::vector<std::string>& argv) {
       throw zerog::cli::UsageError(*pub + ": not the public key of the secret key in " + *secret +
                                    " (expected the .pub written with it by zerog keygen)");
   }
-  const auto summary = zerog::worker::RunWorkerClient(options, [] { return g_stop != 0; });
+  const auto summary = zerog::worker::RunWorkerClient(options, zerog::cli::StopRequested);
   return summary.exit_code;
 }
 
 }  // namespace
 
-int main(int argc, char** argv) {
-  struct sigaction sa = {};
-  sa.sa_handler = OnSignal;
-  sigaction(SIGINT, &sa, nullptr);
-  sigaction(SIGTERM, &sa, nullptr);
-  try {
-    return Run(std::vector<std::string>(argv + 1, argv + argc));
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "zerog-worker: %s\n", e.what());
-  }
-  return 2;
-}
+int main(int argc, char** argv) { return zerog::cli::RunProgram("zerog-worker", argc, argv, Run); }

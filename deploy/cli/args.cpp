@@ -1,5 +1,8 @@
 #include "deploy/cli/args.h"
 
+#include <csignal>
+#include <cstdio>
+
 #include <charconv>
 
 namespace zerog::cli {
@@ -73,6 +76,26 @@ std::string Args::GetChoice(const std::string& name, const std::set<std::string>
     throw UsageError("--" + name + " '" + *v + "': expected " + list);
   }
   return *v;
+}
+
+namespace {
+volatile std::sig_atomic_t g_stop = 0;  // a signal handler can reach nothing else
+void OnStopSignal(int) { g_stop = 1; }
+}  // namespace
+
+bool StopRequested() { return g_stop != 0; }
+
+int RunProgram(const char* name, int argc, char** argv, int (*run)(const std::vector<std::string>& args)) {
+  struct sigaction sa = {};
+  sa.sa_handler = OnStopSignal;
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+  try {
+    return run(std::vector<std::string>(argv + 1, argv + argc));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "%s: %s\n", name, e.what());
+  }
+  return 2;
 }
 
 }  // namespace zerog::cli

@@ -38,4 +38,9 @@ class Args {
   std::vector<std::string> positional_;
 };
 
+// The frame of a zerog process: SIGINT and SIGTERM make StopRequested() true (the process winds down by itself),
+// and an exception escaping `run` becomes one line "NAME: what" on stderr and exit code 2.
+bool StopRequested();
+int RunProgram(const char* name, int argc, char** argv, int (*run)(const std::vector<std::string>& args));
+
 }  // namespace zerog::cli
