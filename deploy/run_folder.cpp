@@ -8,9 +8,9 @@
 #include <filesystem>
 #include <sstream>
 #include <stdexcept>
-#include <thread>
 
 #include "common/config.h"
+#include "common/parallel.h"
 #include "common/files.h"
 #include "common/policy.h"
 #include "common/uncertainty.h"
@@ -133,17 +133,11 @@ void RunFolder::Start(const std::string& how) {
 double RunFolder::Evaluate() {
   for (auto& w : evaluators_) w.SetPolicy(learner_.Snapshot());
   const int count = static_cast<int>(config_.ppo().eval_episodes());
-  std::atomic<int> next{0}, successes{0};
-  auto run = [&](worker::RolloutWorker& w) {
-    for (int i = next++; i < count; i = next++) {
-      const auto cond = SampleConditions(config_, EpisodeSeed(config_.seed(), kEvalWorker, i), /*training=*/false);
-      if (w.RunTestEpisode(cond, false).success) ++successes;
-    }
-  };
-  std::vector<std::thread> threads;
-  for (std::size_t t = 1; t < evaluators_.size(); ++t) threads.emplace_back(run, std::ref(evaluators_[t]));
-  run(evaluators_[0]);
-  for (auto& t : threads) t.join();
+  std::atomic<int> successes{0};
+  ParallelFor(count, static_cast<unsigned>(evaluators_.size()), [&](unsigned t, int i) {
+    const auto cond = SampleConditions(config_, EpisodeSeed(config_.seed(), kEvalWorker, i), /*training=*/false);
+    if (evaluators_[t].RunTestEpisode(cond, false).success) ++successes;
+  });
   return static_cast<double>(successes) / count;
 }
 

@@ -4,7 +4,6 @@
 //   zerog eval --controller mpc --config FILE (--scenario ... --out DIR | --episodes N)
 // The config defaults to config.pbtxt beside the policy (its run folder).
 #include <algorithm>
-#include <atomic>
 #include <cstdio>
 #include <filesystem>
 #include <sstream>
@@ -13,6 +12,7 @@
 #include "common/config.h"
 #include "common/episode.h"
 #include "common/files.h"
+#include "common/parallel.h"
 #include "common/policy.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
@@ -153,18 +153,17 @@ int Scenario(const pb::ExperimentConfig& config, const ControllerFactory& factor
 int Episodes(const pb::ExperimentConfig& config, const ControllerFactory& factory, int count, std::uint64_t seed,
              bool json) {
   std::vector<EpisodeResult> results(count);
-  std::atomic<int> next{0};
-  auto run = [&]() {
-    EpisodeRunner runner(config);
-    std::shared_ptr<Policy> holder;
-    const Controller controller = factory.Make(holder);
-    for (int i = next++; i < count; i = next++)
-      results[i] = runner.Run(SampleConditions(config, EpisodeSeed(seed, kTestWorker, i), false), controller, false);
-  };
-  std::vector<std::thread> threads;
-  for (unsigned t = 1; t < std::max(1u, std::thread::hardware_concurrency()); ++t) threads.emplace_back(run);
-  run();
-  for (auto& t : threads) t.join();
+  const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
+  std::vector<EpisodeRunner> runners;
+  std::vector<std::shared_ptr<Policy>> holders(threads);
+  std::vector<Controller> controllers;
+  for (unsigned t = 0; t < threads; ++t) {
+    runners.emplace_back(config);
+    controllers.push_back(factory.Make(holders[t]));
+  }
+  ParallelFor(count, threads, [&](unsigned t, int i) {
+    results[i] = runners[t].Run(SampleConditions(config, EpisodeSeed(seed, kTestWorker, i), false), controllers[t], false);
+  });
 
   int ok = 0;
   std::vector<double> times;

@@ -15,7 +15,6 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include <atomic>
 #include <cerrno>
 #include <chrono>
 #include <cstdio>
@@ -24,6 +23,7 @@
 #include <thread>
 
 #include "common/config.h"
+#include "common/parallel.h"
 #include "deploy/cli/args.h"
 #include "deploy/run_folder.h"
 #include "learner/ppo_learner.h"
@@ -39,14 +39,8 @@ using Clock = std::chrono::steady_clock;
 // depends only on its index, so the batch is the same for any thread count.
 std::vector<pb::Trajectory> Collect(std::vector<worker::RolloutWorker>& workers, std::uint64_t first, int count) {
   std::vector<pb::Trajectory> episodes(count);
-  std::atomic<int> next{0};
-  auto run = [&](worker::RolloutWorker& w) {
-    for (int i = next++; i < count; i = next++) episodes[i] = w.RunTrainingEpisode(first + i);
-  };
-  std::vector<std::thread> threads;
-  for (std::size_t t = 1; t < workers.size(); ++t) threads.emplace_back(run, std::ref(workers[t]));
-  run(workers[0]);
-  for (auto& t : threads) t.join();
+  ParallelFor(count, static_cast<unsigned>(workers.size()),
+              [&](unsigned t, int i) { episodes[i] = workers[t].RunTrainingEpisode(first + i); });
   return episodes;
 }
 
