@@ -1,8 +1,12 @@
-// Work split over threads by index, for episodes: an episode's result depends only on its index, so the
-// outcome is the same whatever the thread count.
+// Work split over threads by index: every index's result depends only on the index, so the outcome is the
+// same whatever the thread count.
 #pragma once
 
 #include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <mutex>
 #include <thread>
 #include <vector>
 
@@ -21,5 +25,75 @@ void ParallelFor(int count, unsigned threads, Body&& body) {
   run(0);
   for (auto& t : pool) t.join();
 }
+
+// ParallelFor on threads started once: for work split thousands of times a second (the PPO minibatch),
+// where starting threads per call would cost more than the work. Not reentrant; one caller at a time.
+class ThreadPool {
+ public:
+  explicit ThreadPool(unsigned threads) {
+    for (unsigned t = 1; t < threads; ++t) pool_.emplace_back([this, t] { Serve(t); });
+  }
+  ~ThreadPool() {
+    {
+      std::lock_guard lock(mutex_);
+      quit_ = true;
+    }
+    wake_.notify_all();
+    for (auto& t : pool_) t.join();
+  }
+  ThreadPool(const ThreadPool&) = delete;
+  ThreadPool& operator=(const ThreadPool&) = delete;
+
+  unsigned threads() const { return static_cast<unsigned>(pool_.size()) + 1; }
+
+  void ParallelFor(int count, const std::function<void(unsigned thread, int i)>& body) {
+    if (pool_.empty() || count <= 1) {
+      for (int i = 0; i < count; ++i) body(0, i);
+      return;
+    }
+    {
+      std::lock_guard lock(mutex_);
+      body_ = &body;
+      count_ = count;
+      next_ = 0;
+      busy_ = static_cast<int>(pool_.size());
+      ++generation_;
+    }
+    wake_.notify_all();
+    Take(0);
+    std::unique_lock lock(mutex_);
+    done_.wait(lock, [this] { return busy_ == 0; });
+    body_ = nullptr;
+  }
+
+ private:
+  void Take(unsigned thread) {
+    for (int i = next_++; i < count_; i = next_++) (*body_)(thread, i);
+  }
+  void Serve(unsigned thread) {
+    std::uint64_t seen = 0;
+    for (;;) {
+      {
+        std::unique_lock lock(mutex_);
+        wake_.wait(lock, [&] { return quit_ || generation_ != seen; });
+        if (quit_) return;
+        seen = generation_;
+      }
+      Take(thread);
+      std::lock_guard lock(mutex_);
+      if (--busy_ == 0) done_.notify_one();
+    }
+  }
+
+  std::vector<std::thread> pool_;
+  std::mutex mutex_;
+  std::condition_variable wake_, done_;
+  const std::function<void(unsigned, int)>* body_ = nullptr;
+  int count_ = 0;
+  std::atomic<int> next_{0};
+  int busy_ = 0;
+  std::uint64_t generation_ = 0;
+  bool quit_ = false;
+};
 
 }  // namespace zerog

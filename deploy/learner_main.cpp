@@ -5,7 +5,7 @@
 //
 //   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
-//                 [--eval-threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
+//                 [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
@@ -20,6 +20,7 @@
 #include <csignal>
 #include <cstdio>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "common/config.h"
@@ -34,7 +35,7 @@ namespace {
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   const zerog::cli::Args args(argv, {"config", "bind", "out", "episodes", "seed", "worker-timeout", "max-lag",
-                                     "max-message-mib", "eval-threads", "ready-fd", "curve-secret",
+                                     "max-message-mib", "threads", "ready-fd", "curve-secret",
                                      "curve-authorized"},
                               {});
   zerog::pb::ExperimentConfig config = zerog::LoadConfig(args.Require("config"));
@@ -64,10 +65,12 @@ int Run(const std::vector<std::string>& argv) {
       throw UsageError(error);
   }
   if (!options.IsValid(&error)) throw UsageError(error);
-  const unsigned eval_threads = static_cast<unsigned>(args.GetUint("eval-threads", 1));
-  if (eval_threads < 1 || eval_threads > 256) throw UsageError("--eval-threads: expected 1..256");
+  // The PPO update and the evaluation; the workers wait for the update (on-policy), so their cores are free.
+  const unsigned threads =
+      static_cast<unsigned>(args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
+  if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
 
-  zerog::deploy::RunFolder folder(args.Require("out"), config, eval_threads);
+  zerog::deploy::RunFolder folder(args.Require("out"), config, threads);
   zerog::learner::LearnerServer server(folder.config(), options);
   std::printf("learner: listening on %s%s\n", server.endpoint().c_str(),
               secret ? (" (CURVE, " + std::to_string(options.curve_authorized.size()) + " authorized worker keys)").c_str()

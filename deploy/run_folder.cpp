@@ -93,16 +93,18 @@ const pb::ExperimentConfig& CheckedConfig(const fs::path& out, const pb::Experim
 }
 
 // The checkpoint is tied to the config less the episode budget, which a resumed run may raise.
-learner::LearnerOptions LearnerOptionsFor(const pb::ExperimentConfig& config) {
+learner::LearnerOptions LearnerOptionsFor(const pb::ExperimentConfig& config, unsigned threads) {
   pb::ExperimentConfig identity = config;
   identity.mutable_ppo()->clear_total_episodes();
-  return learner::OptionsFromConfig(config, ConfigHash(identity));
+  learner::LearnerOptions options = learner::OptionsFromConfig(config, ConfigHash(identity));
+  options.threads = std::max(1u, threads);
+  return options;
 }
 
 }  // namespace
 
-RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned eval_threads)
-    : out_(out), config_(CheckedConfig(out, config)), learner_(LearnerOptionsFor(config_)) {
+RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned threads)
+    : out_(out), config_(CheckedConfig(out, config)), learner_(LearnerOptionsFor(config_, threads)) {
   const std::string checkpoint_path = (fs::path(out_) / "checkpoint.pb").string();
   std::string error;
   if (fs::exists(checkpoint_path)) {
@@ -112,7 +114,7 @@ RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config,
                 static_cast<unsigned long long>(learner_.episode_count()));
   }
   metrics_ = KeptMetrics((fs::path(out_) / "metrics.csv").string(), learner_.update_count(), &best_eval_);
-  for (unsigned t = 0; t < std::max(1u, eval_threads); ++t) evaluators_.emplace_back(config_, /*worker_index=*/0);
+  for (unsigned t = 0; t < std::max(1u, threads); ++t) evaluators_.emplace_back(config_, /*worker_index=*/0);
   start_ = Clock::now();
 }
 

@@ -24,8 +24,8 @@ namespace zerog::deploy {
 class RunFolder {
  public:
   // Creates `out`, checks and writes config.pbtxt, resumes from checkpoint.pb (printing "resuming ...").
-  // eval_threads: threads for the deterministic evaluation.
-  RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned eval_threads);
+  // threads: for the PPO update's passes and the deterministic evaluation (results do not depend on it).
+  RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned threads);
 
   learner::PpoLearner& learner() { return learner_; }
   const pb::ExperimentConfig& config() const { return config_; }

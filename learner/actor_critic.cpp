@@ -7,7 +7,7 @@
 
 namespace zerog::learner {
 
-ActorCritic::ActorCritic(int block_size, float initial_log_std, std::mt19937_64& rng)
+ActorCritic::ActorCritic(int block_size, float initial_log_std, std::mt19937_64& rng, unsigned threads)
     : actor(kActorLayerSizes, std::max(1, block_size)),
       critic(kCriticLayerSizes, std::max(1, block_size)),
       log_std(Eigen::VectorXf::Constant(kActionSize, initial_log_std)),
@@ -16,11 +16,14 @@ ActorCritic::ActorCritic(int block_size, float initial_log_std, std::mt19937_64&
       critic_adam(static_cast<int>(critic.parameters().size())),
       block_(std::max(1, block_size)),
       log_std_grad_(Eigen::VectorXf::Zero(kActionSize)),
-      mean_grad_(kActionSize, block_),
-      value_grad_(1, block_) {
+      pool_(std::make_unique<ThreadPool>(std::clamp(threads, 1u, static_cast<unsigned>(kGradientShards)))) {
   // A small policy output layer: the first actions are near 0 and exploration comes from log_std.
   actor.Initialize(rng, std::sqrt(2.0f), 0.01f);
   critic.Initialize(rng, std::sqrt(2.0f), 1.0f);
+  for (int s = 0; s < kGradientShards; ++s)
+    shards_.push_back({Mlp(kActorLayerSizes, block_), Mlp(kCriticLayerSizes, block_),
+                       Eigen::VectorXf::Zero(kActionSize), Eigen::MatrixXf(kActionSize, block_),
+                       Eigen::MatrixXf(1, block_), {}});
 }
 
 MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
@@ -32,21 +35,41 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   const int n = static_cast<int>(obs.cols());
   MinibatchStats stats;
   if (n == 0) return stats;
+  const int blocks = (n + block_ - 1) / block_;
+  const int used = std::min(kGradientShards, blocks);
+  pool_->ParallelFor(used, [&](unsigned, int s) {
+    Shard& shard = shards_[s];
+    shard.actor.parameters() = actor.parameters();
+    shard.critic.parameters() = critic.parameters();
+    shard.actor.ZeroGradients();
+    shard.critic.ZeroGradients();
+    shard.log_std_grad.setZero();
+    shard.stats = {};
+    for (int k = blocks * s / used; k < blocks * (s + 1) / used; ++k) {
+      const int b = k * block_;
+      const int m = std::min(block_, n - b);
+      const auto input = obs.middleCols(b, m);
+      const PolicyLossStats p = PolicyLossAndGradient<float>(
+          shard.actor.Forward(input), log_std, action.middleCols(b, m), old_log_prob.middleCols(b, m),
+          advantage.middleCols(b, m), clip, n, shard.mean_grad.leftCols(m), shard.log_std_grad);
+      shard.actor.Backward(shard.mean_grad.leftCols(m));
+      shard.stats.value_loss += ValueLossAndGradient<float>(shard.critic.Forward(input), target.middleCols(b, m), n,
+                                                            shard.value_grad.leftCols(m));
+      shard.critic.Backward(shard.value_grad.leftCols(m));
+      shard.stats.policy_loss += p.loss;
+      shard.stats.clipped += static_cast<int>(p.clipped);
+    }
+  });
   actor.ZeroGradients();
   critic.ZeroGradients();
   log_std_grad_.setZero();
-  for (int b = 0; b < n; b += block_) {
-    const int m = std::min(block_, n - b);
-    const auto input = obs.middleCols(b, m);
-    const PolicyLossStats p = PolicyLossAndGradient<float>(
-        actor.Forward(input), log_std, action.middleCols(b, m), old_log_prob.middleCols(b, m),
-        advantage.middleCols(b, m), clip, n, mean_grad_.leftCols(m), log_std_grad_);
-    actor.Backward(mean_grad_.leftCols(m));
-    stats.value_loss +=
-        ValueLossAndGradient<float>(critic.Forward(input), target.middleCols(b, m), n, value_grad_.leftCols(m));
-    critic.Backward(value_grad_.leftCols(m));
-    stats.policy_loss += p.loss;
-    stats.clipped += static_cast<int>(p.clipped);
+  for (int s = 0; s < used; ++s) {
+    actor.gradients() += shards_[s].actor.gradients();
+    critic.gradients() += shards_[s].critic.gradients();
+    log_std_grad_ += shards_[s].log_std_grad;
+    stats.policy_loss += shards_[s].stats.policy_loss;
+    stats.value_loss += shards_[s].stats.value_loss;
+    stats.clipped += shards_[s].stats.clipped;
   }
   actor_adam.Step(actor.parameters(), actor.gradients(), actor_lr);
   log_std_adam.Step(log_std, log_std_grad_, actor_lr);
@@ -54,18 +77,25 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   return stats;
 }
 
+// Forward passes only: each block's columns are independent, so any split gives the same numbers.
 void ActorCritic::Means(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out) {
-  for (Eigen::Index b = 0; b < obs.cols(); b += block_) {
+  const int blocks = static_cast<int>((obs.cols() + block_ - 1) / block_);
+  for (unsigned t = 0; t < pool_->threads(); ++t) shards_[t].actor.parameters() = actor.parameters();
+  pool_->ParallelFor(blocks, [&](unsigned t, int k) {
+    const Eigen::Index b = static_cast<Eigen::Index>(k) * block_;
     const Eigen::Index m = std::min<Eigen::Index>(block_, obs.cols() - b);
-    out.middleCols(b, m) = actor.Forward(obs.middleCols(b, m));
-  }
+    out.middleCols(b, m) = shards_[t].actor.Forward(obs.middleCols(b, m));
+  });
 }
 
 void ActorCritic::Values(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out) {
-  for (Eigen::Index b = 0; b < obs.cols(); b += block_) {
+  const int blocks = static_cast<int>((obs.cols() + block_ - 1) / block_);
+  for (unsigned t = 0; t < pool_->threads(); ++t) shards_[t].critic.parameters() = critic.parameters();
+  pool_->ParallelFor(blocks, [&](unsigned t, int k) {
+    const Eigen::Index b = static_cast<Eigen::Index>(k) * block_;
     const Eigen::Index m = std::min<Eigen::Index>(block_, obs.cols() - b);
-    out.middleCols(b, m) = critic.Forward(obs.middleCols(b, m));
-  }
+    out.middleCols(b, m) = shards_[t].critic.Forward(obs.middleCols(b, m));
+  });
 }
 
 }  // namespace zerog::learner

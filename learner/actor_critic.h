@@ -2,12 +2,18 @@
 // and one minibatch step of the clipped surrogate + value MSE with Adam. Minibatches are column blocks of
 // the caller's matrices; the step walks them in blocks of block_size samples (activations stay in cache)
 // and accumulates the gradients, so a step never allocates.
+//
+// Threads: a minibatch is cut into kGradientShards fixed runs of blocks, each with its own copy of the
+// networks' buffers; the shards' gradients are summed in shard order. The cut does not depend on the thread
+// count, so the result is the same bit for bit with 1 thread or 8.
 #pragma once
 
 #include <Eigen/Core>
+#include <memory>
 #include <random>
 #include <vector>
 
+#include "common/parallel.h"
 #include "learner/adam.h"
 #include "learner/mlp.h"
 #include "common/observation.h"
@@ -17,6 +23,8 @@ namespace zerog::learner {
 inline const std::vector<int> kActorLayerSizes = {kObservationSize, 128, 64, kActionSize};
 inline const std::vector<int> kCriticLayerSizes = {kObservationSize, 128, 64, 8, 1};
 
+constexpr int kGradientShards = 8;
+
 struct MinibatchStats {
   double policy_loss = 0;
   double value_loss = 0;
@@ -25,7 +33,8 @@ struct MinibatchStats {
 
 class ActorCritic {
  public:
-  ActorCritic(int block_size, float initial_log_std, std::mt19937_64& rng);
+  // threads: 1 computes every shard on the caller's thread.
+  ActorCritic(int block_size, float initial_log_std, std::mt19937_64& rng, unsigned threads = 1);
 
   // Normalized observations (7 x n), sampled actions (3 x n), and 1 x n old log-probs, normalized
   // advantages and value targets.
@@ -41,6 +50,7 @@ class ActorCritic {
   void Values(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out);
 
   int block_size() const { return block_; }
+  unsigned threads() const { return pool_->threads(); }
 
   Mlp actor;
   Mlp critic;
@@ -50,10 +60,19 @@ class ActorCritic {
   Adam critic_adam;
 
  private:
+  // One shard's networks (parameters copied from the actor and critic per step), gradients and scratch.
+  struct Shard {
+    Mlp actor, critic;
+    Eigen::VectorXf log_std_grad;
+    Eigen::MatrixXf mean_grad;   // 3 x block
+    Eigen::MatrixXf value_grad;  // 1 x block
+    MinibatchStats stats;
+  };
+
   int block_;
+  std::vector<Shard> shards_;
   Eigen::VectorXf log_std_grad_;
-  Eigen::MatrixXf mean_grad_;   // 3 x block
-  Eigen::MatrixXf value_grad_;  // 1 x block
+  std::unique_ptr<ThreadPool> pool_;
 };
 
 }  // namespace zerog::learner

@@ -152,7 +152,7 @@ class PpoLearner::Impl {
   explicit Impl(const LearnerOptions& o)
       : options(o),
         rng(o.seed),
-        net(o.block_size, static_cast<float>(o.ppo.initial_log_std()), rng),
+        net(o.block_size, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads),
         normalizer(kObservationClip),
         schedule(o.ppo) {}
 

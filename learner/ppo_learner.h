@@ -11,8 +11,9 @@
 // start of the update and after each epoch, on the batch. The normalizer is updated with the batch first,
 // then frozen for the update.
 //
-// Single-threaded by design (one core; Eigen runs single-threaded without OpenMP, which the build does not
-// enable); not safe to call from several threads at once.
+// The update's forward and backward passes run on options.threads threads with the same result for any
+// count (learner/actor_critic.h); Eigen itself stays single-threaded (no OpenMP). Not safe to call from
+// several threads at once.
 #pragma once
 
 #include <Eigen/Core>
@@ -35,6 +36,7 @@ struct LearnerOptions {
   std::array<float, kActionSize> action_scale = {1, 1, 1};  // [force_n, force_n, torque_nm]
   std::string config_hash;
   int block_size = 256;  // samples per forward/backward pass: keeps activations in cache
+  unsigned threads = 1;  // for the update's passes; the result does not depend on it (actor_critic.h)
 };
 
 // Options from an experiment config (ppo, seed, wrench limits); config_hash as the caller computed it.

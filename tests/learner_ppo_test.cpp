@@ -10,6 +10,7 @@
 
 #include "checkpoint.pb.h"
 #include "learner/gaussian.h"
+#include "common/files.h"
 #include "common/policy.h"
 #include "learner/ppo_learner.h"
 #include "test_util.h"
@@ -103,6 +104,30 @@ TEST(PpoLearner, MovesTheMeanActionTowardTheBanditOptimum) {
   EXPECT_EQ(learner.update_count(), 40u);
   EXPECT_EQ(learner.episode_count(), 40u * 256u);
   EXPECT_EQ(learner.policy_version(), 40u);
+}
+
+// The update's passes run on several threads, cut into fixed gradient shards: 1 and 3 threads leave the
+// same checkpoint byte for byte (minibatches of 2,560 samples span 10 blocks of 256, so every shard works).
+TEST(PpoLearner, UpdateIsTheSameForAnyThreadCount) {
+  pb::PpoParams p = BanditParams();
+  p.set_minibatch_size(2560);
+  std::vector<std::string> checkpoints;
+  for (unsigned threads : {1u, 3u, 1u}) {
+    LearnerOptions o = Options(p);
+    o.threads = threads;
+    PpoLearner learner(o);
+    std::mt19937_64 rng(5);
+    // The third learner gets one update fewer: the comparison can tell checkpoints apart.
+    const int updates = checkpoints.size() == 2 ? 2 : 3;
+    for (int u = 0; u < updates; ++u) ASSERT_TRUE(learner.Update(BanditBatch(learner, rng, 5120)).updated);
+    const std::string path = TempPath("threads" + std::to_string(checkpoints.size()) + ".pb");
+    std::string error, bytes;
+    ASSERT_TRUE(learner.SaveCheckpoint(path, &error)) << error;
+    ASSERT_TRUE(ReadFile(path, &bytes, &error)) << error;
+    checkpoints.push_back(bytes);
+  }
+  EXPECT_EQ(checkpoints[0], checkpoints[1]);
+  EXPECT_NE(checkpoints[0], checkpoints[2]);
 }
 
 TEST(PpoLearner, ShrinksLearningRateWhenKlOvershoots) {

@@ -163,9 +163,9 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out",
                                            args.Require("out"), "--bind", "tcp://127.0.0.1:0",
                                            "--ready-fd", std::to_string(ready[1]),
-                                           // On one machine the workers wait while the learner evaluates, so
-                                           // the evaluation may take every core.
-                                           "--eval-threads",
+                                           // On one machine the workers wait while the learner updates and
+                                           // evaluates, so those may take every core.
+                                           "--threads",
                                            std::to_string(std::max(1u, std::thread::hardware_concurrency()))};
   for (const char* name : {"episodes", "seed"})
     if (const auto v = args.Get(name)) learner_argv.insert(learner_argv.end(), {std::string("--") + name, *v});

@@ -57,7 +57,7 @@ void BM_PpoMinibatch(benchmark::State& state) {
   const int n = 4096;
   const int block = static_cast<int>(state.range(0));
   std::mt19937_64 rng(2);
-  ActorCritic net(block, -0.5f, rng);
+  ActorCritic net(block, -0.5f, rng, static_cast<unsigned>(state.range(1)));
   Eigen::MatrixXf obs = Eigen::MatrixXf::Random(kObservationSize, n);
   Eigen::MatrixXf action = Eigen::MatrixXf::Random(kActionSize, n) * 0.5f;
   Eigen::MatrixXf advantage = Eigen::MatrixXf::Random(1, n);
@@ -71,15 +71,21 @@ void BM_PpoMinibatch(benchmark::State& state) {
     benchmark::DoNotOptimize(s);
   }
   state.SetItemsProcessed(state.iterations() * n);
-  state.counters["eigen_threads"] = Eigen::nbThreads();
+  state.counters["threads"] = static_cast<double>(net.threads());
 }
-BENCHMARK(BM_PpoMinibatch)->Arg(64)->Arg(128)->Arg(256)->Arg(512)->Arg(4096)->Unit(benchmark::kMillisecond);
+// Args: block size, threads.
+BENCHMARK(BM_PpoMinibatch)
+    ->ArgsProduct({{64, 128, 256, 512, 4096}, {1}})
+    ->Args({256, 2})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 
 // A whole update, one epoch, on 200 episodes of 100 steps: normalization, values, GAE, the minibatch
 // steps and the KL pass. Items are samples.
 void BM_PpoUpdateOneEpoch(benchmark::State& state) {
   LearnerOptions o;
   o.ppo = Params();
+  o.threads = static_cast<unsigned>(state.range(0));
   PpoLearner learner(o);
   std::mt19937_64 rng(3);
   std::normal_distribution<float> noise(0, 1);
@@ -92,7 +98,8 @@ void BM_PpoUpdateOneEpoch(benchmark::State& state) {
       t.add_reward(noise(rng));
     }
     t.set_truncated(true);
-    for (float v : RandomObservations(1, rng)[0]) t.add_final_observation(v);
+    const Observation final_observation = RandomObservations(1, rng)[0];  // a copy: the vector is a temporary
+    for (float v : final_observation) t.add_final_observation(v);
   }
   for (auto _ : state) {
     UpdateSummary s = learner.Update(batch);
@@ -100,7 +107,7 @@ void BM_PpoUpdateOneEpoch(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations() * 200 * 100);
 }
-BENCHMARK(BM_PpoUpdateOneEpoch)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_PpoUpdateOneEpoch)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 }  // namespace zerog::learner
