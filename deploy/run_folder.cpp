@@ -26,7 +26,7 @@ using Clock = std::chrono::steady_clock;
 constexpr const char* kMetricsHeader =
     "update,episodes,success_rate,mean_return,kl,clip,lr,epochs,policy_loss,value_loss,entropy,"
     "explained_variance,mean_duration_s,steps_per_s,wall_s,eval_success_rate,reward_derivative,reward_action,"
-    "reward_attitude_bonus,reward_position_bonus";
+    "reward_attitude_bonus,reward_position_bonus,collect_s,update_s,eval_s";
 
 // Test episodes of the deterministic evaluation: a stream of seeds no training episode uses.
 constexpr std::uint64_t kEvalWorker = 1u << 20;
@@ -115,7 +115,7 @@ RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config,
   }
   metrics_ = KeptMetrics((fs::path(out_) / "metrics.csv").string(), learner_.update_count(), &best_eval_);
   for (unsigned t = 0; t < std::max(1u, threads); ++t) evaluators_.emplace_back(config_, /*worker_index=*/0);
-  start_ = Clock::now();
+  start_ = last_record_ = Clock::now();
 }
 
 int RunFolder::NextBatchSize() const {
@@ -128,7 +128,7 @@ void RunFolder::Start(const std::string& how) {
               static_cast<unsigned long long>(config_.ppo().total_episodes()), config_.ppo().episodes_per_batch(),
               how.c_str());
   std::fflush(stdout);
-  start_ = Clock::now();
+  start_ = last_record_ = Clock::now();
 }
 
 // Deterministic success rate of the current policy on the fixed evaluation episodes.
@@ -152,6 +152,9 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
   episodes_this_session_ += count;
   steps_this_session_ += steps;
   const fs::path out(out_);
+  const auto entered = Clock::now();
+  const double collect_s =
+      std::max(0.0, std::chrono::duration<double>(entered - last_record_).count() - summary.seconds);
 
   std::string eval_cell;
   if (learner_.update_count() % ppo.eval_every() == 0 || learner_.episode_count() >= total) {
@@ -165,6 +168,10 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
     }
   }
 
+  const double eval_s = std::chrono::duration<double>(Clock::now() - entered).count();
+  collect_s_ += collect_s;
+  update_s_ += summary.seconds;
+  eval_s_ += eval_s;
   const double wall = std::chrono::duration<double>(Clock::now() - start_).count();
   double duration = 0, r_deriv = 0, r_action = 0, r_att = 0, r_pos = 0;
   for (const auto& e : batch) {
@@ -175,14 +182,16 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
     r_pos += e.reward_terms().position_bonus();
   }
   const double n = std::max(count, 1);
-  char row[640];
-  std::snprintf(row, sizeof row, "%llu,%llu,%.4f,%.6g,%.4g,%.4g,%.4g,%d,%.5g,%.5g,%.4g,%.4f,%.2f,%.0f,%.1f,%s,%.5g,%.5g,%.5g,%.5g",
+  char row[720];
+  std::snprintf(row, sizeof row,
+                "%llu,%llu,%.4f,%.6g,%.4g,%.4g,%.4g,%d,%.5g,%.5g,%.4g,%.4f,%.2f,%.0f,%.1f,%s,%.5g,%.5g,%.5g,%.5g,"
+                "%.3f,%.3f,%.3f",
                 static_cast<unsigned long long>(learner_.update_count()),
                 static_cast<unsigned long long>(learner_.episode_count()), summary.success_rate, summary.mean_return,
                 summary.kl, summary.clip, summary.learning_rate, summary.epochs, summary.policy_loss,
                 summary.value_loss, summary.entropy, summary.explained_variance, duration / n,
                 steps_this_session_ / std::max(wall, 1e-9), wall, eval_cell.c_str(), r_deriv / n, r_action / n,
-                r_att / n, r_pos / n);
+                r_att / n, r_pos / n, collect_s, summary.seconds, eval_s);
   metrics_.push_back(row);
   std::string csv = std::string(kMetricsHeader) + "\n";
   for (const auto& m : metrics_) csv += m + "\n";
@@ -202,6 +211,7 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
               steps_this_session_ / std::max(wall, 1e-9), FormatDuration(eta).c_str(),
               eval_cell.empty() ? "" : "  eval success ", eval_cell.c_str());
   std::fflush(stdout);
+  last_record_ = Clock::now();
 }
 
 void RunFolder::Finish() {
@@ -219,6 +229,8 @@ void RunFolder::Finish() {
               static_cast<unsigned long long>(learner_.episode_count()), FormatDuration(wall).c_str(),
               steps_this_session_ / std::max(wall, 1e-9), episodes_this_session_ / std::max(wall, 1e-9),
               100 * std::max(best_eval_, 0.0), policy_path.c_str(), png.c_str());
+  std::printf("time: collecting %.1f s (%.1f episodes/s), updating %.1f s, evaluating %.1f s\n", collect_s_,
+              episodes_this_session_ / std::max(collect_s_, 1e-9), update_s_, eval_s_);
   std::fflush(stdout);
 }
 

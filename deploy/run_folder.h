@@ -38,7 +38,8 @@ class RunFolder {
   // After learner().Update(batch): evaluation when due (policy.pb when best), a metrics.csv row, the
   // checkpoint when due, the progress line. Throws std::runtime_error when a file cannot be written.
   void Record(const learner::UpdateSummary& summary, std::span<const pb::Trajectory> batch);
-  // last_policy.pb, policy.pb when there is none yet, reward.png, the closing line.
+  // last_policy.pb, policy.pb when there is none yet, reward.png, the closing line and where the time went
+  // (collecting, updating, evaluating; the collection rate is what more workers raise).
   void Finish();
 
  private:
@@ -51,6 +52,9 @@ class RunFolder {
   std::vector<std::string> metrics_;
   double best_eval_ = -1;
   std::chrono::steady_clock::time_point start_;
+  std::chrono::steady_clock::time_point last_record_;  // the end of Start or of the last Record
+  // Where this session's wall time went: collecting episodes, updating, evaluating.
+  double collect_s_ = 0, update_s_ = 0, eval_s_ = 0;
   std::uint64_t episodes_this_session_ = 0;
   std::int64_t steps_this_session_ = 0;
 };

@@ -260,14 +260,19 @@ class LearnerServer::Impl {
 
   void Assign() {
     if (pending_.empty() || peers_.empty()) return;
-    const int total = static_cast<int>(received_.size());
-    const std::size_t chunk = std::max<std::size_t>(1, (total + 4 * peers_.size() - 1) / (4 * peers_.size()));
+    // Guided chunks: a quarter of each worker's fair share of what is left, so that they shrink towards the
+    // end of the batch and no worker is left with a long tail while the others idle. Each worker holds up
+    // to two chunks, so that it never waits for the next one.
+    const auto chunk = [this] {
+      const std::size_t shares = 4 * peers_.size();
+      return std::max<std::size_t>(1, (pending_.size() + shares - 1) / shares);
+    };
     for (auto& [id, peer] : peers_) {
-      while (!pending_.empty() && peer.outstanding.size() < 2 * chunk) {
+      for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() < 2 * c; c = chunk()) {
         // The longest run of consecutive indices at the front, up to one chunk.
         const std::uint64_t start = pending_.front();
         std::uint32_t n = 0;
-        while (!pending_.empty() && n < chunk && pending_.front() == start + n) {
+        while (!pending_.empty() && n < c && pending_.front() == start + n) {
           peer.outstanding.push_back(pending_.front());
           pending_.pop_front();
           ++n;
@@ -342,7 +347,7 @@ class LearnerServer::Impl {
     }
     if (e.has_trajectory()) {
       it->second.last_seen = Clock::now();
-      return OnTrajectory(id, it->second, e.trajectory());
+      return OnTrajectory(id, it->second, e.mutable_trajectory());
     }
     ++counters_.malformed;
     Log("rejected a message from %s: %s", name, "no body, or a body only the learner sends [malformed]");
@@ -376,7 +381,9 @@ class LearnerServer::Impl {
     Send(id, Serialize(e));
   }
 
-  void OnTrajectory(const std::string& id, Peer& peer, const pb::Trajectory& t) {
+  // Takes *trajectory's contents when it is kept.
+  void OnTrajectory(const std::string& id, Peer& peer, pb::Trajectory* trajectory) {
+    const pb::Trajectory& t = *trajectory;
     const std::uint64_t current = policy_.policy_version();
     if (t.policy_version() > current || current - t.policy_version() > options_.max_policy_lag) {
       ++counters_.stale;
@@ -398,8 +405,8 @@ class LearnerServer::Impl {
       SendReject(id, pb::INVALID_TRAJECTORY, error);
       return;  // its episode stays outstanding and is reassigned if the worker dies
     }
-    received_[k - first_] = t;
-    received_[k - first_]->set_worker(peer.index);
+    trajectory->set_worker(peer.index);
+    received_[k - first_] = std::move(*trajectory);
     --missing_;
     auto& out = peer.outstanding;
     out.erase(std::remove(out.begin(), out.end(), k), out.end());

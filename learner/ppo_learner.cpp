@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <numeric>
@@ -448,7 +449,12 @@ PpoLearner::~PpoLearner() = default;
 PpoLearner::PpoLearner(PpoLearner&&) noexcept = default;
 PpoLearner& PpoLearner::operator=(PpoLearner&&) noexcept = default;
 
-UpdateSummary PpoLearner::Update(std::span<const pb::Trajectory> batch) { return impl_->Update(batch); }
+UpdateSummary PpoLearner::Update(std::span<const pb::Trajectory> batch) {
+  const auto start = std::chrono::steady_clock::now();
+  UpdateSummary s = impl_->Update(batch);
+  s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return s;
+}
 
 pb::PolicySnapshot PpoLearner::Snapshot() const {
   const Impl& m = *impl_;

@@ -72,6 +72,7 @@ struct UpdateSummary {
   std::int64_t samples = 0;
   int episodes = 0;
   int rejected_episodes = 0;   // malformed trajectories skipped
+  double seconds = 0;          // wall time of the update
   std::string BriefReport() const;
 };
 

@@ -1,0 +1,101 @@
+// BM_LearnerIngest: how many episodes per second the learner's socket takes in (receive, parse, check,
+// assemble the batch), fed by synthetic senders that speak the worker protocol (protos/distributed.proto)
+// over real ZeroMQ TCP on loopback and answer every Assignment with a recorded 60 s episode at once. Divided
+// by one worker's episode rate, it is the worker count at which the socket, not the workers, limits the
+// collection. One iteration = one batch of 200 episodes; items = episodes.
+#include <benchmark/benchmark.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <string>
+#include <thread>
+#include <vector>
+#include <zmq.hpp>
+
+#include "common/config.h"
+#include "distributed.pb.h"
+#include "learner/learner_server.h"
+#include "learner/ppo_learner.h"
+#include "worker/rollout_worker.h"
+
+namespace zerog::learner {
+namespace {
+
+// A worker without the episodes: Hello, then one recorded trajectory per assigned episode index.
+void SyntheticSender(const std::string& endpoint, int index, const pb::Trajectory& recorded,
+                     const std::atomic<bool>& stop) {
+  zmq::context_t context;
+  zmq::socket_t socket(context, zmq::socket_type::dealer);
+  const std::string id = "synthetic-" + std::to_string(getpid()) + "-" + std::to_string(index);
+  socket.set(zmq::sockopt::routing_id, id);
+  socket.set(zmq::sockopt::linger, 0);
+  socket.connect(endpoint);
+  auto send = [&](const pb::Envelope& e) {
+    const std::string bytes = e.SerializeAsString();
+    socket.send(zmq::buffer(bytes), zmq::send_flags::none);
+  };
+  pb::Envelope hello;
+  hello.set_protocol_version(pb::PROTOCOL_V1);
+  hello.mutable_hello()->set_worker_id(id);
+  hello.mutable_hello()->set_host("localhost");
+  hello.mutable_hello()->set_pid(static_cast<std::uint32_t>(getpid()));
+  send(hello);
+  pb::Envelope reply;
+  reply.set_protocol_version(pb::PROTOCOL_V1);
+  *reply.mutable_trajectory() = recorded;
+  while (!stop) {
+    zmq::pollitem_t items[] = {{socket.handle(), 0, ZMQ_POLLIN, 0}};
+    zmq::poll(items, 1, std::chrono::milliseconds(20));
+    zmq::message_t m;
+    while (socket.recv(m, zmq::recv_flags::dontwait)) {
+      pb::Envelope e;
+      if (!e.ParseFromArray(m.data(), static_cast<int>(m.size())) || !e.has_assignment()) continue;
+      const pb::Assignment& a = e.assignment();
+      for (std::uint32_t k = 0; k < a.episode_count(); ++k) {
+        reply.mutable_trajectory()->set_episode_index(a.first_episode() + k);
+        reply.mutable_trajectory()->set_policy_version(a.policy_version());
+        send(reply);
+      }
+    }
+  }
+}
+
+void BM_LearnerIngest(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt");
+  PpoLearner learner(OptionsFromConfig(config, "bench"));
+  const pb::PolicySnapshot policy = learner.Snapshot();
+  // A real first-update episode: the untrained policy runs the whole 60 s, 600 steps.
+  worker::RolloutWorker worker(config, 0);
+  (void)worker.SetPolicy(policy);
+  const pb::Trajectory recorded = worker.RunTrainingEpisode(0);
+
+  ServerOptions options;
+  options.bind = "tcp://127.0.0.1:0";
+  LearnerServer server(config, options);
+  std::atomic<bool> stop{false};
+  std::vector<std::thread> senders;
+  const int sender_count = static_cast<int>(state.range(0));
+  for (int i = 0; i < sender_count; ++i)
+    senders.emplace_back(SyntheticSender, server.endpoint(), i, std::cref(recorded), std::cref(stop));
+
+  constexpr int kBatch = 200;
+  std::vector<pb::Trajectory> batch;
+  std::uint64_t first = 0;
+  // The first batch waits for the senders to join; it is not timed.
+  server.CollectBatch(policy, first, kBatch, &batch, nullptr);
+  first += kBatch;
+  for (auto _ : state) {
+    server.CollectBatch(policy, first, kBatch, &batch, nullptr);
+    first += kBatch;
+  }
+  stop = true;
+  for (auto& t : senders) t.join();
+  state.SetItemsProcessed(state.iterations() * kBatch);
+  state.SetBytesProcessed(state.iterations() * kBatch * static_cast<std::int64_t>(recorded.ByteSizeLong()));
+  state.counters["steps_per_episode"] = recorded.reward_size();
+  state.counters["senders_joined"] = server.worker_count();
+}
+BENCHMARK(BM_LearnerIngest)->Arg(1)->Arg(2)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+}  // namespace
+}  // namespace zerog::learner
