@@ -6,10 +6,14 @@
 //   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
 //                 [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
+//                 [--wait-workers N [--wait-timeout SECONDS]]
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
 // the learner exits with 130 (the last checkpoint stays). Errors: one line on stderr, exit code 2.
+//
+// --wait-workers: the first batch starts once N workers have joined (or after --wait-timeout, 60 s, with
+// whoever came); deploy/slurm/train.sbatch passes its worker count. Workers may still join and leave later.
 //
 // --curve-secret/--curve-authorized: CURVE authentication and encryption (common/curve_keys.h for the files):
 // the learner's secret key, and the public keys of the workers it lets in (a key file, or a folder whose
@@ -36,7 +40,7 @@ int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   const zerog::cli::Args args(argv, {"config", "bind", "out", "episodes", "seed", "worker-timeout", "max-lag",
                                      "max-message-mib", "threads", "ready-fd", "curve-secret",
-                                     "curve-authorized"},
+                                     "curve-authorized", "wait-workers", "wait-timeout"},
                               {});
   zerog::pb::ExperimentConfig config = zerog::LoadConfig(args.Require("config"));
   if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
@@ -46,12 +50,8 @@ int Run(const std::vector<std::string>& argv) {
 
   zerog::learner::ServerOptions options;
   options.bind = args.Require("bind");
-  if (const auto t = args.Get("worker-timeout")) {
-    try {
-      options.worker_timeout_s = std::stod(*t);
-    } catch (const std::exception&) {
-      throw UsageError("--worker-timeout: '" + *t + "': expected seconds");
-    }
+  if (args.Get("worker-timeout")) {
+    options.worker_timeout_s = args.GetSeconds("worker-timeout", options.worker_timeout_s);
     options.heartbeat_interval_s = std::min(0.5, options.worker_timeout_s / 4);
   }
   options.max_policy_lag = args.GetUint("max-lag", 0);
@@ -84,6 +84,11 @@ int Run(const std::vector<std::string>& argv) {
     close(n);
   }
 
+  if (const int wanted = static_cast<int>(args.GetUint("wait-workers", 0)); wanted > 0) {
+    const int joined = server.WaitForWorkers(folder.learner().Snapshot(), wanted, args.GetSeconds("wait-timeout", 60),
+                                             zerog::cli::StopRequested);
+    std::printf("learner: %d of %d workers joined%s\n", joined, wanted, joined < wanted ? " before the timeout" : "");
+  }
   folder.Start("rollout workers over " + server.endpoint());
   std::vector<zerog::pb::Trajectory> batch;
   const auto stop = zerog::cli::StopRequested;

@@ -25,25 +25,14 @@
 namespace {
 
 
-double Seconds(const zerog::cli::Args& args, const std::string& name, double fallback) {
-  const auto v = args.Get(name);
-  if (!v) return fallback;
-  try {
-    const double s = std::stod(*v);
-    if (s > 0) return s;
-  } catch (const std::exception&) {
-  }
-  throw zerog::cli::UsageError("--" + name + ": '" + *v + "': expected seconds > 0");
-}
-
 int Run(const std::vector<std::string>& argv) {
   const zerog::cli::Args args(argv, {"connect", "id", "learner-timeout", "give-up", "curve-server-pub", "curve-secret",
                                           "curve-public"}, {});
   zerog::worker::ClientOptions options;
   options.connect = args.Require("connect");
   options.worker_id = args.GetOr("id", "");
-  options.learner_timeout_s = Seconds(args, "learner-timeout", options.learner_timeout_s);
-  options.give_up_s = Seconds(args, "give-up", options.give_up_s);
+  options.learner_timeout_s = args.GetSeconds("learner-timeout", options.learner_timeout_s);
+  options.give_up_s = args.GetSeconds("give-up", options.give_up_s);
   const auto server = args.Get("curve-server-pub"), secret = args.Get("curve-secret"),
              pub = args.Get("curve-public");
   if (server || secret || pub) {

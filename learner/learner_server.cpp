@@ -153,6 +153,27 @@ class LearnerServer::Impl {
     return true;
   }
 
+  int WaitForWorkers(const pb::PolicySnapshot& policy, int count, double timeout_s,
+                     const std::function<bool()>& should_stop) {
+    policy_ = policy;  // what the Welcomes carry
+    const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                             std::chrono::duration<double>(timeout_s));
+    while (static_cast<int>(peers_.size()) < count && Clock::now() < deadline) {
+      if (should_stop && should_stop()) break;
+      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
+      try {
+        zmq::poll(items, 1, std::chrono::milliseconds(50));
+      } catch (const zmq::error_t& e) {
+        if (e.num() != EINTR) throw;
+        continue;
+      }
+      if (items[0].revents & ZMQ_POLLIN) Drain();
+      DropSilentWorkers();
+      SendHeartbeats();
+    }
+    return static_cast<int>(peers_.size());
+  }
+
   void Shutdown(const std::string& reason) {
     pb::Envelope e;
     e.mutable_shutdown()->set_reason(reason);
@@ -484,6 +505,10 @@ std::string LearnerServer::endpoint() const { return impl_->endpoint(); }
 bool LearnerServer::CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
                                  std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop) {
   return impl_->CollectBatch(policy, first, count, batch, should_stop);
+}
+int LearnerServer::WaitForWorkers(const pb::PolicySnapshot& policy, int count, double timeout_s,
+                                  const std::function<bool()>& should_stop) {
+  return impl_->WaitForWorkers(policy, count, timeout_s, should_stop);
 }
 void LearnerServer::Shutdown(const std::string& reason) { impl_->Shutdown(reason); }
 int LearnerServer::worker_count() const { return impl_->worker_count(); }

@@ -72,6 +72,12 @@ class LearnerServer {
   bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
                     std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop);
 
+  // Welcomes workers (with `policy`) until `count` have joined, timeout_s has passed or should_stop() turns
+  // true; returns how many joined. For batch systems that start all workers at once: the first batch is then
+  // spread over all of them.
+  int WaitForWorkers(const pb::PolicySnapshot& policy, int count, double timeout_s,
+                     const std::function<bool()>& should_stop);
+
   // Tells every known worker to exit.
   void Shutdown(const std::string& reason);
 

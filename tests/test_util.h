@@ -36,15 +36,17 @@ struct CliRun {
   std::string out;
 };
 
-inline CliRun Zerog(const std::string& args) {
-  const std::string cmd = std::string(ZEROG_CLI) + " " + args + " 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
+// A shell command line as a user types it: its exit code, stdout and stderr together.
+inline CliRun Shell(const std::string& command) {
+  FILE* p = popen((command + " 2>&1").c_str(), "r");
   std::string out;
   std::array<char, 4096> buf;
   while (std::size_t n = std::fread(buf.data(), 1, buf.size(), p)) out.append(buf.data(), n);
   const int status = pclose(p);
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
 }
+
+inline CliRun Zerog(const std::string& args) { return Shell(std::string(ZEROG_CLI) + " " + args); }
 
 // A fresh folder under the system's temp directory, unique per test process.
 inline std::string TempDir(const std::string& name) {

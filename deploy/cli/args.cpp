@@ -4,6 +4,7 @@
 #include <cstdio>
 
 #include <charconv>
+#include <cmath>
 
 namespace zerog::cli {
 
@@ -64,6 +65,16 @@ std::uint64_t Args::GetUint(const std::string& name, std::uint64_t fallback) con
   if (ec != std::errc() || end != v->data() + v->size())
     throw UsageError("--" + name + " '" + *v + "': expected a non-negative integer");
   return out;
+}
+
+double Args::GetSeconds(const std::string& name, double fallback) const {
+  const auto v = Get(name);
+  if (!v) return fallback;
+  double s = 0;
+  const auto [end, ec] = std::from_chars(v->data(), v->data() + v->size(), s);
+  if (ec != std::errc() || end != v->data() + v->size() || !std::isfinite(s) || s <= 0)
+    throw UsageError("--" + name + ": '" + *v + "': expected seconds > 0");
+  return s;
 }
 
 std::string Args::GetChoice(const std::string& name, const std::set<std::string>& allowed,

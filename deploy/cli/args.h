@@ -27,6 +27,8 @@ class Args {
   std::string Require(const std::string& name) const;
   std::string GetOr(const std::string& name, const std::string& fallback) const;
   std::uint64_t GetUint(const std::string& name, std::uint64_t fallback) const;
+  // A finite number of seconds > 0.
+  double GetSeconds(const std::string& name, double fallback) const;
   // One of `allowed`, or fallback when absent.
   std::string GetChoice(const std::string& name, const std::set<std::string>& allowed, const std::string& fallback) const;
   bool Has(const std::string& name) const { return switches_.count(name) > 0; }
