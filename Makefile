@@ -20,7 +20,7 @@ bench: build
 	$(BUILD)/zerog-bench --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
 
 train: build
-	$(BUILD)/zerog train --config $(CONFIG) --out $(RUN)
+	$(BUILD)/zerog train --config $(CONFIG) --out $(RUN) --workers $(JOBS)
 
 clean:
 	rm -rf $(BUILD)

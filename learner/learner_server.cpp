@@ -136,16 +136,7 @@ class LearnerServer::Impl {
     while (missing_ > 0) {
       if (should_stop && should_stop()) return false;
       Assign();
-      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
-      try {
-        zmq::poll(items, 1, std::chrono::milliseconds(50));
-      } catch (const zmq::error_t& e) {
-        if (e.num() != EINTR) throw;
-        continue;  // a signal: should_stop() decides
-      }
-      if (items[0].revents & ZMQ_POLLIN) Drain();
-      DropSilentWorkers();
-      SendHeartbeats();
+      Turn();
     }
     batch->clear();
     batch->reserve(count);
@@ -160,18 +151,23 @@ class LearnerServer::Impl {
                                              std::chrono::duration<double>(timeout_s));
     while (static_cast<int>(peers_.size()) < count && Clock::now() < deadline) {
       if (should_stop && should_stop()) break;
-      zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
-      try {
-        zmq::poll(items, 1, std::chrono::milliseconds(50));
-      } catch (const zmq::error_t& e) {
-        if (e.num() != EINTR) throw;
-        continue;
-      }
-      if (items[0].revents & ZMQ_POLLIN) Drain();
-      DropSilentWorkers();
-      SendHeartbeats();
+      Turn();
     }
     return static_cast<int>(peers_.size());
+  }
+
+  // One turn of the socket: up to 50 ms waiting for input, everything that came, liveness, heartbeats.
+  void Turn() {
+    zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
+    try {
+      zmq::poll(items, 1, std::chrono::milliseconds(50));
+    } catch (const zmq::error_t& e) {
+      if (e.num() != EINTR) throw;
+      return;  // a signal: the caller's should_stop() decides
+    }
+    if (items[0].revents & ZMQ_POLLIN) Drain();
+    DropSilentWorkers();
+    SendHeartbeats();
   }
 
   void Shutdown(const std::string& reason) {
