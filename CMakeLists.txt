@@ -21,6 +21,8 @@ find_package(Protobuf REQUIRED)
 find_package(Threads REQUIRED)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
+# System identification (learner/system_id.cpp) fits the platform model with Ceres.
+find_package(Ceres REQUIRED)
 # ZeroMQ between the learner and the rollout workers (cppzmq is header-only over libzmq).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(ZMQ REQUIRED IMPORTED_TARGET libzmq)
@@ -53,7 +55,7 @@ target_link_libraries(zerog_common PUBLIC zerog_protos Eigen3::Eigen Threads::Th
 file(GLOB ZEROG_LEARNER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/learner/*.cpp)
 if(ZEROG_LEARNER_SRC)
   add_library(zerog_learner STATIC ${ZEROG_LEARNER_SRC})
-  target_link_libraries(zerog_learner PUBLIC zerog_common PkgConfig::ZMQ)
+  target_link_libraries(zerog_learner PUBLIC zerog_common PkgConfig::ZMQ Ceres::ceres)
 endif()
 file(GLOB ZEROG_WORKER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/worker/*.cpp)
 if(ZEROG_WORKER_SRC)

@@ -75,7 +75,11 @@ void CheckUncertainty(const pb::Uncertainty& u, Checker& c) {
   c.NonNegative("uncertainty.initial.max_velocity_mps", i.max_velocity_mps());
   c.InRange("uncertainty.initial.max_attitude_deg", i.max_attitude_deg(), 0, 180);
   c.NonNegative("uncertainty.initial.max_rate_degps", i.max_rate_degps());
-  if (u.tilt().enabled()) c.InRange("uncertainty.tilt.max_deg", u.tilt().max_deg(), 0, 5);
+  if (u.tilt().enabled()) {
+    c.InRange("uncertainty.tilt.max_deg", u.tilt().max_deg(), 0, 5);
+    c.InRange("uncertainty.tilt.centre_x_deg", u.tilt().centre_x_deg(), -5, 5);
+    c.InRange("uncertainty.tilt.centre_y_deg", u.tilt().centre_y_deg(), -5, 5);
+  }
   if (u.pushes().enabled()) {
     const auto& p = u.pushes();
     c.InRange("uncertainty.pushes.max_count", p.max_count(), 0, 100);
@@ -97,6 +101,8 @@ void CheckUncertainty(const pb::Uncertainty& u, Checker& c) {
              "a value in [min_force_scale (" + Num(n.min_force_scale()) + "), 2]");
     c.InRange("uncertainty.nozzles.max_misalignment_deg", n.max_misalignment_deg(), 0, 45);
     c.InRange("uncertainty.nozzles.failed_probability", n.failed_probability(), 0, 1);
+    if (n.force_scale_centre_size() > 0)
+      c.PositiveList("uncertainty.nozzles.force_scale_centre", n.force_scale_centre(), kNozzleCount);
   }
   if (u.sensing().enabled()) {
     c.NonNegative("uncertainty.sensing.position_noise_m", u.sensing().position_noise_m());

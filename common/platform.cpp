@@ -1,5 +1,7 @@
 #include "common/platform.h"
 
+#include <algorithm>
+#include <bit>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -115,6 +117,29 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
   }
   nozzle_seconds_ += total * h;
   return open;
+}
+
+void PlatformSim::HoldValves(std::uint8_t valves, double duration_s) {
+  const int n = std::max(1, static_cast<int>(std::ceil(duration_s / h_ - 1e-9)));
+  const double h = duration_s / n, hh = 0.5 * h * h;
+  const Wrench& u = wrench_of_valves_[valves];
+  const double alpha = u[2] * inv_inertia_;
+  double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
+  double theta = state_[kTheta];
+  for (int k = 0; k < n; ++k) {
+    const double mid = theta + 0.5 * w * h + 0.125 * alpha * h * h;
+    const double cm = std::cos(mid), sm = std::sin(mid);
+    const double ax = tilt_.x() + (cm * u[0] - sm * u[1]) * inv_mass_;
+    const double ay = tilt_.y() + (sm * u[0] + cm * u[1]) * inv_mass_;
+    x += vx * h + ax * hh;
+    y += vy * h + ay * hh;
+    vx += ax * h;
+    vy += ay * h;
+    theta += w * h + alpha * hh;
+    w += alpha * h;
+  }
+  state_ << x, y, vx, vy, WrapAngle(theta), w;
+  nozzle_seconds_ += std::popcount(valves) * duration_s;
 }
 
 }  // namespace zerog

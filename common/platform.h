@@ -33,6 +33,9 @@ class PlatformSim {
   // and the open nozzles' wrench drives the platform (exact for constant orientation; the rotation of the
   // thrust is taken at each sub-step's midpoint). Returns the fraction of the period each nozzle was open.
   NozzleDuty Step(const NozzleDuty& duty);
+  // Holds the valve pattern (bit i = nozzle i open) for duration_s, bypassing the PWPF: how the system
+  // identification excitation (common/excitation.h) plays whole periods. Same sub-step physics as Step.
+  void HoldValves(std::uint8_t valves, double duration_s);
   // An impulsive push: lab-frame velocity and angular-velocity change.
   void Kick(const Eigen::Vector2d& dv_mps, double dw_radps);
 

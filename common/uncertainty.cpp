@@ -1,5 +1,7 @@
 #include "common/uncertainty.h"
 
+#include "common/excitation.h"
+
 #include <algorithm>
 #include <random>
 #include <stdexcept>
@@ -67,6 +69,9 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
   if (u.tilt().enabled()) {
     const double beta = draw.Uniform(0, u.tilt().max_deg());
     c.truth.tilt_accel_mps2 = kGravity * std::sin(DegToRad(beta)) * draw.Direction();
+    // A measured tilt (zerog sysid) centres the draw; zero by default.
+    c.truth.tilt_accel_mps2 += kGravity * Eigen::Vector2d(std::sin(DegToRad(u.tilt().centre_x_deg())),
+                                                          std::sin(DegToRad(u.tilt().centre_y_deg())));
   }
   if (u.pushes().enabled()) {
     const auto& p = u.pushes();
@@ -88,6 +93,7 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
     const auto& n = u.nozzles();
     for (int k = 0; k < kNozzleCount; ++k) {
       c.truth.force_scale[k] = draw.Uniform(n.min_force_scale(), std::max(n.min_force_scale(), n.max_force_scale()));
+      if (n.force_scale_centre_size() == kNozzleCount) c.truth.force_scale[k] *= n.force_scale_centre(k);
       c.truth.misalignment_rad[k] = draw.Symmetric(DegToRad(n.max_misalignment_deg()));
     }
     if (draw.Uniform(0, 1) < n.failed_probability()) c.truth.failed_nozzle = draw.Integer(0, kNozzleCount - 1);
@@ -118,7 +124,8 @@ EpisodeConditions PaperDisturbanceScenario(const pb::ExperimentConfig& config) {
 EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed) {
   if (name == "paper-disturbance") return PaperDisturbanceScenario(config);
   if (name == "random") return SampleConditions(config, seed, /*training=*/false);
-  throw std::invalid_argument("unknown scenario '" + name + "': expected paper-disturbance or random");
+  if (name == "sysid") return SysidScenario(config, seed);
+  throw std::invalid_argument("unknown scenario '" + name + "': expected paper-disturbance, random or sysid");
 }
 
 }  // namespace zerog

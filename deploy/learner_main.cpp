@@ -6,6 +6,9 @@
 //   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
 //                 [--eval-threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
+//                 [--calibration FILE]
+//
+// --calibration: a zerog sysid calibration applied to the config (common/calibration.h), as zerog train does.
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
@@ -22,6 +25,7 @@
 #include <string>
 #include <vector>
 
+#include "common/calibration.h"
 #include "common/config.h"
 #include "common/curve_keys.h"
 #include "deploy/cli/args.h"
@@ -35,12 +39,17 @@ int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   const zerog::cli::Args args(argv, {"config", "bind", "out", "episodes", "seed", "worker-timeout", "max-lag",
                                      "max-message-mib", "eval-threads", "ready-fd", "curve-secret",
-                                     "curve-authorized"},
+                                     "curve-authorized", "calibration"},
                               {});
   zerog::pb::ExperimentConfig config = zerog::LoadConfig(args.Require("config"));
   if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
   if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
   std::string error;
+  if (const auto file = args.Get("calibration")) {
+    zerog::pb::Calibration calibration;
+    if (!zerog::ReadCalibration(*file, &calibration, &error) || !zerog::ApplyCalibration(calibration, &config, &error))
+      throw UsageError("--calibration: " + error);
+  }
   if (!zerog::ValidateConfig(config, &error)) throw UsageError(error);
 
   zerog::learner::ServerOptions options;

@@ -2,13 +2,16 @@
 //   zerog eval POLICY --scenario paper-disturbance --out DIR [--config FILE] [--json]
 //   zerog eval POLICY --episodes N [--seed S] [--config FILE] [--json]
 //   zerog eval --controller mpc --config FILE (--scenario ... --out DIR | --episodes N)
-// The config defaults to config.pbtxt beside the policy (its run folder).
+// The config defaults to config.pbtxt beside the policy (its run folder). --truth CALIBRATION: every episode runs on
+// that platform (mass, inertia, tilt, nozzle thrust) instead of one drawn from the config's ranges.
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
+#include <optional>
 #include <sstream>
 #include <thread>
 
+#include "common/calibration.h"
 #include "common/config.h"
 #include "common/episode.h"
 #include "common/files.h"
@@ -111,8 +114,9 @@ bool PlotScenario(const EpisodeResult& r, const EpisodeConditions& cond, const s
 }
 
 int Scenario(const pb::ExperimentConfig& config, const ControllerFactory& factory, const std::string& name,
-             const std::string& dir, bool json) {
-  const EpisodeConditions cond = ScenarioByName(name, config, config.seed());
+             const std::string& dir, bool json, const std::optional<PlatformTruth>& truth) {
+  EpisodeConditions cond = ScenarioByName(name, config, config.seed());
+  if (truth) cond.truth = *truth;
   EpisodeRunner runner(config);
   std::shared_ptr<Policy> holder;
   const EpisodeResult r = runner.Run(cond, factory.Make(holder), /*record=*/true);
@@ -151,7 +155,7 @@ int Scenario(const pb::ExperimentConfig& config, const ControllerFactory& factor
 }
 
 int Episodes(const pb::ExperimentConfig& config, const ControllerFactory& factory, int count, std::uint64_t seed,
-             bool json) {
+             bool json, const std::optional<PlatformTruth>& truth) {
   std::vector<EpisodeResult> results(count);
   const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
   std::vector<EpisodeRunner> runners;
@@ -162,7 +166,9 @@ int Episodes(const pb::ExperimentConfig& config, const ControllerFactory& factor
     controllers.push_back(factory.Make(holders[t]));
   }
   ParallelFor(count, threads, [&](unsigned t, int i) {
-    results[i] = runners[t].Run(SampleConditions(config, EpisodeSeed(seed, kTestWorker, i), false), controllers[t], false);
+    EpisodeConditions cond = SampleConditions(config, EpisodeSeed(seed, kTestWorker, i), false);
+    if (truth) cond.truth = *truth;
+    results[i] = runners[t].Run(cond, controllers[t], false);
   });
 
   int ok = 0;
@@ -200,7 +206,7 @@ int Episodes(const pb::ExperimentConfig& config, const ControllerFactory& factor
 }  // namespace
 
 int Eval(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "scenario", "out", "episodes", "seed", "controller"}, {"json"});
+  const Args args(argv, {"config", "scenario", "out", "episodes", "seed", "controller", "truth"}, {"json"});
   const std::string controller = args.GetChoice("controller", {"policy", "mpc"}, "policy");
   ControllerFactory factory;
   factory.use_mpc = controller == "mpc";
@@ -217,14 +223,21 @@ int Eval(const std::vector<std::string>& argv) {
   if (config_path.empty()) throw UsageError("missing --config");
   factory.config = LoadConfig(config_path);
   const bool json = args.Has("json");
+  std::optional<PlatformTruth> truth;
+  if (const auto file = args.Get("truth")) {
+    pb::Calibration c;
+    std::string error;
+    if (!ReadCalibration(*file, &c, &error)) throw UsageError("--truth: " + error);
+    truth = TruthFromCalibration(c);
+  }
   if (args.Get("scenario")) {
     const std::string scenario = args.GetChoice("scenario", {"paper-disturbance"}, "paper-disturbance");
-    return Scenario(factory.config, factory, scenario, args.Require("out"), json);
+    return Scenario(factory.config, factory, scenario, args.Require("out"), json, truth);
   }
   if (!args.Get("episodes")) throw UsageError("expected --scenario paper-disturbance --out DIR or --episodes N");
   const auto episodes = args.GetUint("episodes", 0);
   if (episodes < 1 || episodes > 1000000) throw UsageError("--episodes: expected 1..1000000");
-  return Episodes(factory.config, factory, static_cast<int>(episodes), args.GetUint("seed", 1), json);
+  return Episodes(factory.config, factory, static_cast<int>(episodes), args.GetUint("seed", 1), json, truth);
 }
 
 }  // namespace zerog::cli

@@ -1,6 +1,8 @@
 // zerog: the user's command-line tool.
 //   zerog mpc --config FILE --states CSV
 //   zerog simulate --config FILE --controller mpc|zero --scenario paper-disturbance|random --seed N --out DIR
+//   zerog simulate --config FILE --scenario sysid [--pose-rate HZ] [--truth CALIBRATION] --out DIR
+//   zerog sysid LOG... --config FILE --out CALIBRATION.pbtxt
 // Usage errors, bad configs and malformed input: one line on stderr and exit code 2.
 #include <charconv>
 #include <cstdio>
@@ -8,14 +10,17 @@
 #include <iostream>
 #include <sstream>
 
+#include "common/calibration.h"
 #include "common/config.h"
 #include "common/episode.h"
+#include "common/excitation.h"
 #include "common/files.h"
 #include "common/mpc_reference.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
 #include "deploy/cli/args.h"
 #include "deploy/cli/keygen.h"
+#include "deploy/cli/sysid.h"
 #include "deploy/cli/train.h"
 
 namespace zerog::cli {
@@ -25,11 +30,15 @@ constexpr const char* kUsage =
     "usage: zerog <command> [options]\n"
     "  mpc       --config FILE --states CSV          MPC input u*_0 (body frame) and s' for each state row\n"
     "  simulate  --config FILE [--controller mpc|zero] [--scenario paper-disturbance|random] [--seed N]\n"
-    "            --out DIR                           one closed-loop episode through the nozzle chain\n"
-    "  train     --config FILE --out DIR [--episodes N] [--seed S] [--threads T]\n"
+    "            [--truth CALIBRATION] --out DIR     one closed-loop episode through the nozzle chain\n"
+    "  simulate  --config FILE --scenario sysid [--pose-rate HZ] [--seed N] [--truth CALIBRATION] --out DIR\n"
+    "                                                the system identification excitation: DIR/pose_log.csv\n"
+    "  sysid     LOG... --config FILE --out CALIBRATION.pbtxt [--mass-kg M]\n"
+    "                                                fit mass, inertia, floor tilt, nozzle thrust (Ceres)\n"
+    "  train     --config FILE --out DIR [--episodes N] [--seed S] [--threads T] [--calibration FILE]\n"
     "                                                PPO training; resumes from DIR's checkpoint\n"
     "  eval      POLICY --scenario paper-disturbance --out DIR | POLICY --episodes N [--seed S]\n"
-    "            [--controller mpc] [--config FILE] [--json]  the policy (or MPC) on test episodes\n"
+    "            [--controller mpc] [--config FILE] [--truth CALIBRATION] [--json]  the policy (or MPC) on test episodes\n"
     "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n"
     "  keygen    --out DIR [--force]                 CURVE keys for distributed training: learner.key/.pub,\n"
     "                                                worker.key/.pub\n";
@@ -96,14 +105,33 @@ int Mpc(const std::vector<std::string>& argv) {
 }
 
 int Simulate(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "controller", "scenario", "seed", "out"}, {});
+  const Args args(argv, {"config", "controller", "scenario", "seed", "out", "pose-rate", "truth"}, {});
   const auto config = LoadConfig(args.Require("config"));
   const std::string controller_name = args.GetChoice("controller", {"mpc", "zero"}, "mpc");
-  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random"}, "random");
+  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random", "sysid"}, "random");
   const std::uint64_t seed = args.GetUint("seed", config.seed());
   const std::string out = args.Require("out");
 
-  const EpisodeConditions conditions = ScenarioByName(scenario, config, seed);
+  EpisodeConditions conditions = ScenarioByName(scenario, config, seed);
+  if (const auto truth = args.Get("truth")) {  // a given true platform instead of the drawn one
+    pb::Calibration c;
+    std::string error;
+    if (!ReadCalibration(*truth, &c, &error)) throw UsageError("--truth: " + error);
+    conditions.truth = TruthFromCalibration(c);
+  }
+  if (scenario == "sysid") {
+    if (args.Get("controller")) throw UsageError("--controller: the sysid scenario is open loop (its own guard)");
+    const double rate = static_cast<double>(args.GetUint("pose-rate", 240));
+    const auto samples = RecordExcitation(config, conditions, rate);
+    const std::string path = (std::filesystem::path(out) / "pose_log.csv").string();
+    WriteFileOrThrow(path, PoseLogCsv(samples));
+    const PoseSample& last = samples.back();
+    std::printf("scenario=sysid rows=%zu pose_rate_hz=%g duration_s=%g final_position_m=%.3f,%.3f seed=%llu "
+                "pose_log=%s\n",
+                samples.size(), rate, last.time_s, last.x, last.y, static_cast<unsigned long long>(seed), path.c_str());
+    return 0;
+  }
+  if (args.Get("pose-rate")) throw UsageError("--pose-rate: only with --scenario sysid");
   EpisodeRunner runner(config);
   const Controller controller = controller_name == "mpc" ? MpcController(config) : ZeroController();
   const EpisodeResult result = runner.Run(conditions, controller, /*record=*/true);
@@ -128,11 +156,12 @@ int Main(int argc, char** argv) {
     if (command == "plot") return Plot(rest);
     if (command == "eval") return Eval(rest);
     if (command == "keygen") return Keygen(rest);
+    if (command == "sysid") return Sysid(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train, eval, plot or keygen; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, plot or keygen; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {

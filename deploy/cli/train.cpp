@@ -22,6 +22,7 @@
 #include <filesystem>
 #include <thread>
 
+#include "common/calibration.h"
 #include "common/config.h"
 #include "common/parallel.h"
 #include "deploy/cli/args.h"
@@ -167,7 +168,7 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
                                            // the evaluation may take every core.
                                            "--eval-threads",
                                            std::to_string(std::max(1u, std::thread::hardware_concurrency()))};
-  for (const char* name : {"episodes", "seed"})
+  for (const char* name : {"episodes", "seed", "calibration"})
     if (const auto v = args.Get(name)) learner_argv.insert(learner_argv.end(), {std::string("--") + name, *v});
   // --curve-dir: the folder zerog keygen wrote; the learner admits worker.pub only.
   std::vector<std::string> worker_curve;
@@ -240,11 +241,17 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
 }  // namespace
 
 int Train(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers", "curve-dir"}, {});
+  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers", "curve-dir", "calibration"}, {});
   pb::ExperimentConfig config = LoadConfig(args.Require("config"));
   if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
   if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
   std::string error;
+  // The calibrated config is the run's config: the run folder stores it, so a resume must bring the same file.
+  if (const auto file = args.Get("calibration")) {
+    pb::Calibration calibration;
+    if (!ReadCalibration(*file, &calibration, &error) || !ApplyCalibration(calibration, &config, &error))
+      throw UsageError("--calibration: " + error);
+  }
   if (!ValidateConfig(config, &error)) throw UsageError(error);
   if (args.Get("workers")) {
     const std::uint64_t workers = args.GetUint("workers", 0);

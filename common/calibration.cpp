@@ -1,0 +1,113 @@
+#include "common/calibration.h"
+
+#include <google/protobuf/text_format.h>
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+#include "common/files.h"
+
+namespace zerog {
+namespace {
+
+constexpr double kGravity = 9.80665;
+
+std::string Num(double v) {
+  std::ostringstream s;
+  s << v;
+  return s.str();
+}
+
+bool Check(const std::string& name, const pb::Estimate& e, bool positive, std::string* error) {
+  if (!(std::isfinite(e.value()) && (!positive || e.value() > 0))) {
+    *error = name + ": " + Num(e.value()) + (positive ? ": expected a finite value > 0" : ": expected a finite value");
+    return false;
+  }
+  if (!(std::isfinite(e.std_dev()) && e.std_dev() >= 0)) {
+    *error = name + ".std_dev: " + Num(e.std_dev()) + ": expected a finite value >= 0";
+    return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+bool ValidateCalibration(const pb::Calibration& c, std::string* error) {
+  if (!Check("mass_kg", c.mass_kg(), true, error) || !Check("inertia_kgm2", c.inertia_kgm2(), true, error) ||
+      !Check("tilt_x_deg", c.tilt_x_deg(), false, error) || !Check("tilt_y_deg", c.tilt_y_deg(), false, error))
+    return false;
+  if (std::abs(c.tilt_x_deg().value()) > 5 || std::abs(c.tilt_y_deg().value()) > 5) {
+    *error = "tilt_x_deg, tilt_y_deg: " + Num(c.tilt_x_deg().value()) + ", " + Num(c.tilt_y_deg().value()) +
+             ": expected values in [-5, 5]";
+    return false;
+  }
+  if (c.force_scale_size() != kNozzleCount) {
+    *error = "force_scale: " + std::to_string(c.force_scale_size()) + " values: expected " +
+             std::to_string(kNozzleCount);
+    return false;
+  }
+  for (int i = 0; i < kNozzleCount; ++i)
+    if (!Check("force_scale[" + std::to_string(i) + "]", c.force_scale(i), true, error)) return false;
+  return true;
+}
+
+bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error) {
+  std::string text;
+  if (!ReadFile(path, &text, error)) return false;
+  if (!google::protobuf::TextFormat::ParseFromString(text, out)) {
+    *error = path + ": not a zerog.pb.Calibration in protobuf text format";
+    return false;
+  }
+  if (!ValidateCalibration(*out, error)) {
+    *error = path + ": " + *error;
+    return false;
+  }
+  return true;
+}
+
+bool ApplyCalibration(const pb::Calibration& c, pb::ExperimentConfig* config, std::string* error) {
+  if (!ValidateCalibration(c, error)) return false;
+  const double m = c.mass_kg().value(), j = c.inertia_kgm2().value();
+  config->mutable_platform()->set_mass_kg(m);
+  config->mutable_platform()->set_inertia_kgm2(j);
+  auto* u = config->mutable_uncertainty();
+  auto* me = u->mutable_model_error();
+  me->set_enabled(true);
+  me->set_mass_frac(std::max(kMinMassFrac, kCalibrationSigmas * c.mass_kg().std_dev() / m));
+  me->set_inertia_frac(std::max(kMinInertiaFrac, kCalibrationSigmas * c.inertia_kgm2().std_dev() / j));
+  auto* tilt = u->mutable_tilt();
+  tilt->set_enabled(true);
+  tilt->set_centre_x_deg(c.tilt_x_deg().value());
+  tilt->set_centre_y_deg(c.tilt_y_deg().value());
+  tilt->set_max_deg(
+      std::max(kMinTiltDeg, kCalibrationSigmas * std::max(c.tilt_x_deg().std_dev(), c.tilt_y_deg().std_dev())));
+  auto* n = u->mutable_nozzles();
+  if (!n->enabled()) {  // keep a config's misalignment and failure odds; none when it had no nozzle randomization
+    n->set_max_misalignment_deg(0);
+    n->set_failed_probability(0);
+  }
+  n->set_enabled(true);
+  double frac = kMinForceScaleFrac;
+  n->clear_force_scale_centre();
+  for (int i = 0; i < kNozzleCount; ++i) {
+    frac = std::max(frac, kCalibrationSigmas * c.force_scale(i).std_dev() / c.force_scale(i).value());
+    n->add_force_scale_centre(c.force_scale(i).value());
+  }
+  frac = std::min(frac, 0.9);
+  n->set_min_force_scale(1 - frac);
+  n->set_max_force_scale(1 + frac);
+  return true;
+}
+
+PlatformTruth TruthFromCalibration(const pb::Calibration& c) {
+  PlatformTruth t;
+  t.mass_kg = c.mass_kg().value();
+  t.inertia_kgm2 = c.inertia_kgm2().value();
+  t.tilt_accel_mps2 = kGravity * Eigen::Vector2d(std::sin(DegToRad(c.tilt_x_deg().value())),
+                                                 std::sin(DegToRad(c.tilt_y_deg().value())));
+  for (int i = 0; i < kNozzleCount && i < c.force_scale_size(); ++i) t.force_scale[i] = c.force_scale(i).value();
+  return t;
+}
+
+}  // namespace zerog

@@ -1,0 +1,31 @@
+// A measured platform (protos/calibration.proto, written by zerog sysid) applied to the experiment config: the
+// MPC's nominal model becomes the measured one and the randomization is centred on the estimates. The same
+// message read as a true platform drives `zerog simulate --truth` and `zerog eval --truth`.
+#pragma once
+
+#include <string>
+
+#include "calibration.pb.h"
+#include "common/platform.h"
+#include "experiment.pb.h"
+
+namespace zerog {
+
+// Widths of the randomization around the estimates: 3 sigma, never below a floor (gas burns a percent of the
+// mass in a run; 0.01 deg is as fine as the fit resolves the tilt).
+constexpr double kCalibrationSigmas = 3;
+constexpr double kMinMassFrac = 0.01, kMinInertiaFrac = 0.02, kMinTiltDeg = 0.01, kMinForceScaleFrac = 0.02;
+
+// Every estimate finite, mass and inertia > 0, 8 nozzle scales > 0, std devs >= 0; else "field: value: expected".
+bool ValidateCalibration(const pb::Calibration& calibration, std::string* error);
+// Reads and validates a calibration in protobuf text format; the error names the file.
+bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error);
+
+// platform.mass_kg and inertia_kgm2 := the estimates (the MPC's model); model_error, tilt and nozzle ranges
+// centred on the estimates with half-widths max(3 sigma, floor). Misalignment and failure odds stay as they were.
+bool ApplyCalibration(const pb::Calibration& calibration, pb::ExperimentConfig* config, std::string* error);
+
+// The platform the calibration describes, taken as the truth (no misalignment, no failed nozzle).
+PlatformTruth TruthFromCalibration(const pb::Calibration& calibration);
+
+}  // namespace zerog

@@ -1,0 +1,134 @@
+#include "common/excitation.h"
+
+#include <cmath>
+#include <cstdio>
+#include <random>
+#include <stdexcept>
+
+#include "common/platform.h"
+
+namespace zerog {
+namespace {
+
+// One doublet every 16 periods: leader on [0, 2), coast, partner on [7, 9), guard slots [9, 16).
+constexpr int kCyclePeriods = 16;
+constexpr int kPulsePeriods = 2;
+constexpr int kPartnerStart = 7;
+constexpr int kGuardStart = 9;
+// Guard: damp spin above this rate, push back when the position predicted this far ahead leaves the box.
+constexpr double kGuardRateRadps = DegToRad(10);
+constexpr double kGuardLookaheadS = 2.0;
+constexpr double kGuardBoxM = 0.25;
+
+long PeriodIndex(double t_s) { return static_cast<long>(std::floor(t_s / kExcitationPeriodS + 1e-6)); }
+
+}  // namespace
+
+Excitation::Excitation(const ThrusterLayout& layout) {
+  const double eps = 1e-9 * (1 + layout.nozzles()[0].force_n);
+  for (int a = 0; a < kNozzleCount; ++a) {
+    for (int b = a + 1; b < kNozzleCount; ++b) {
+      const Wrench w = layout.NozzleWrench(a) + layout.NozzleWrench(b);
+      const Pattern p{static_cast<std::uint8_t>((1 << a) | (1 << b)), w};
+      if (std::abs(w[2]) < eps && w.head<2>().norm() > eps) pure_forces_.push_back(p);
+      if (w.head<2>().norm() < eps && w[2] > eps) spin_up_ = p;
+      if (w.head<2>().norm() < eps && w[2] < -eps) spin_down_ = p;
+    }
+  }
+}
+
+std::uint8_t Excitation::Script(double t_s) const {
+  const long p = PeriodIndex(t_s);
+  if (p < 0 || p * kExcitationPeriodS >= kExcitationDurationS - 1e-9) return 0;
+  const long doublet = p / kCyclePeriods, slot = p % kCyclePeriods;
+  const int leader = static_cast<int>(doublet % kNozzleCount);
+  const int partner = leader ^ 1;  // the other nozzle of the same anchor: the opposite wrench
+  if (slot < kPulsePeriods) return static_cast<std::uint8_t>(1 << leader);
+  if (slot >= kPartnerStart && slot < kPartnerStart + kPulsePeriods) return static_cast<std::uint8_t>(1 << partner);
+  return 0;
+}
+
+std::uint8_t Excitation::Valves(double t_s, const State& s) const {
+  const long p = PeriodIndex(t_s);
+  if (p < 0 || p * kExcitationPeriodS >= kExcitationDurationS - 1e-9) return 0;
+  if (p % kCyclePeriods < kGuardStart) return Script(t_s);
+  if (std::abs(s[kOmega]) > kGuardRateRadps) return s[kOmega] > 0 ? spin_down_.valves : spin_up_.valves;
+  const Eigen::Vector2d ahead = s.head<2>() + kGuardLookaheadS * s.segment<2>(kVx);
+  if (ahead.norm() <= kGuardBoxM) return 0;
+  // The pure-force pair whose lab-frame push points most against the predicted offset.
+  const double c = std::cos(s[kTheta]), sn = std::sin(s[kTheta]);
+  std::uint8_t best = 0;
+  double best_dot = -0.5;
+  for (const Pattern& f : pure_forces_) {
+    const Eigen::Vector2d lab(c * f.wrench[0] - sn * f.wrench[1], sn * f.wrench[0] + c * f.wrench[1]);
+    const double dot = -lab.normalized().dot(ahead.normalized());
+    if (dot > best_dot) {
+      best_dot = dot;
+      best = f.valves;
+    }
+  }
+  return best;
+}
+
+EpisodeConditions SysidScenario(const pb::ExperimentConfig& config, std::uint64_t seed) {
+  EpisodeConditions c = SampleConditions(config, seed, /*training=*/false);
+  c.initial = State::Zero();
+  c.pushes.clear();
+  c.time_limit_s = kExcitationDurationS;
+  c.end_on_success = false;
+  return c;
+}
+
+std::vector<PoseSample> RecordExcitation(const pb::ExperimentConfig& config, const EpisodeConditions& cond,
+                                         double pose_rate_hz) {
+  const double per_period = pose_rate_hz * kExcitationPeriodS;
+  const long rows = std::lround(per_period);
+  if (!(rows >= 1 && std::abs(per_period - rows) < 1e-6 && rows <= 10000))
+    throw std::invalid_argument("pose rate " + std::to_string(pose_rate_hz) +
+                                " Hz: expected a multiple of 10 Hz up to 100 kHz (whole rows per 0.1 s period)");
+  const Excitation excitation{ThrusterLayout(config.thrusters())};
+  PlatformSim sim(config, cond.truth);
+  sim.Reset(cond.initial);
+  std::mt19937_64 rng(cond.noise_seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  const auto sample = [&](double t, const NozzleDuty& open) {
+    const State& s = sim.state();
+    PoseSample p;
+    p.time_s = t;
+    p.x = s[kX] + cond.position_noise_m * normal(rng);
+    p.y = s[kY] + cond.position_noise_m * normal(rng);
+    p.theta = WrapAngle(s[kTheta] + cond.attitude_noise_rad * normal(rng));
+    p.open = open;
+    return p;
+  };
+  const long periods = std::lround(kExcitationDurationS / kExcitationPeriodS);
+  const double dt = 1.0 / pose_rate_hz;
+  std::vector<PoseSample> out;
+  out.reserve(periods * rows + 1);
+  for (long p = 0; p < periods; ++p) {
+    const std::uint8_t valves = excitation.Valves(p * kExcitationPeriodS, sim.state());
+    NozzleDuty open;
+    for (int i = 0; i < kNozzleCount; ++i) open[i] = (valves >> i) & 1;
+    for (long r = 0; r < rows; ++r) {
+      out.push_back(sample(static_cast<double>(p * rows + r) / pose_rate_hz, open));
+      sim.HoldValves(valves, dt);
+    }
+  }
+  out.push_back(sample(static_cast<double>(periods * rows) / pose_rate_hz, NozzleDuty::Zero()));
+  return out;
+}
+
+std::string PoseLogCsv(const std::vector<PoseSample>& samples) {
+  std::string out = "time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7\n";
+  out.reserve(samples.size() * 64);
+  char buf[160];
+  for (const PoseSample& s : samples) {
+    const int n = std::snprintf(buf, sizeof buf, "%.9g,%.9g,%.9g,%.9g,%g,%g,%g,%g,%g,%g,%g,%g\n", s.time_s, s.x, s.y,
+                                s.theta, s.open[0], s.open[1], s.open[2], s.open[3], s.open[4], s.open[5], s.open[6],
+                                s.open[7]);
+    out.append(buf, n);
+  }
+  return out;
+}
+
+}  // namespace zerog

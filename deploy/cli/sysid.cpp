@@ -1,0 +1,60 @@
+// zerog sysid: fits mass, yaw inertia, floor tilt and per-nozzle thrust to one or more recordings (CSV with
+// time_s, x, y, theta, n0..n7 by header name: `zerog simulate --scenario sysid`'s pose_log.csv, its trajectory.csv,
+// or the edge agent's telemetry log) and writes the calibration (protos/calibration.proto) that
+// `zerog train --calibration` takes. --mass-kg: the weighed mass, which tells mass and thrust apart; without it the
+// nozzles' mean thrust is taken as nominal. An unexcited parameter is an error ("parameter X is not observable").
+#include "deploy/cli/sysid.h"
+
+#include <google/protobuf/text_format.h>
+
+#include <cmath>
+#include <cstdio>
+
+#include "common/config.h"
+#include "common/files.h"
+#include "deploy/cli/args.h"
+#include "learner/system_id.h"
+
+namespace zerog::cli {
+namespace {
+
+double GetDouble(const Args& args, const std::string& name, double fallback, const char* expected) {
+  const auto v = args.Get(name);
+  if (!v) return fallback;
+  try {
+    std::size_t used = 0;
+    const double d = std::stod(*v, &used);
+    if (used == v->size() && std::isfinite(d) && d > 0) return d;
+  } catch (const std::exception&) {
+  }
+  throw UsageError("--" + name + ": '" + *v + "': expected " + expected);
+}
+
+}  // namespace
+
+int Sysid(const std::vector<std::string>& argv) {
+  const Args args(argv, {"config", "out", "mass-kg", "mass-std-kg", "segment-s", "threads"}, {});
+  if (args.positional().empty()) throw UsageError("expected one or more recordings (LOG.csv ...) before the options");
+  const auto config = LoadConfig(args.Require("config"));
+  const std::string out = args.Require("out");
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.weighed_mass_kg = GetDouble(args, "mass-kg", 0, "the weighed mass in kg (> 0)");
+  options.weighed_mass_std_kg = GetDouble(args, "mass-std-kg", options.weighed_mass_std_kg, "kg (> 0)");
+  options.segment_s = GetDouble(args, "segment-s", options.segment_s, "seconds (> 0)");
+  options.threads = static_cast<int>(args.GetUint("threads", 1));
+  if (options.threads < 1 || options.threads > 256) throw UsageError("--threads: expected 1..256");
+
+  std::vector<learner::Recording> recordings(args.positional().size());
+  std::string error;
+  for (std::size_t i = 0; i < recordings.size(); ++i)
+    if (!learner::ReadRecording(args.positional()[i], &recordings[i], &error)) throw UsageError(error);
+  const learner::FitSummary fit = learner::Fit(recordings, config, options);
+  if (!fit.ok) throw std::runtime_error(fit.message);
+  std::string text;
+  google::protobuf::TextFormat::PrintToString(fit.calibration, &text);
+  WriteFileOrThrow(out, "# zerog sysid calibration (protos/calibration.proto)\n" + text);
+  std::printf("%s\nwrote %s\n", fit.BriefReport().c_str(), out.c_str());
+  return 0;
+}
+
+}  // namespace zerog::cli

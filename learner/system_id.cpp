@@ -1,0 +1,576 @@
+#include "learner/system_id.h"
+
+#include <ceres/ceres.h>
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <array>
+#include <charconv>
+#include <chrono>
+#include <cstdlib>
+#include <cmath>
+#include <map>
+#include <memory>
+#include <sstream>
+
+#include "common/files.h"
+#include "common/thrusters.h"
+
+namespace zerog::learner {
+namespace {
+
+constexpr double kGravity = 9.80665;
+constexpr double kDeg = std::numbers::pi / 180.0;
+constexpr int kGlobalCount = 12;          // mass, inertia, 8 scales, 2 tilt components
+constexpr double kMaxSubstepS = 1.0 / 200;  // a 240 Hz row is one sub-step; a 10 Hz row is split in 20
+constexpr double kMaxGapS = 0.5;          // a longer gap between rows ends a segment
+constexpr int kMinSegmentSamples = 5;
+constexpr int kMinSamples = 10;
+
+const char* const kRequired[] = {"time_s", "x", "y", "theta", "n0", "n1", "n2", "n3", "n4", "n5", "n6", "n7"};
+
+std::string Trim(std::string_view s) {
+  const auto b = s.find_first_not_of(" \t\r");
+  if (b == std::string_view::npos) return "";
+  const auto e = s.find_last_not_of(" \t\r");
+  return std::string(s.substr(b, e - b + 1));
+}
+
+std::vector<std::string> SplitCells(const std::string& line) {
+  std::vector<std::string> cells;
+  std::size_t start = 0;
+  for (;;) {
+    const auto comma = line.find(',', start);
+    cells.push_back(Trim(std::string_view(line).substr(start, comma == std::string::npos ? std::string::npos
+                                                                                           : comma - start)));
+    if (comma == std::string::npos) return cells;
+    start = comma + 1;
+  }
+}
+
+std::string Fmt(double v, const char* format = "%.4g") {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, format, v);
+  return buf;
+}
+
+std::string GlobalName(int j) {
+  if (j == 0) return "mass_kg";
+  if (j == 1) return "inertia_kgm2";
+  if (j < 10) return "force_scale[" + std::to_string(j - 2) + "]";
+  return j == 10 ? "tilt_x_deg" : "tilt_y_deg";
+}
+
+// sign(r) sqrt(2 rho(r^2)) for Huber's rho: the sum of squares of these is the robust cost, so that each pose
+// is robustified alone although a segment is one residual block.
+template <typename T>
+T Robust(const T& r, double delta) {
+  using std::abs;
+  using std::sqrt;
+  if (abs(r) <= T(delta)) return r;
+  const T s = sqrt(2.0 * delta * abs(r) - delta * delta);
+  return r < T(0) ? -s : s;
+}
+
+// One multiple-shooting segment: its start state is a parameter; the recorded nozzle history drives eq. (7)-(8)
+// and every recorded pose is compared with the prediction.
+class SegmentCost {
+ public:
+  // *huber_delta is read at every evaluation: the fit first runs without it (delta huge), then robust.
+  SegmentCost(const PoseSample* samples, int count, const std::array<Wrench, kNozzleCount>& nozzles,
+              const FitOptions& o, const double* huber_delta)
+      : s_(samples),
+        n_(count),
+        nozzles_(nozzles),
+        inv_sp_(1.0 / o.position_noise_m),
+        inv_sa_(1.0 / (o.attitude_noise_deg * kDeg)),
+        delta_(huber_delta) {}
+
+  template <typename T>
+  bool operator()(const T* state, const T* mass, const T* inertia, const T* scale, const T* tilt_deg, T* r) const {
+    using std::cos;
+    using std::sin;
+    T x = state[0], y = state[1], vx = state[2], vy = state[3], th = state[4], w = state[5];
+    const double delta = *delta_;
+    const T inv_m = 1.0 / mass[0], inv_j = 1.0 / inertia[0];
+    const T gx = kGravity * sin(tilt_deg[0] * kDeg), gy = kGravity * sin(tilt_deg[1] * kDeg);
+    for (int k = 0; k < n_; ++k) {
+      const PoseSample& p = s_[k];
+      r[3 * k] = Robust(T((x - p.x) * inv_sp_), delta);
+      r[3 * k + 1] = Robust(T((y - p.y) * inv_sp_), delta);
+      r[3 * k + 2] = Robust(T((th - p.theta) * inv_sa_), delta);
+      if (k + 1 == n_) break;
+      T fx(0.0), fy(0.0), m(0.0);
+      bool any = false;
+      for (int i = 0; i < kNozzleCount; ++i) {
+        if (p.open[i] == 0) continue;
+        const T f = p.open[i] * scale[i];
+        fx += f * nozzles_[i][0];
+        fy += f * nozzles_[i][1];
+        m += f * nozzles_[i][2];
+        any = true;
+      }
+      const double dt = s_[k + 1].time_s - p.time_s;
+      const int sub = std::max(1, static_cast<int>(std::ceil(dt / kMaxSubstepS - 1e-9)));
+      const double h = dt / sub, hh = 0.5 * h * h;
+      const T alpha = m * inv_j;
+      for (int j = 0; j < sub; ++j) {
+        T ax = gx, ay = gy;
+        if (any) {  // thrust rotated B -> I at the sub-step's midpoint orientation, as the simulator does
+          const T mid = th + 0.5 * h * w + 0.125 * h * h * alpha;
+          const T c = cos(mid), sn = sin(mid);
+          ax += (c * fx - sn * fy) * inv_m;
+          ay += (sn * fx + c * fy) * inv_m;
+        }
+        x += vx * h + ax * hh;
+        y += vy * h + ay * hh;
+        vx += ax * h;
+        vy += ay * h;
+        th += w * h + alpha * hh;
+        w += alpha * h;
+      }
+    }
+    return true;
+  }
+
+ private:
+  const PoseSample* s_;
+  int n_;
+  std::array<Wrench, kNozzleCount> nozzles_;
+  double inv_sp_, inv_sa_;
+  const double* delta_;
+};
+
+struct MassPrior {
+  double mass, inv_std;
+  template <typename T>
+  bool operator()(const T* m, T* r) const {
+    r[0] = (m[0] - mass) * inv_std;
+    return true;
+  }
+};
+
+// The mean nozzle scale is 1 (to 1e-6): the anchor when the platform was not weighed.
+struct MeanScalePrior {
+  template <typename T>
+  bool operator()(const T* scale, T* r) const {
+    T sum(0.0);
+    for (int i = 0; i < kNozzleCount; ++i) sum += scale[i];
+    r[0] = (sum / double(kNozzleCount) - 1.0) * 1e6;
+    return true;
+  }
+};
+
+struct Segment {
+  const PoseSample* first;
+  int count;
+  std::array<double, 6> state;  // x, y, vx, vy, theta, omega at the first sample
+};
+
+// Least-squares slope of v(t) over the first samples of a segment.
+double Slope(const PoseSample* s, int n, double PoseSample::*field) {
+  double st = 0, sv = 0, stt = 0, stv = 0;
+  for (int k = 0; k < n; ++k) {
+    const double t = s[k].time_s - s[0].time_s, v = s[k].*field;
+    st += t, sv += v, stt += t * t, stv += t * v;
+  }
+  const double den = n * stt - st * st;
+  return den > 0 ? (n * stv - st * sv) / den : 0.0;
+}
+
+// Names the parameters in near-null directions of the globals' information (Schur complement of the
+// segment states); empty when every direction is constrained.
+std::vector<int> NullDirections(ceres::Problem& problem, std::vector<Segment>& segments, double* mass,
+                                double* inertia, double* scale, double* tilt) {
+  ceres::Problem::EvaluateOptions eo;
+  for (auto& s : segments) eo.parameter_blocks.push_back(s.state.data());
+  const int g0 = 6 * static_cast<int>(segments.size());
+  eo.parameter_blocks.insert(eo.parameter_blocks.end(), {mass, inertia, scale, tilt});
+  ceres::CRSMatrix jac;
+  problem.Evaluate(eo, nullptr, nullptr, nullptr, &jac);
+  std::vector<Eigen::Matrix<double, 6, 6>> a(segments.size(), Eigen::Matrix<double, 6, 6>::Zero());
+  std::vector<Eigen::Matrix<double, 6, kGlobalCount>> b(segments.size(), Eigen::Matrix<double, 6, kGlobalCount>::Zero());
+  Eigen::Matrix<double, kGlobalCount, kGlobalCount> c = Eigen::Matrix<double, kGlobalCount, kGlobalCount>::Zero();
+  for (int row = 0; row < jac.num_rows; ++row) {
+    Eigen::Matrix<double, 6, 1> js = Eigen::Matrix<double, 6, 1>::Zero();
+    Eigen::Matrix<double, kGlobalCount, 1> jg = Eigen::Matrix<double, kGlobalCount, 1>::Zero();
+    int seg = -1;
+    for (int e = jac.rows[row]; e < jac.rows[row + 1]; ++e) {
+      const int col = jac.cols[e];
+      if (col >= g0) {
+        jg[col - g0] = jac.values[e];
+      } else {
+        seg = col / 6;
+        js[col % 6] = jac.values[e];
+      }
+    }
+    c += jg * jg.transpose();
+    if (seg >= 0) {
+      a[seg] += js * js.transpose();
+      b[seg] += js * jg.transpose();
+    }
+  }
+  for (std::size_t s = 0; s < segments.size(); ++s)
+    c -= b[s].transpose() * a[s].ldlt().solve(b[s]);
+  std::vector<int> names;
+  Eigen::Matrix<double, kGlobalCount, 1> d;
+  for (int j = 0; j < kGlobalCount; ++j) d[j] = c(j, j) > 0 ? 1.0 / std::sqrt(c(j, j)) : 0.0;
+  for (int j = 0; j < kGlobalCount; ++j)
+    if (d[j] == 0) names.push_back(j);
+  if (!names.empty()) return names;
+  const Eigen::Matrix<double, kGlobalCount, kGlobalCount> n = d.asDiagonal() * c * d.asDiagonal();
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, kGlobalCount, kGlobalCount>> eig(n);
+  for (int k = 0; k < kGlobalCount; ++k) {
+    if (eig.eigenvalues()[k] > 1e-9) continue;
+    for (int j = 0; j < kGlobalCount; ++j)
+      if (std::abs(eig.eigenvectors()(j, k)) > 0.25 && std::find(names.begin(), names.end(), j) == names.end())
+        names.push_back(j);
+  }
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
+void SetEstimate(pb::Estimate* e, double value, double std_dev) {
+  e->set_value(value);
+  e->set_std_dev(std_dev);
+}
+
+}  // namespace
+
+bool ParseRecording(const std::string& text, const std::string& source, Recording* out, std::string* error) {
+  out->source = source;
+  out->samples.clear();
+  std::istringstream lines(text);
+  std::string line;
+  int number = 0;
+  std::vector<std::string> header;
+  while (header.empty() && std::getline(lines, line)) {
+    ++number;
+    if (!Trim(line).empty()) header = SplitCells(line);
+  }
+  if (header.empty()) {
+    *error = source + ": empty: expected a header row naming time_s, x, y, theta, n0..n7 and pose rows";
+    return false;
+  }
+  std::array<int, std::size(kRequired)> col;
+  for (std::size_t k = 0; k < std::size(kRequired); ++k) {
+    const auto it = std::find(header.begin(), header.end(), kRequired[k]);
+    if (it == header.end()) {
+      *error = source + ":" + std::to_string(number) + ": header has no column '" + kRequired[k] +
+               "': expected time_s, x, y, theta, n0..n7 (by name, any order)";
+      return false;
+    }
+    col[k] = static_cast<int>(it - header.begin());
+  }
+  const std::string where = source + ":";
+  while (std::getline(lines, line)) {
+    ++number;
+    if (Trim(line).empty()) continue;
+    const auto cells = SplitCells(line);
+    const std::string at = where + std::to_string(number) + ": ";
+    if (cells.size() < header.size()) {
+      *error = at + "truncated row: " + std::to_string(cells.size()) + " of " + std::to_string(header.size()) +
+               " columns";
+      return false;
+    }
+    std::array<double, std::size(kRequired)> v;
+    for (std::size_t k = 0; k < std::size(kRequired); ++k) {
+      const std::string& cell = cells[col[k]];
+      const auto [end, ec] = std::from_chars(cell.data(), cell.data() + cell.size(), v[k]);
+      if (ec != std::errc() || end != cell.data() + cell.size() || !std::isfinite(v[k])) {
+        *error = at + "column '" + kRequired[k] + "': '" + cell + "': expected a finite number";
+        return false;
+      }
+      if (k >= 4 && !(v[k] >= 0 && v[k] <= 1)) {
+        *error = at + "column '" + kRequired[k] + "': '" + cell + "': expected a fraction in [0, 1]";
+        return false;
+      }
+    }
+    if (!out->samples.empty() && !(v[0] > out->samples.back().time_s)) {
+      *error = at + "column 'time_s': " + cells[col[0]] + " after " + Fmt(out->samples.back().time_s, "%.9g") +
+               ": expected strictly increasing time";
+      return false;
+    }
+    PoseSample p;
+    p.time_s = v[0], p.x = v[1], p.y = v[2], p.theta = v[3];
+    for (int i = 0; i < kNozzleCount; ++i) p.open[i] = v[4 + i];
+    out->samples.push_back(p);
+  }
+  if (out->samples.size() < static_cast<std::size_t>(kMinSamples)) {
+    *error = source + ": " + std::to_string(out->samples.size()) + " pose rows: expected at least " +
+             std::to_string(kMinSamples);
+    return false;
+  }
+  return true;
+}
+
+bool ReadRecording(const std::string& path, Recording* out, std::string* error) {
+  std::string text;
+  if (!ReadFile(path, &text, error)) return false;
+  return ParseRecording(text, path, out, error);
+}
+
+bool FitOptions::IsValid(std::string* error) const {
+  const auto fail = [&](const std::string& what) {
+    *error = what;
+    return false;
+  };
+  if (!(segment_s > 0)) return fail("segment_s: expected > 0");
+  if (!(position_noise_m > 0) || !(attitude_noise_deg > 0)) return fail("noise: expected > 0");
+  if (!(huber_sigmas > 0)) return fail("huber_sigmas: expected > 0");
+  if (!(weighed_mass_kg >= 0) || !(weighed_mass_std_kg > 0)) return fail("weighed mass: expected >= 0, std > 0");
+  if (max_iterations < 1 || threads < 1) return fail("max_iterations, threads: expected >= 1");
+  return true;
+}
+
+FitOptions FitOptionsFromConfig(const pb::ExperimentConfig& config) {
+  FitOptions o;
+  const auto& s = config.uncertainty().sensing();
+  if (s.enabled() && s.position_noise_m() > 0) o.position_noise_m = s.position_noise_m();
+  if (s.enabled() && s.attitude_noise_deg() > 0) o.attitude_noise_deg = s.attitude_noise_deg();
+  return o;
+}
+
+std::string FitSummary::BriefReport() const {
+  if (!ok) return "fit failed: " + message;
+  const auto& c = calibration;
+  std::ostringstream s;
+  const auto est = [&](const char* name, const pb::Estimate& e, const char* f) {
+    s << name << " " << Fmt(e.value(), f) << " +- " << Fmt(e.std_dev(), "%.2g") << "\n";
+  };
+  est("mass_kg       ", c.mass_kg(), "%.4f");
+  est("inertia_kgm2  ", c.inertia_kgm2(), "%.5f");
+  est("tilt_x_deg    ", c.tilt_x_deg(), "%.5f");
+  est("tilt_y_deg    ", c.tilt_y_deg(), "%.5f");
+  for (int i = 0; i < c.force_scale_size(); ++i)
+    est(("force_scale[" + std::to_string(i) + "]").c_str(), c.force_scale(i), "%.4f");
+  s << "anchor         " << c.anchor() << "\n";
+  s << "residual       position " << Fmt(c.residual_position_m() * 1000, "%.3f") << " mm, attitude "
+    << Fmt(c.residual_attitude_deg(), "%.3f") << " deg (robust RMS over " << c.samples() << " poses)\n";
+  s << "fit            " << Fmt(fit_seconds, "%.3f") << " s, " << iterations << " iterations";
+  return s.str();
+}
+
+FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentConfig& config,
+               const FitOptions& options) {
+  FitSummary out;
+  const auto start = std::chrono::steady_clock::now();
+  if (!options.IsValid(&out.message)) return out;
+  if (recordings.empty()) {
+    out.message = "no recordings";
+    return out;
+  }
+  try {
+    const ThrusterLayout layout(config.thrusters());
+    std::array<Wrench, kNozzleCount> nozzles;
+    for (int i = 0; i < kNozzleCount; ++i) nozzles[i] = layout.NozzleWrench(i);
+
+    // Unwrapped attitude (the fit's angles are continuous) and what the recordings excite.
+    std::vector<std::vector<PoseSample>> data;
+    std::array<double, kNozzleCount> open_s{};
+    double total_s = 0;
+    std::size_t sample_count = 0;
+    for (const Recording& r : recordings) {
+      if (r.samples.size() < static_cast<std::size_t>(kMinSamples)) {
+        out.message = r.source + ": " + std::to_string(r.samples.size()) + " pose rows: expected at least " +
+                      std::to_string(kMinSamples);
+        return out;
+      }
+      auto s = r.samples;
+      for (std::size_t k = 1; k < s.size(); ++k) {
+        s[k].theta = s[k - 1].theta + WrapAngle(s[k].theta - s[k - 1].theta);
+        const double dt = s[k].time_s - s[k - 1].time_s;
+        if (dt > kMaxGapS) continue;
+        total_s += dt;
+        for (int i = 0; i < kNozzleCount; ++i) open_s[i] += s[k - 1].open[i] * dt;
+      }
+      sample_count += s.size();
+      data.push_back(std::move(s));
+    }
+    // A nozzle that hardly fired says nothing about its thrust; with the mean-scale anchor it also leaves mass
+    // and inertia free.
+    for (int i = 0; i < kNozzleCount; ++i) {
+      if (open_s[i] < options.min_nozzle_open_s) {
+        out.unobservable.push_back(GlobalName(2 + i));
+        out.message += std::string(out.message.empty() ? "" : "; ") + "parameter " + GlobalName(2 + i) +
+                       " is not observable: nozzle " + std::to_string(i) + " was open " + Fmt(open_s[i], "%.2f") +
+                       " s (expected >= " + Fmt(options.min_nozzle_open_s, "%.2f") + " s)";
+      }
+    }
+    if (!out.unobservable.empty()) {
+      if (out.unobservable.size() == kNozzleCount) {
+        out.unobservable.insert(out.unobservable.begin(), {"mass_kg", "inertia_kgm2"});
+        out.message = "parameters mass_kg, inertia_kgm2 and force_scale[0..7] are not observable: no nozzle was open "
+                      "in " + Fmt(total_s, "%.1f") + " s of recording (record an excitation: zerog simulate "
+                      "--scenario sysid, or the edge agent's sysid sequence)";
+      }
+      return out;
+    }
+
+    // Segments: about segment_s each, cut at gaps.
+    std::vector<Segment> segments;
+    for (const auto& s : data) {
+      std::size_t a = 0;
+      while (a + 1 < s.size()) {
+        std::size_t b = a;
+        while (b + 1 < s.size() && s[b + 1].time_s - s[b].time_s <= kMaxGapS &&
+               s[b].time_s - s[a].time_s < options.segment_s)
+          ++b;
+        const int n = static_cast<int>(b - a + 1);
+        if (n >= kMinSegmentSamples) {
+          Segment seg{&s[a], n, {}};
+          int m = 1;
+          while (m < n && s[a + m].time_s - s[a].time_s < 0.25) ++m;
+          m = std::max(m, std::min(n, 3));
+          seg.state = {s[a].x, s[a].y, Slope(&s[a], m, &PoseSample::x), Slope(&s[a], m, &PoseSample::y), s[a].theta,
+                       Slope(&s[a], m, &PoseSample::theta)};
+          segments.push_back(seg);
+        }
+        if (b == a) {  // a gap right after a
+          ++a;
+          continue;
+        }
+        a = (b + 1 < s.size() && s[b + 1].time_s - s[b].time_s > kMaxGapS) ? b + 1 : b;
+      }
+    }
+    if (segments.empty()) {
+      out.message = "no segment of at least " + std::to_string(kMinSegmentSamples) + " rows without a gap over " +
+                    Fmt(kMaxGapS) + " s";
+      return out;
+    }
+
+    double mass = options.weighed_mass_kg > 0 ? options.weighed_mass_kg : config.platform().mass_kg();
+    double inertia = config.platform().inertia_kgm2();
+    std::array<double, kNozzleCount> scale;
+    scale.fill(1.0);
+    std::array<double, 2> tilt{0.0, 0.0};
+
+    // Plain least squares first: from the nominal start most poses lie many sigmas off, where the robust loss
+    // has little gradient and would crawl; then robust from there.
+    double huber_delta = 1e6;
+    ceres::Problem problem;
+    for (auto& seg : segments) {
+      auto* cost = new ceres::AutoDiffCostFunction<SegmentCost, ceres::DYNAMIC, 6, 1, 1, kNozzleCount, 2>(
+          new SegmentCost(seg.first, seg.count, nozzles, options, &huber_delta), 3 * seg.count);
+      problem.AddResidualBlock(cost, nullptr, seg.state.data(), &mass, &inertia, scale.data(), tilt.data());
+    }
+    if (options.weighed_mass_kg > 0) {
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<MassPrior, 1, 1>(
+                                   new MassPrior{options.weighed_mass_kg, 1.0 / options.weighed_mass_std_kg}),
+                               nullptr, &mass);
+    } else {
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<MeanScalePrior, 1, kNozzleCount>(new MeanScalePrior),
+                               nullptr, scale.data());
+    }
+    problem.SetParameterLowerBound(&mass, 0, 1e-3);
+    problem.SetParameterLowerBound(&inertia, 0, 1e-6);
+
+    ceres::Solver::Options so;
+    so.linear_solver_type = ceres::DENSE_SCHUR;
+    auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
+    for (auto& seg : segments) ordering->AddElementToGroup(seg.state.data(), 0);
+    for (double* p : {&mass, &inertia, scale.data(), tilt.data()}) ordering->AddElementToGroup(p, 1);
+    so.linear_solver_ordering = ordering;
+    so.max_num_iterations = options.max_iterations;
+    so.num_threads = options.threads;
+    so.parameter_tolerance = 1e-9;
+    so.logging_type = ceres::SILENT;
+    so.minimizer_progress_to_stdout = std::getenv("ZEROG_SYSID_TRACE") != nullptr;
+    ceres::Solver::Summary summary;
+    so.function_tolerance = 1e-6;
+    ceres::Solve(so, &problem, &summary);
+    out.iterations = static_cast<int>(summary.iterations.size());
+    if (std::getenv("ZEROG_SYSID_TRACE")) std::printf("%s\n", summary.FullReport().c_str());
+    huber_delta = options.huber_sigmas;
+    so.function_tolerance = 1e-9;
+    ceres::Solve(so, &problem, &summary);
+    out.iterations += static_cast<int>(summary.iterations.size());
+    if (!summary.IsSolutionUsable()) {
+      out.message = "the solver found no usable solution: " + summary.message;
+      return out;
+    }
+
+    if (std::getenv("ZEROG_SYSID_TRACE")) std::printf("%s\n", summary.FullReport().c_str());
+    const std::vector<int> null = NullDirections(problem, segments, &mass, &inertia, scale.data(), tilt.data());
+    for (int j : null) {
+      out.unobservable.push_back(GlobalName(j));
+      out.message += std::string(out.message.empty() ? "" : "; ") + "parameter " + GlobalName(j) +
+                     " is not observable: the recording does not constrain it (no independent excitation)";
+    }
+    if (!null.empty()) return out;
+
+    ceres::Covariance::Options co;
+    co.num_threads = options.threads;
+    co.algorithm_type = ceres::SPARSE_QR;  // rank-deficient Jacobians fail, as they should
+    ceres::Covariance covariance(co);
+    const std::vector<std::pair<const double*, const double*>> blocks = {
+        {&mass, &mass}, {&inertia, &inertia}, {scale.data(), scale.data()}, {tilt.data(), tilt.data()}};
+    if (!covariance.Compute(blocks, &problem)) {
+      out.message = "the covariance is rank-deficient: some parameters are not observable from this recording";
+      return out;
+    }
+    // Noise weights may understate the misfit (unmodelled effects): scale by the reduced chi-square when > 1.
+    const int residual_count = problem.NumResiduals();
+    const int parameter_count = problem.NumParameters();
+    const double chi2 = 2 * summary.final_cost / std::max(1, residual_count - parameter_count);
+    const double inflate = std::max(1.0, chi2);
+    const auto sd = [&](const double* p, int size, int k) {
+      std::vector<double> cov(size * size);
+      covariance.GetCovarianceBlock(p, p, cov.data());
+      return std::sqrt(std::max(0.0, cov[k * size + k]) * inflate);
+    };
+    std::array<double, kGlobalCount> value{}, std_dev{};
+    value[0] = mass, std_dev[0] = sd(&mass, 1, 0);
+    value[1] = inertia, std_dev[1] = sd(&inertia, 1, 0);
+    for (int i = 0; i < kNozzleCount; ++i) value[2 + i] = scale[i], std_dev[2 + i] = sd(scale.data(), kNozzleCount, i);
+    for (int i = 0; i < 2; ++i) value[10 + i] = tilt[i], std_dev[10 + i] = sd(tilt.data(), 2, i);
+    for (int j = 0; j < kGlobalCount; ++j) {
+      const bool tilt_param = j >= 10;
+      const bool weak = tilt_param ? !(std_dev[j] <= options.max_tilt_std_deg)
+                                   : !(std_dev[j] <= options.max_relative_std * std::abs(value[j]));
+      if (!weak) continue;
+      out.unobservable.push_back(GlobalName(j));
+      out.message += std::string(out.message.empty() ? "" : "; ") + "parameter " + GlobalName(j) +
+                     " is not observable: std dev " + Fmt(std_dev[j]) +
+                     (tilt_param ? " deg (expected <= " + Fmt(options.max_tilt_std_deg) + ")"
+                                 : " is " + Fmt(100 * std_dev[j] / std::abs(value[j]), "%.0f") + " % of " +
+                                       Fmt(value[j]) + " (expected <= " +
+                                       Fmt(100 * options.max_relative_std, "%.0f") + " %)");
+    }
+    if (!out.unobservable.empty()) return out;
+
+    // Robust RMS of the pose residuals, in SI units (the anchor's residual is the last block, left out).
+    std::vector<double> res;
+    double cost = 0;
+    problem.Evaluate(ceres::Problem::EvaluateOptions(), &cost, &res, nullptr, nullptr);
+    double sp = 0, sa = 0;
+    std::size_t poses = 0;
+    for (std::size_t k = 0; k + 2 < res.size(); k += 3, ++poses) {
+      sp += res[k] * res[k] + res[k + 1] * res[k + 1];
+      sa += res[k + 2] * res[k + 2];
+    }
+    pb::Calibration& c = out.calibration;
+    SetEstimate(c.mutable_mass_kg(), value[0], std_dev[0]);
+    SetEstimate(c.mutable_inertia_kgm2(), value[1], std_dev[1]);
+    SetEstimate(c.mutable_tilt_x_deg(), value[10], std_dev[10]);
+    SetEstimate(c.mutable_tilt_y_deg(), value[11], std_dev[11]);
+    for (int i = 0; i < kNozzleCount; ++i) SetEstimate(c.add_force_scale(), value[2 + i], std_dev[2 + i]);
+    c.set_anchor(options.weighed_mass_kg > 0 ? "weighed mass " + Fmt(options.weighed_mass_kg, "%.4f") + " +- " +
+                                                   Fmt(options.weighed_mass_std_kg, "%.2g") + " kg"
+                                             : "mean nozzle scale = 1 (mass and inertia as seen through nominal thrust)");
+    c.set_residual_position_m(std::sqrt(sp / std::max<std::size_t>(1, 2 * poses)) * options.position_noise_m);
+    c.set_residual_attitude_deg(std::sqrt(sa / std::max<std::size_t>(1, poses)) * options.attitude_noise_deg);
+    c.set_final_cost(summary.final_cost);
+    c.set_samples(sample_count);
+    for (const Recording& r : recordings) c.add_source_logs(r.source);
+    c.set_solver_report(summary.BriefReport());
+    out.ok = true;
+  } catch (const std::exception& e) {
+    out.message = e.what();
+    out.ok = false;
+  }
+  out.fit_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return out;
+}
+
+}  // namespace zerog::learner

@@ -1,0 +1,69 @@
+// System identification: the platform's mass, yaw inertia, floor tilt and per-nozzle thrust, fitted to recorded
+// poses and nozzle states by nonlinear least squares (Ceres) through the model of eq. (7)-(8).
+//
+// Multiple shooting: the recording is cut into segments of FitOptions::segment_s; each segment starts from its own
+// fitted state (pose and velocities, which the recording lacks) and is integrated through the recorded nozzle
+// history; every recorded pose is a residual, weighted by the motion capture's noise and robustified (Huber) one by
+// one, so outliers lose their pull. Standard deviations come from Ceres' covariance at the solution.
+//
+// Pose alone sees thrust / mass, thrust / inertia and the tilt: scaling mass, inertia and every nozzle's thrust by
+// the same factor leaves the motion unchanged. One anchor tells them apart: a weighed mass, or (default) the
+// convention that the nozzles' mean thrust is nominal; then mass and inertia are the effective values that the
+// MPC, which plans with nominal thrust, needs.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "calibration.pb.h"
+#include "common/excitation.h"
+#include "experiment.pb.h"
+
+namespace zerog::learner {
+
+struct Recording {
+  std::string source;               // file name, for messages
+  std::vector<PoseSample> samples;  // strictly increasing time; theta wrapped or not
+};
+
+// Reads a recording CSV by header name: time_s, x, y, theta (SI, radians) and n0..n7 (fraction of the interval to
+// the next row each nozzle was open, 0..1); other columns are ignored, so `zerog simulate`'s trajectory.csv and the
+// edge agent's telemetry log both qualify. False with "FILE:LINE: column 'x': 'nan': expected ..." in *error.
+bool ParseRecording(const std::string& text, const std::string& source, Recording* out, std::string* error);
+bool ReadRecording(const std::string& path, Recording* out, std::string* error);
+
+struct FitOptions {
+  double segment_s = 2.0;                       // multiple-shooting segment length
+  double position_noise_m = 0.001;              // residual weights: the motion capture's noise (1 sigma)
+  double attitude_noise_deg = 0.1;
+  double huber_sigmas = 3.0;                    // robust loss: quadratic within this many sigmas, linear beyond
+  double weighed_mass_kg = 0;                   // > 0: the anchor is this weighed mass (else mean nozzle scale = 1)
+  double weighed_mass_std_kg = 0.005;
+  double min_nozzle_open_s = 0.3;               // a nozzle open less than this is reported unobservable
+  double max_relative_std = 0.2;                // mass, inertia, nozzle scales: std / value above this = unobservable
+  double max_tilt_std_deg = 0.05;
+  int max_iterations = 50;
+  int threads = 1;
+
+  bool IsValid(std::string* error) const;
+};
+
+// Options from the config: noise weights from uncertainty.sensing (when enabled).
+FitOptions FitOptionsFromConfig(const pb::ExperimentConfig& config);
+
+struct FitSummary {
+  bool ok = false;                        // the calibration is usable
+  std::string message;                    // why not ("parameter inertia_kgm2 is not observable: ...")
+  std::vector<std::string> unobservable;  // parameter names
+  pb::Calibration calibration;            // estimates, std devs, residual (filled when ok)
+  double fit_seconds = 0;                 // solve + covariance
+  int iterations = 0;
+  std::string BriefReport() const;
+};
+
+// Fits one platform to all recordings together; config gives the nozzle layout and the nominal starting point.
+// Never throws on bad data: a failed fit returns ok = false with the reason.
+FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentConfig& config,
+               const FitOptions& options);
+
+}  // namespace zerog::learner

@@ -1,0 +1,30 @@
+// BM_SysidFit: system identification of a 60 s recording at 240 Hz (14,401 poses, the excitation of
+// common/excitation.h with motion-capture noise) on one thread: solve, observability check and covariance.
+// Target: <= 1 s per fit.
+#include <benchmark/benchmark.h>
+
+#include "common/config.h"
+#include "common/excitation.h"
+#include "learner/system_id.h"
+
+namespace zerog {
+namespace {
+
+void BM_SysidFit(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt");
+  EpisodeConditions cond = SysidScenario(config, 3);
+  learner::Recording recording{"bench", RecordExcitation(config, cond, 240)};
+  const learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  int iterations = 0;
+  for (auto _ : state) {
+    const learner::FitSummary fit = learner::Fit({recording}, config, options);
+    if (!fit.ok) state.SkipWithError(fit.message.c_str());
+    iterations = fit.iterations;
+  }
+  state.counters["poses"] = static_cast<double>(recording.samples.size());
+  state.counters["solver_iterations"] = iterations;
+}
+BENCHMARK(BM_SysidFit)->Unit(benchmark::kMillisecond)->MinTime(2.0);
+
+}  // namespace
+}  // namespace zerog

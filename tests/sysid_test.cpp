@@ -1,0 +1,341 @@
+// System identification (learner/system_id.h): random true platforms recovered from the excitation recorded with
+// motion-capture noise, bad recordings refused with clear errors, unexcited parameters reported unobservable, and
+// the CLI from recording to a training run centred on the calibration.
+#include <google/protobuf/text_format.h>
+
+#include <cmath>
+#include <random>
+
+#include "common/calibration.h"
+#include "common/excitation.h"
+#include "common/platform.h"
+#include "learner/system_id.h"
+#include "tests/test_util.h"
+
+namespace zerog {
+namespace {
+
+constexpr double kGravity = 9.80665;
+
+// A platform unlike the nominal one: mass and inertia -20..+25 %, tilt up to 0.2 deg in any direction, nozzles at
+// 80..105 % of their thrust.
+PlatformTruth RandomTruth(const pb::ExperimentConfig& config, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(0, 1);
+  PlatformTruth t = PlatformTruth::Nominal(config);
+  t.mass_kg *= 0.8 + 0.45 * u(rng);
+  t.inertia_kgm2 *= 0.8 + 0.45 * u(rng);
+  const double beta = DegToRad(0.2 * u(rng)), dir = 2 * std::numbers::pi * u(rng);
+  t.tilt_accel_mps2 = kGravity * std::sin(beta) * Eigen::Vector2d(std::cos(dir), std::sin(dir));
+  for (double& s : t.force_scale) s = 0.8 + 0.25 * u(rng);
+  return t;
+}
+
+EpisodeConditions Recorded(const PlatformTruth& truth, std::uint64_t seed) {
+  EpisodeConditions c;
+  c.truth = truth;
+  c.position_noise_m = 0.001;          // the paper config's motion capture
+  c.attitude_noise_rad = DegToRad(0.1);
+  c.noise_seed = seed;
+  return c;
+}
+
+learner::Recording Record(const pb::ExperimentConfig& config, const PlatformTruth& truth, std::uint64_t seed,
+                          double rate_hz = 240) {
+  learner::Recording r;
+  r.source = "sim" + std::to_string(seed);
+  r.samples = RecordExcitation(config, Recorded(truth, seed), rate_hz);
+  return r;
+}
+
+// The tilt as lab-frame angles in degrees (the calibration's convention).
+Eigen::Vector2d TiltDeg(const PlatformTruth& t) {
+  return {RadToDeg(std::asin(t.tilt_accel_mps2.x() / kGravity)), RadToDeg(std::asin(t.tilt_accel_mps2.y() / kGravity))};
+}
+
+TEST(SystemId, RecoversTwentyRandomPlatformsWithinTolerance) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(20240601);
+  std::normal_distribution<double> scale_noise(0, 0.005);  // a kitchen scale: 5 g
+  double worst_mass = 0, worst_inertia = 0, worst_tilt = 0, worst_scale = 0, total_fit_s = 0;
+  for (int k = 0; k < 20; ++k) {
+    const PlatformTruth truth = RandomTruth(config, rng);
+    learner::FitOptions options = learner::FitOptionsFromConfig(config);
+    options.weighed_mass_kg = truth.mass_kg + scale_noise(rng);
+    const auto fit = learner::Fit({Record(config, truth, 100 + k)}, config, options);
+    ASSERT_TRUE(fit.ok) << "platform " << k << ": " << fit.message;
+    total_fit_s += fit.fit_seconds;
+    const auto& c = fit.calibration;
+    const double mass_err = std::abs(c.mass_kg().value() / truth.mass_kg - 1);
+    const double inertia_err = std::abs(c.inertia_kgm2().value() / truth.inertia_kgm2 - 1);
+    const Eigen::Vector2d tilt_true = TiltDeg(truth);
+    const double tilt_err = (Eigen::Vector2d(c.tilt_x_deg().value(), c.tilt_y_deg().value()) - tilt_true).norm();
+    const double tilt_tol = std::max(0.01, 0.05 * tilt_true.norm());
+    EXPECT_LE(mass_err, 0.02) << "platform " << k;
+    EXPECT_LE(inertia_err, 0.02) << "platform " << k;
+    EXPECT_LE(tilt_err, tilt_tol) << "platform " << k << " tilt " << tilt_true.transpose();
+    for (int i = 0; i < kNozzleCount; ++i) {
+      const double e = std::abs(c.force_scale(i).value() / truth.force_scale[i] - 1);
+      EXPECT_LE(e, 0.03) << "platform " << k << " nozzle " << i;
+      worst_scale = std::max(worst_scale, e);
+    }
+    worst_mass = std::max(worst_mass, mass_err);
+    worst_inertia = std::max(worst_inertia, inertia_err);
+    worst_tilt = std::max(worst_tilt, tilt_err / tilt_tol);
+    // The reported deviations are honest: the errors stay within a few of them.
+    EXPECT_LE(std::abs(c.inertia_kgm2().value() - truth.inertia_kgm2), 5 * c.inertia_kgm2().std_dev() + 1e-6);
+  }
+  std::printf("worst errors over 20 platforms: mass %.3f %%, inertia %.3f %%, tilt %.2f of tolerance, "
+              "nozzle scale %.3f %%; mean fit %.3f s\n",
+              100 * worst_mass, 100 * worst_inertia, worst_tilt, 100 * worst_scale, total_fit_s / 20);
+}
+
+// Without weighing, mass and inertia are the effective values seen through nominal thrust: thrust / mass and
+// thrust / inertia, which are what the motion determines, come out right.
+TEST(SystemId, WithoutWeighingRecoversThrustOverMassAndInertia) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(7);
+  for (int k = 0; k < 3; ++k) {
+    const PlatformTruth truth = RandomTruth(config, rng);
+    const auto fit = learner::Fit({Record(config, truth, 300 + k)}, config, learner::FitOptionsFromConfig(config));
+    ASSERT_TRUE(fit.ok) << fit.message;
+    const auto& c = fit.calibration;
+    EXPECT_NE(c.anchor().find("mean nozzle scale"), std::string::npos);
+    for (int i = 0; i < kNozzleCount; ++i) {
+      const double est = c.force_scale(i).value() / c.mass_kg().value(), tru = truth.force_scale[i] / truth.mass_kg;
+      EXPECT_NEAR(est / tru, 1, 0.03) << "nozzle " << i;
+      EXPECT_NEAR((c.force_scale(i).value() / c.inertia_kgm2().value()) /
+                      (truth.force_scale[i] / truth.inertia_kgm2), 1, 0.03);
+    }
+  }
+}
+
+TEST(SystemId, TwoRecordingsFitTogether) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(11);
+  const PlatformTruth truth = RandomTruth(config, rng);
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.weighed_mass_kg = truth.mass_kg;
+  const auto fit = learner::Fit({Record(config, truth, 1, 120), Record(config, truth, 2, 120)}, config, options);
+  ASSERT_TRUE(fit.ok) << fit.message;
+  EXPECT_NEAR(fit.calibration.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02);
+  EXPECT_EQ(fit.calibration.source_logs_size(), 2);
+}
+
+// --- bad input ---------------------------------------------------------------------------------------------
+
+std::string ParseError(const std::string& text) {
+  learner::Recording r;
+  std::string error;
+  EXPECT_FALSE(learner::ParseRecording(text, "log.csv", &r, &error));
+  return error;
+}
+
+std::string GoodRows(int count) {
+  std::string text;
+  for (int k = 0; k < count; ++k) text += std::to_string(k * 0.01) + ",0,0,0,0,0,0,0,0,0,0,0\n";
+  return text;
+}
+
+const char* const kHeader = "time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7\n";
+
+TEST(SystemIdRecording, EmptyFileIsRefused) {
+  EXPECT_EQ(ParseError(""), "log.csv: empty: expected a header row naming time_s, x, y, theta, n0..n7 and pose rows");
+  EXPECT_NE(ParseError(kHeader).find("0 pose rows: expected at least 10"), std::string::npos);
+}
+
+TEST(SystemIdRecording, MissingColumnIsNamed) {
+  EXPECT_NE(ParseError("time_s,x,y,theta,n0,n1,n2,n4,n5,n6,n7\n").find("no column 'n3'"), std::string::npos);
+}
+
+TEST(SystemIdRecording, TruncatedRowNamesItsLine) {
+  const std::string e = ParseError(kHeader + GoodRows(12) + "0.5,0.1,0.2\n");
+  EXPECT_EQ(e, "log.csv:14: truncated row: 3 of 12 columns");
+}
+
+TEST(SystemIdRecording, NonMonotonicTimeIsRefused) {
+  const std::string e = ParseError(kHeader + GoodRows(12) + "0.05,0,0,0,0,0,0,0,0,0,0,0\n");
+  EXPECT_NE(e.find("log.csv:14: column 'time_s': 0.05 after 0.11: expected strictly increasing time"),
+            std::string::npos)
+      << e;
+}
+
+TEST(SystemIdRecording, NanAndOutOfRangeCellsAreRefused) {
+  EXPECT_EQ(ParseError(kHeader + GoodRows(3) + "0.5,nan,0,0,0,0,0,0,0,0,0,0\n"),
+            "log.csv:5: column 'x': 'nan': expected a finite number");
+  EXPECT_EQ(ParseError(kHeader + GoodRows(3) + "0.5,0,0,0,0,0,1.5,0,0,0,0,0\n"),
+            "log.csv:5: column 'n2': '1.5': expected a fraction in [0, 1]");
+}
+
+TEST(SystemIdRecording, ExtraColumnsAndAnyOrderAreAccepted) {
+  learner::Recording r;
+  std::string error;
+  std::string text = "pushed,n7,n6,n5,n4,n3,n2,n1,n0,theta,y,x,time_s\n";
+  for (int k = 0; k < 10; ++k) text += "0,0,0,0,0,0,0,0,1," + std::to_string(0.1 * k) + ",2,3," + std::to_string(k) + "\n";
+  ASSERT_TRUE(learner::ParseRecording(text, "t.csv", &r, &error)) << error;
+  EXPECT_EQ(r.samples[4].time_s, 4);
+  EXPECT_EQ(r.samples[4].x, 3);
+  EXPECT_EQ(r.samples[4].open[0], 1);
+}
+
+// --- observability -------------------------------------------------------------------------------------------
+
+// Plays `valves_at(period)` on the nominal platform at 240 Hz with motion-capture noise.
+template <typename F>
+learner::Recording Play(const pb::ExperimentConfig& config, F valves_at) {
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  truth.tilt_accel_mps2 = {0.01, -0.005};
+  PlatformSim sim(config, truth);
+  sim.Reset(State::Zero());
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> n(0, 1);
+  learner::Recording r;
+  r.source = "played";
+  for (int p = 0; p < 300; ++p) {
+    const std::uint8_t v = valves_at(p);
+    for (int k = 0; k < 24; ++k) {
+      PoseSample s;
+      s.time_s = (p * 24 + k) / 240.0;
+      s.x = sim.state()[kX] + 0.001 * n(rng);
+      s.y = sim.state()[kY] + 0.001 * n(rng);
+      s.theta = sim.state()[kTheta] + DegToRad(0.1) * n(rng);
+      for (int i = 0; i < kNozzleCount; ++i) s.open[i] = (v >> i) & 1;
+      r.samples.push_back(s);
+      sim.HoldValves(v, 1.0 / 240);
+    }
+  }
+  return r;
+}
+
+TEST(SystemIdObservability, NoExcitationIsReportedNotEstimated) {
+  const auto config = testing::PaperConfig();
+  const auto fit = learner::Fit({Play(config, [](int) { return 0; })}, config, learner::FitOptionsFromConfig(config));
+  EXPECT_FALSE(fit.ok);
+  EXPECT_NE(fit.message.find("mass_kg, inertia_kgm2 and force_scale[0..7] are not observable: no nozzle was open"),
+            std::string::npos)
+      << fit.message;
+  EXPECT_EQ(fit.calibration.force_scale_size(), 0);
+}
+
+TEST(SystemIdObservability, NozzleNeverFiredIsNamed) {
+  const auto config = testing::PaperConfig();
+  const Excitation excitation{ThrusterLayout(config.thrusters())};
+  const auto fit = learner::Fit({Play(config, [&](int p) { return excitation.Script(p * 0.1) & ~(1 << 5); })}, config,
+                                learner::FitOptionsFromConfig(config));
+  EXPECT_FALSE(fit.ok);
+  EXPECT_NE(fit.message.find("parameter force_scale[5] is not observable: nozzle 5 was open 0.00 s"), std::string::npos)
+      << fit.message;
+}
+
+// Nozzles fired only in fixed torque-free pairs: each pair's total is seen, never how it splits between the two.
+TEST(SystemIdObservability, NozzlesOnlyFiredInPairsAreNotObservable) {
+  const auto config = testing::PaperConfig();
+  const ThrusterLayout layout(config.thrusters());
+  const auto fit = learner::Fit({Play(config,
+                                      [](int p) -> std::uint8_t {
+                                        // Anchor k's nozzle 2k with the opposite anchor's 2(k+2)+1: pure force.
+                                        const int k = (p / 8) % 2, phase = p % 8;
+                                        if (phase == 0) return (1 << (2 * k)) | (1 << (2 * (k + 2) + 1));
+                                        if (phase == 4) return (1 << (2 * k + 1)) | (1 << (2 * (k + 2)));
+                                        return 0;
+                                      })},
+                                config, learner::FitOptionsFromConfig(config));
+  EXPECT_FALSE(fit.ok);
+  EXPECT_NE(fit.message.find("is not observable"), std::string::npos) << fit.message;
+  EXPECT_NE(fit.message.find("force_scale"), std::string::npos) << fit.message;
+}
+
+// --- the calibration applied to a config ---------------------------------------------------------------------
+
+TEST(Calibration, CentresTheConfigOnTheEstimates) {
+  auto config = testing::PaperConfig();
+  pb::Calibration c;
+  c.mutable_mass_kg()->set_value(6.5);
+  c.mutable_mass_kg()->set_std_dev(0.01);
+  c.mutable_inertia_kgm2()->set_value(0.2);
+  c.mutable_inertia_kgm2()->set_std_dev(0.004);
+  c.mutable_tilt_x_deg()->set_value(0.1);
+  c.mutable_tilt_x_deg()->set_std_dev(0.001);
+  c.mutable_tilt_y_deg()->set_value(-0.05);
+  c.mutable_tilt_y_deg()->set_std_dev(0.001);
+  for (int i = 0; i < kNozzleCount; ++i) {
+    auto* e = c.add_force_scale();
+    e->set_value(i == 3 ? 0.7 : 1.0);
+    e->set_std_dev(0.002);
+  }
+  std::string error;
+  ASSERT_TRUE(ApplyCalibration(c, &config, &error)) << error;
+  EXPECT_EQ(config.platform().mass_kg(), 6.5);
+  EXPECT_EQ(config.platform().inertia_kgm2(), 0.2);
+  EXPECT_NEAR(config.uncertainty().model_error().inertia_frac(), 0.06, 1e-12);  // 3 sigma = 6 %
+  EXPECT_NEAR(config.uncertainty().model_error().mass_frac(), 0.01, 1e-12);     // the floor
+  EXPECT_EQ(config.uncertainty().tilt().centre_x_deg(), 0.1);
+  EXPECT_EQ(config.uncertainty().nozzles().force_scale_centre(3), 0.7);
+  ASSERT_TRUE(ValidateConfig(config, &error)) << error;
+  // Episodes drawn from it sit around the measured platform.
+  for (int k = 0; k < 20; ++k) {
+    const EpisodeConditions e = SampleConditions(config, k, true);
+    EXPECT_NEAR(e.truth.mass_kg, 6.5, 6.5 * 0.0101);
+    EXPECT_NEAR(e.truth.force_scale[3], 0.7, 0.7 * 0.021);
+    EXPECT_NEAR(RadToDeg(std::asin(e.truth.tilt_accel_mps2.x() / kGravity)), 0.1, 0.011);
+  }
+  c.mutable_mass_kg()->set_value(-1);
+  EXPECT_FALSE(ApplyCalibration(c, &config, &error));
+  EXPECT_EQ(error, "mass_kg: -1: expected a finite value > 0");
+}
+
+// --- the command line ------------------------------------------------------------------------------------------
+
+TEST(SystemIdCli, SimulateFitTrainEndToEnd) {
+  const std::string dir = testing::TempDir("sysid_cli");
+  auto run = testing::Zerog("simulate --config " + testing::PaperConfigPath() +
+                            " --scenario sysid --seed 4 --pose-rate 240 --out " + dir);
+  ASSERT_EQ(run.code, 0) << run.out;
+  run = testing::Zerog("sysid " + dir + "/pose_log.csv --config " + testing::PaperConfigPath() + " --out " + dir +
+                       "/calibration.pbtxt");
+  ASSERT_EQ(run.code, 0) << run.out;
+  EXPECT_NE(run.out.find("inertia_kgm2"), std::string::npos) << run.out;
+  pb::Calibration c;
+  ASSERT_TRUE(google::protobuf::TextFormat::ParseFromString(testing::ReadText(dir + "/calibration.pbtxt"), &c));
+  EXPECT_EQ(c.force_scale_size(), kNozzleCount);
+  EXPECT_GT(c.inertia_kgm2().std_dev(), 0);
+
+  // Training with it: the run folder's config is the calibrated one, and resuming with it still matches.
+  const std::string tiny = testing::TinyConfig(dir);
+  const std::string train = "train --config " + tiny + " --calibration " + dir + "/calibration.pbtxt --episodes 10 "
+                            "--threads 1 --out " + dir + "/run";
+  run = testing::Zerog(train);
+  ASSERT_EQ(run.code, 0) << run.out;
+  const auto stored = LoadConfig(dir + "/run/config.pbtxt");
+  EXPECT_NEAR(stored.platform().inertia_kgm2(), c.inertia_kgm2().value(), 1e-12);
+  EXPECT_EQ(stored.uncertainty().nozzles().force_scale_centre_size(), kNozzleCount);
+  run = testing::Zerog(train + " --episodes 20");
+  EXPECT_EQ(run.code, 0) << run.out;
+  run = testing::Zerog("train --config " + tiny + " --episodes 30 --threads 1 --out " + dir + "/run");
+  EXPECT_EQ(run.code, 2) << run.out;  // the same folder without the calibration is another config
+
+  // Evaluating on the measured platform.
+  run = testing::Zerog("eval --controller mpc --config " + tiny + " --truth " + dir + "/calibration.pbtxt --episodes 4 --json");
+  EXPECT_EQ(run.code, 0) << run.out;
+  EXPECT_NE(run.out.find("success_rate"), std::string::npos) << run.out;
+}
+
+TEST(SystemIdCli, BadRecordingsExitTwoWithOneLine) {
+  const std::string dir = testing::TempDir("sysid_bad");
+  const std::string empty = testing::WriteText(dir, "empty.csv", "");
+  auto run = testing::Zerog("sysid " + empty + " --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
+  EXPECT_EQ(run.code, 2);
+  EXPECT_NE(run.out.find("empty.csv: empty"), std::string::npos) << run.out;
+  std::string text = kHeader;
+  for (int k = 0; k < 50; ++k) text += std::to_string(k * 0.1) + ",0,0,0,0,0,0,0,0,0,0,0\n";
+  const std::string still = testing::WriteText(dir, "still.csv", text);
+  run = testing::Zerog("sysid " + still + " --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
+  EXPECT_EQ(run.code, 2);
+  EXPECT_NE(run.out.find("not observable"), std::string::npos) << run.out;
+  EXPECT_FALSE(std::filesystem::exists(dir + "/c.pbtxt"));
+  run = testing::Zerog("sysid --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
+  EXPECT_EQ(run.code, 2);
+  EXPECT_NE(run.out.find("expected one or more recordings"), std::string::npos) << run.out;
+}
+
+}  // namespace
+}  // namespace zerog
