@@ -230,6 +230,24 @@ std::vector<int> NullDirections(ceres::Problem& problem, std::vector<Segment>& s
   return names;
 }
 
+// "parameter X is not observable: why", with the parameters that share a reason named together.
+std::string Unobservable(const std::vector<std::pair<std::string, std::string>>& found) {
+  std::vector<std::pair<std::vector<std::string>, std::string>> groups;
+  for (const auto& [name, why] : found) {
+    auto it = std::find_if(groups.begin(), groups.end(), [&](const auto& g) { return g.second == why; });
+    if (it == groups.end()) groups.push_back({{name}, why});
+    else it->first.push_back(name);
+  }
+  std::string out;
+  for (const auto& [names, why] : groups) {
+    std::string list;
+    for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+    out += (out.empty() ? "" : "; ") + std::string(names.size() == 1 ? "parameter " : "parameters ") + list +
+           (names.size() == 1 ? " is" : " are") + " not observable: " + why;
+  }
+  return out;
+}
+
 void SetEstimate(pb::Estimate* e, double value, double std_dev) {
   e->set_value(value);
   e->set_std_dev(std_dev);
@@ -492,12 +510,16 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
 
     if (std::getenv("ZEROG_SYSID_TRACE")) std::printf("%s\n", summary.FullReport().c_str());
     const std::vector<int> null = NullDirections(problem, segments, &mass, &inertia, scale.data(), tilt.data());
+    std::vector<std::pair<std::string, std::string>> found;
     for (int j : null) {
       out.unobservable.push_back(GlobalName(j));
-      out.message += std::string(out.message.empty() ? "" : "; ") + "parameter " + GlobalName(j) +
-                     " is not observable: the recording does not constrain it (no independent excitation)";
+      found.push_back({GlobalName(j), "the recording cannot separate their effect from the other parameters' (fire each nozzle "
+                                      "alone, as zerog simulate --scenario sysid does)"});
     }
-    if (!null.empty()) return out;
+    if (!null.empty()) {
+      out.message = Unobservable(found);
+      return out;
+    }
 
     ceres::Covariance::Options co;
     co.num_threads = options.threads;
@@ -530,14 +552,16 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
                                    : !(std_dev[j] <= options.max_relative_std * std::abs(value[j]));
       if (!weak) continue;
       out.unobservable.push_back(GlobalName(j));
-      out.message += std::string(out.message.empty() ? "" : "; ") + "parameter " + GlobalName(j) +
-                     " is not observable: std dev " + Fmt(std_dev[j]) +
+      found.push_back({GlobalName(j), std::string("std dev ") + Fmt(std_dev[j]) +
                      (tilt_param ? " deg (expected <= " + Fmt(options.max_tilt_std_deg) + ")"
                                  : " is " + Fmt(100 * std_dev[j] / std::abs(value[j]), "%.0f") + " % of " +
                                        Fmt(value[j]) + " (expected <= " +
-                                       Fmt(100 * options.max_relative_std, "%.0f") + " %)");
+                                       Fmt(100 * options.max_relative_std, "%.0f") + " %)")});
     }
-    if (!out.unobservable.empty()) return out;
+    if (!out.unobservable.empty()) {
+      out.message = Unobservable(found);
+      return out;
+    }
 
     // Robust RMS of the pose residuals, in SI units (the anchor's residual is the last block, left out).
     std::vector<double> res;

@@ -3,6 +3,7 @@
 // the CLI from recording to a training run centred on the calibration.
 #include <google/protobuf/text_format.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 
@@ -107,6 +108,32 @@ TEST(SystemId, WithoutWeighingRecoversThrustOverMassAndInertia) {
                       (truth.force_scale[i] / truth.inertia_kgm2), 1, 0.03);
     }
   }
+}
+
+// Motion-capture dropouts and reflections: 1 % of the poses thrown 5 cm and 5 degrees off. The robust loss keeps
+// the estimates within the same tolerances.
+TEST(SystemId, OutliersDoNotPullTheFit) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(99);
+  const PlatformTruth truth = RandomTruth(config, rng);
+  learner::Recording r = Record(config, truth, 42);
+  std::uniform_int_distribution<std::size_t> pick(0, r.samples.size() - 1);
+  for (int k = 0; k < static_cast<int>(r.samples.size()) / 100; ++k) {
+    PoseSample& s = r.samples[pick(rng)];
+    s.x += 0.05;
+    s.theta -= DegToRad(5);
+  }
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.weighed_mass_kg = truth.mass_kg;
+  const auto fit = learner::Fit({r}, config, options);
+  ASSERT_TRUE(fit.ok) << fit.message;
+  EXPECT_NEAR(fit.calibration.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02);
+  for (int i = 0; i < kNozzleCount; ++i)
+    EXPECT_NEAR(fit.calibration.force_scale(i).value() / truth.force_scale[i], 1, 0.03) << "nozzle " << i;
+  const Eigen::Vector2d tilt_true = TiltDeg(truth);
+  EXPECT_LE((Eigen::Vector2d(fit.calibration.tilt_x_deg().value(), fit.calibration.tilt_y_deg().value()) - tilt_true)
+                .norm(),
+            std::max(0.01, 0.05 * tilt_true.norm()));
 }
 
 TEST(SystemId, TwoRecordingsFitTogether) {
@@ -240,8 +267,11 @@ TEST(SystemIdObservability, NozzlesOnlyFiredInPairsAreNotObservable) {
                                       })},
                                 config, learner::FitOptionsFromConfig(config));
   EXPECT_FALSE(fit.ok);
-  EXPECT_NE(fit.message.find("is not observable"), std::string::npos) << fit.message;
-  EXPECT_NE(fit.message.find("force_scale"), std::string::npos) << fit.message;
+  EXPECT_NE(fit.message.find("are not observable: the recording cannot separate their effect"),
+            std::string::npos)
+      << fit.message;
+  EXPECT_NE(fit.message.find("force_scale[0]"), std::string::npos) << fit.message;
+  std::printf("%s\n", fit.message.c_str());
 }
 
 // --- the calibration applied to a config ---------------------------------------------------------------------
@@ -331,7 +361,13 @@ TEST(SystemIdCli, BadRecordingsExitTwoWithOneLine) {
   run = testing::Zerog("sysid " + still + " --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
   EXPECT_EQ(run.code, 2);
   EXPECT_NE(run.out.find("not observable"), std::string::npos) << run.out;
+  EXPECT_EQ(std::count(run.out.begin(), run.out.end(), '\n'), 1) << run.out;  // one line
   EXPECT_FALSE(std::filesystem::exists(dir + "/c.pbtxt"));
+  // zerog simulate's 10 Hz trajectory.csv is a recording too (columns by name, the others ignored).
+  ASSERT_EQ(testing::Zerog("simulate --config " + testing::PaperConfigPath() + " --scenario random --out " + dir).code, 0);
+  learner::Recording r;
+  std::string error;
+  EXPECT_TRUE(learner::ReadRecording(dir + "/trajectory.csv", &r, &error)) << error;
   run = testing::Zerog("sysid --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
   EXPECT_EQ(run.code, 2);
   EXPECT_NE(run.out.find("expected one or more recordings"), std::string::npos) << run.out;

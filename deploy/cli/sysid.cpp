@@ -5,6 +5,7 @@
 // nozzles' mean thrust is taken as nominal. An unexcited parameter is an error ("parameter X is not observable").
 #include "deploy/cli/sysid.h"
 
+#include <glog/logging.h>
 #include <google/protobuf/text_format.h>
 
 #include <cmath>
@@ -34,6 +35,7 @@ double GetDouble(const Args& args, const std::string& name, double fallback, con
 
 int Sysid(const std::vector<std::string>& argv) {
   const Args args(argv, {"config", "out", "mass-kg", "mass-std-kg", "segment-s", "threads"}, {});
+  FLAGS_minloglevel = google::GLOG_ERROR;  // Ceres' solver warnings (a rejected step) are not the user's business
   if (args.positional().empty()) throw UsageError("expected one or more recordings (LOG.csv ...) before the options");
   const auto config = LoadConfig(args.Require("config"));
   const std::string out = args.Require("out");
