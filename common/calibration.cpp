@@ -19,9 +19,14 @@ std::string Num(double v) {
   return s.str();
 }
 
-bool Check(const std::string& name, const pb::Estimate& e, bool positive, std::string* error) {
-  if (!(std::isfinite(e.value()) && (!positive || e.value() > 0))) {
-    *error = name + ": " + Num(e.value()) + (positive ? ": expected a finite value > 0" : ": expected a finite value");
+enum class Sign { kAny, kPositive, kNonNegative };
+
+bool Check(const std::string& name, const pb::Estimate& e, Sign sign, std::string* error) {
+  const double v = e.value();
+  const bool ok = std::isfinite(v) && (sign == Sign::kAny || (sign == Sign::kPositive ? v > 0 : v >= 0));
+  if (!ok) {
+    *error = name + ": " + Num(v) + ": expected a finite value" +
+             (sign == Sign::kAny ? "" : sign == Sign::kPositive ? " > 0" : " >= 0");
     return false;
   }
   if (!(std::isfinite(e.std_dev()) && e.std_dev() >= 0)) {
@@ -34,8 +39,9 @@ bool Check(const std::string& name, const pb::Estimate& e, bool positive, std::s
 }  // namespace
 
 bool ValidateCalibration(const pb::Calibration& c, std::string* error) {
-  if (!Check("mass_kg", c.mass_kg(), true, error) || !Check("inertia_kgm2", c.inertia_kgm2(), true, error) ||
-      !Check("tilt_x_deg", c.tilt_x_deg(), false, error) || !Check("tilt_y_deg", c.tilt_y_deg(), false, error))
+  if (!Check("mass_kg", c.mass_kg(), Sign::kPositive, error) ||
+      !Check("inertia_kgm2", c.inertia_kgm2(), Sign::kPositive, error) ||
+      !Check("tilt_x_deg", c.tilt_x_deg(), Sign::kAny, error) || !Check("tilt_y_deg", c.tilt_y_deg(), Sign::kAny, error))
     return false;
   if (std::abs(c.tilt_x_deg().value()) > 5 || std::abs(c.tilt_y_deg().value()) > 5) {
     *error = "tilt_x_deg, tilt_y_deg: " + Num(c.tilt_x_deg().value()) + ", " + Num(c.tilt_y_deg().value()) +
@@ -48,7 +54,8 @@ bool ValidateCalibration(const pb::Calibration& c, std::string* error) {
     return false;
   }
   for (int i = 0; i < kNozzleCount; ++i)
-    if (!Check("force_scale[" + std::to_string(i) + "]", c.force_scale(i), true, error)) return false;
+    // 0 is a failed nozzle, measured as such.
+    if (!Check("force_scale[" + std::to_string(i) + "]", c.force_scale(i), Sign::kNonNegative, error)) return false;
   return true;
 }
 
@@ -91,7 +98,7 @@ bool ApplyCalibration(const pb::Calibration& c, pb::ExperimentConfig* config, st
   double frac = kMinForceScaleFrac;
   n->clear_force_scale_centre();
   for (int i = 0; i < kNozzleCount; ++i) {
-    frac = std::max(frac, kCalibrationSigmas * c.force_scale(i).std_dev() / c.force_scale(i).value());
+    frac = std::max(frac, kCalibrationSigmas * c.force_scale(i).std_dev() / std::max(c.force_scale(i).value(), 0.1));
     n->add_force_scale_centre(c.force_scale(i).value());
   }
   frac = std::min(frac, 0.9);

@@ -16,7 +16,8 @@ namespace zerog {
 constexpr double kCalibrationSigmas = 3;
 constexpr double kMinMassFrac = 0.01, kMinInertiaFrac = 0.02, kMinTiltDeg = 0.01, kMinForceScaleFrac = 0.02;
 
-// Every estimate finite, mass and inertia > 0, 8 nozzle scales > 0, std devs >= 0; else "field: value: expected".
+// Every estimate finite, mass and inertia > 0, 8 nozzle scales >= 0 (0: failed), std devs >= 0; else
+// "field: value: expected".
 bool ValidateCalibration(const pb::Calibration& calibration, std::string* error);
 // Reads and validates a calibration in protobuf text format; the error names the file.
 bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error);

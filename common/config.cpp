@@ -101,8 +101,11 @@ void CheckUncertainty(const pb::Uncertainty& u, Checker& c) {
              "a value in [min_force_scale (" + Num(n.min_force_scale()) + "), 2]");
     c.InRange("uncertainty.nozzles.max_misalignment_deg", n.max_misalignment_deg(), 0, 45);
     c.InRange("uncertainty.nozzles.failed_probability", n.failed_probability(), 0, 1);
-    if (n.force_scale_centre_size() > 0)
-      c.PositiveList("uncertainty.nozzles.force_scale_centre", n.force_scale_centre(), kNozzleCount);
+    if (n.force_scale_centre_size() > 0 && n.force_scale_centre_size() != kNozzleCount)
+      c.Fail("uncertainty.nozzles.force_scale_centre", std::to_string(n.force_scale_centre_size()) + " values",
+             "0 or " + std::to_string(kNozzleCount) + " values");
+    for (int k = 0; k < n.force_scale_centre_size(); ++k)  // 0 = a failed nozzle, as measured
+      c.InRange("uncertainty.nozzles.force_scale_centre[" + std::to_string(k) + "]", n.force_scale_centre(k), 0, 2);
   }
   if (u.sensing().enabled()) {
     c.NonNegative("uncertainty.sensing.position_noise_m", u.sensing().position_noise_m());

@@ -189,7 +189,8 @@ std::vector<int> NullDirections(ceres::Problem& problem, std::vector<Segment>& s
   ceres::CRSMatrix jac;
   problem.Evaluate(eo, nullptr, nullptr, nullptr, &jac);
   std::vector<Eigen::Matrix<double, 6, 6>> a(segments.size(), Eigen::Matrix<double, 6, 6>::Zero());
-  std::vector<Eigen::Matrix<double, 6, kGlobalCount>> b(segments.size(), Eigen::Matrix<double, 6, kGlobalCount>::Zero());
+  std::vector<Eigen::Matrix<double, 6, kGlobalCount>> b(segments.size(),
+                                                         Eigen::Matrix<double, 6, kGlobalCount>::Zero());
   Eigen::Matrix<double, kGlobalCount, kGlobalCount> c = Eigen::Matrix<double, kGlobalCount, kGlobalCount>::Zero();
   for (int row = 0; row < jac.num_rows; ++row) {
     Eigen::Matrix<double, 6, 1> js = Eigen::Matrix<double, 6, 1>::Zero();
@@ -482,6 +483,7 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
     }
     problem.SetParameterLowerBound(&mass, 0, 1e-3);
     problem.SetParameterLowerBound(&inertia, 0, 1e-6);
+    for (int i = 0; i < kNozzleCount; ++i) problem.SetParameterLowerBound(scale.data(), i, 0.0);
 
     ceres::Solver::Options so;
     so.linear_solver_type = ceres::DENSE_SCHUR;
@@ -513,8 +515,9 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
     std::vector<std::pair<std::string, std::string>> found;
     for (int j : null) {
       out.unobservable.push_back(GlobalName(j));
-      found.push_back({GlobalName(j), "the recording cannot separate their effect from the other parameters' (fire each nozzle "
-                                      "alone, as zerog simulate --scenario sysid does)"});
+      found.push_back({GlobalName(j),
+                       "the recording cannot separate their effect from the other parameters' (fire each nozzle "
+                       "alone, as zerog simulate --scenario sysid does)"});
     }
     if (!null.empty()) {
       out.message = Unobservable(found);
@@ -548,14 +551,16 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
     for (int i = 0; i < 2; ++i) value[10 + i] = tilt[i], std_dev[10 + i] = sd(tilt.data(), 2, i);
     for (int j = 0; j < kGlobalCount; ++j) {
       const bool tilt_param = j >= 10;
+      // A failed nozzle is measured too (scale 0): nozzle scales are judged against the nominal 1.
+      const double reference = j >= 2 && j < 10 ? 1.0 : std::abs(value[j]);
       const bool weak = tilt_param ? !(std_dev[j] <= options.max_tilt_std_deg)
-                                   : !(std_dev[j] <= options.max_relative_std * std::abs(value[j]));
+                                   : !(std_dev[j] <= options.max_relative_std * reference);
       if (!weak) continue;
       out.unobservable.push_back(GlobalName(j));
       found.push_back({GlobalName(j), std::string("std dev ") + Fmt(std_dev[j]) +
                      (tilt_param ? " deg (expected <= " + Fmt(options.max_tilt_std_deg) + ")"
-                                 : " is " + Fmt(100 * std_dev[j] / std::abs(value[j]), "%.0f") + " % of " +
-                                       Fmt(value[j]) + " (expected <= " +
+                                 : " is " + Fmt(100 * std_dev[j] / reference, "%.0f") + " % of " +
+                                       Fmt(reference) + " (expected <= " +
                                        Fmt(100 * options.max_relative_std, "%.0f") + " %)")});
     }
     if (!out.unobservable.empty()) {

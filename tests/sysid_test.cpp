@@ -136,6 +136,24 @@ TEST(SystemId, OutliersDoNotPullTheFit) {
             std::max(0.01, 0.05 * tilt_true.norm()));
 }
 
+// A nozzle that never produces thrust is measured as such (scale 0), not called unobservable.
+TEST(SystemId, FailedNozzleIsMeasuredAsZero) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(5);
+  PlatformTruth truth = RandomTruth(config, rng);
+  truth.failed_nozzle = 2;
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.weighed_mass_kg = truth.mass_kg;
+  const auto fit = learner::Fit({Record(config, truth, 8)}, config, options);
+  ASSERT_TRUE(fit.ok) << fit.message;
+  EXPECT_NEAR(fit.calibration.force_scale(2).value(), 0, 0.03);
+  EXPECT_NEAR(fit.calibration.force_scale(3).value() / truth.force_scale[3], 1, 0.03);
+  auto applied = config;
+  std::string error;
+  ASSERT_TRUE(ApplyCalibration(fit.calibration, &applied, &error)) << error;
+  ASSERT_TRUE(ValidateConfig(applied, &error)) << error;
+}
+
 TEST(SystemId, TwoRecordingsFitTogether) {
   const auto config = testing::PaperConfig();
   std::mt19937_64 rng(11);
