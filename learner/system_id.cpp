@@ -7,7 +7,6 @@
 #include <array>
 #include <charconv>
 #include <chrono>
-#include <cstdlib>
 #include <cmath>
 #include <map>
 #include <memory>
@@ -495,12 +494,10 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
     so.num_threads = options.threads;
     so.parameter_tolerance = 1e-9;
     so.logging_type = ceres::SILENT;
-    so.minimizer_progress_to_stdout = std::getenv("ZEROG_SYSID_TRACE") != nullptr;
     ceres::Solver::Summary summary;
     so.function_tolerance = 1e-6;
     ceres::Solve(so, &problem, &summary);
     out.iterations = static_cast<int>(summary.iterations.size());
-    if (std::getenv("ZEROG_SYSID_TRACE")) std::printf("%s\n", summary.FullReport().c_str());
     huber_delta = options.huber_sigmas;
     so.function_tolerance = 1e-9;
     ceres::Solve(so, &problem, &summary);
@@ -510,7 +507,6 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
       return out;
     }
 
-    if (std::getenv("ZEROG_SYSID_TRACE")) std::printf("%s\n", summary.FullReport().c_str());
     const std::vector<int> null = NullDirections(problem, segments, &mass, &inertia, scale.data(), tilt.data());
     std::vector<std::pair<std::string, std::string>> found;
     for (int j : null) {
