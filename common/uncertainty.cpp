@@ -1,10 +1,10 @@
 #include "common/uncertainty.h"
 
-#include "common/excitation.h"
-
 #include <algorithm>
 #include <random>
 #include <stdexcept>
+
+#include "common/excitation.h"
 
 namespace zerog {
 namespace {
