@@ -24,6 +24,9 @@ find_package(benchmark REQUIRED)
 # ZeroMQ between the learner and the rollout workers (cppzmq is header-only over libzmq).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(ZMQ REQUIRED IMPORTED_TARGET libzmq)
+# Cyclone DDS (C API) between the ground and the platform; OpenSSL for the policy's SHA-256.
+find_package(CycloneDDS REQUIRED)
+find_package(OpenSSL REQUIRED)
 
 # protos/: every wire and file format.
 file(GLOB ZEROG_PROTOS CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.proto)
@@ -64,13 +67,24 @@ endif()
 # deploy/: the programs a user runs. zerog_deploy holds what several of them share: the run folder, the
 # argument parser and the plots.
 set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/args.cpp
-    ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp)
+    ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/scenario_report.cpp)
 add_library(zerog_deploy STATIC ${ZEROG_DEPLOY_SHARED_SRC})
 target_link_libraries(zerog_deploy PUBLIC zerog_learner zerog_worker)
+# deploy/edge/: the programs on the platform side of DDS (protos/*.idl compiled by idlc into C).
+file(GLOB ZEROG_IDL CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.idl)
+idlc_generate(TARGET zerog_idl FILES ${ZEROG_IDL})
+file(GLOB ZEROG_EDGE_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/edge/*.cpp)
+list(FILTER ZEROG_EDGE_SRC EXCLUDE REGEX "_main\\.cpp$")
+add_library(zerog_edge STATIC ${ZEROG_EDGE_SRC})
+target_link_libraries(zerog_edge PUBLIC zerog_common zerog_idl CycloneDDS::ddsc OpenSSL::Crypto)
+add_executable(zerog-edge ${CMAKE_SOURCE_DIR}/deploy/edge/edge_main.cpp)
+target_link_libraries(zerog-edge PRIVATE zerog_edge zerog_deploy)
+add_executable(zerog-platform-sim ${CMAKE_SOURCE_DIR}/deploy/edge/platform_sim_main.cpp)
+target_link_libraries(zerog-platform-sim PRIVATE zerog_edge zerog_deploy)
 file(GLOB ZEROG_CLI_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/cli/*.cpp)
 list(REMOVE_ITEM ZEROG_CLI_SRC ${ZEROG_DEPLOY_SHARED_SRC})
 add_executable(zerog ${ZEROG_CLI_SRC})
-target_link_libraries(zerog PRIVATE zerog_common zerog_deploy)
+target_link_libraries(zerog PRIVATE zerog_common zerog_deploy zerog_edge)
 foreach(lib zerog_learner zerog_worker)
   if(TARGET ${lib})
     target_link_libraries(zerog PRIVATE ${lib})
@@ -81,13 +95,13 @@ add_executable(zerog-learner ${CMAKE_SOURCE_DIR}/deploy/learner_main.cpp)
 target_link_libraries(zerog-learner PRIVATE zerog_deploy)
 add_executable(zerog-worker ${CMAKE_SOURCE_DIR}/deploy/worker_main.cpp)
 target_link_libraries(zerog-worker PRIVATE zerog_deploy)
-add_dependencies(zerog zerog-learner zerog-worker)
+add_dependencies(zerog zerog-learner zerog-worker zerog-edge zerog-platform-sim)
 
 # tests/: GoogleTest, one binary, every test registered with ctest.
 enable_testing()
 file(GLOB ZEROG_TEST_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*_test.cpp)
 add_executable(zerog-tests ${ZEROG_TEST_SRC})
-target_link_libraries(zerog-tests PRIVATE zerog_common GTest::gtest GTest::gtest_main)
+target_link_libraries(zerog-tests PRIVATE zerog_common zerog_edge GTest::gtest GTest::gtest_main)
 foreach(lib zerog_learner zerog_worker)
   if(TARGET ${lib})
     target_link_libraries(zerog-tests PRIVATE ${lib})
@@ -95,18 +109,22 @@ foreach(lib zerog_learner zerog_worker)
 endforeach()
 target_compile_definitions(zerog-tests PRIVATE
   ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}" ZEROG_CLI="$<TARGET_FILE:zerog>"
-  ZEROG_LEARNER_BIN="$<TARGET_FILE:zerog-learner>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>")
-add_dependencies(zerog-tests zerog zerog-learner zerog-worker)
+  ZEROG_LEARNER_BIN="$<TARGET_FILE:zerog-learner>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>"
+  ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>" ZEROG_PLATFORM_SIM_BIN="$<TARGET_FILE:zerog-platform-sim>"
+  ZEROG_TEST_CACHE_DIR="${CMAKE_BINARY_DIR}/test-cache")
+add_dependencies(zerog-tests zerog zerog-learner zerog-worker zerog-edge zerog-platform-sim)
 include(GoogleTest)
 gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
 
 # Benchmarks (make bench): speed lives here, not in tests.
 file(GLOB ZEROG_BENCH_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/bench/*.cpp)
 add_executable(zerog-bench ${ZEROG_BENCH_SRC})
-target_link_libraries(zerog-bench PRIVATE zerog_common benchmark::benchmark benchmark::benchmark_main)
+target_link_libraries(zerog-bench PRIVATE zerog_common zerog_edge benchmark::benchmark benchmark::benchmark_main)
 foreach(lib zerog_learner zerog_worker)
   if(TARGET ${lib})
     target_link_libraries(zerog-bench PRIVATE ${lib})
   endif()
 endforeach()
-target_compile_definitions(zerog-bench PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+target_compile_definitions(zerog-bench PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+  ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>")
+add_dependencies(zerog-bench zerog-edge)

@@ -1,5 +1,6 @@
 #include "common/platform.h"
 
+#include <bit>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -115,6 +116,26 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
   }
   nozzle_seconds_ += total * h;
   return open;
+}
+
+void PlatformSim::StepValves(std::uint8_t valves) {
+  const double h = h_, hh = 0.5 * h * h;
+  const Wrench& u = wrench_of_valves_[valves];
+  const double w = state_[kOmega], alpha = u[2] * inv_inertia_;
+  double ax = tilt_.x(), ay = tilt_.y();
+  if (valves != 0) {
+    const double mid = state_[kTheta] + 0.5 * w * h + 0.125 * alpha * h * h;  // as Step: midpoint orientation
+    const double c = std::cos(mid), s = std::sin(mid);
+    ax += (c * u[0] - s * u[1]) * inv_mass_;
+    ay += (s * u[0] + c * u[1]) * inv_mass_;
+  }
+  state_[kX] += state_[kVx] * h + ax * hh;
+  state_[kY] += state_[kVy] * h + ay * hh;
+  state_[kVx] += ax * h;
+  state_[kVy] += ay * h;
+  state_[kTheta] = WrapAngle(state_[kTheta] + w * h + alpha * hh);
+  state_[kOmega] += alpha * h;
+  nozzle_seconds_ += std::popcount(valves) * h;
 }
 
 }  // namespace zerog

@@ -33,6 +33,10 @@ class PlatformSim {
   // and the open nozzles' wrench drives the platform (exact for constant orientation; the rotation of the
   // thrust is taken at each sub-step's midpoint). Returns the fraction of the period each nozzle was open.
   NozzleDuty Step(const NozzleDuty& duty);
+  // One modulation period with the valves as given (bit i = nozzle i open) instead of the internal PWPF: the
+  // platform driven by valve commands from outside (zerog-platform-sim).
+  void StepValves(std::uint8_t valves);
+  double modulation_period_s() const { return h_; }
   // An impulsive push: lab-frame velocity and angular-velocity change.
   void Kick(const Eigen::Vector2d& dv_mps, double dw_radps);
 

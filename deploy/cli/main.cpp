@@ -16,6 +16,7 @@
 #include "common/uncertainty.h"
 #include "deploy/cli/args.h"
 #include "deploy/cli/keygen.h"
+#include "deploy/cli/push.h"
 #include "deploy/cli/train.h"
 
 namespace zerog::cli {
@@ -32,7 +33,10 @@ constexpr const char* kUsage =
     "            [--controller mpc] [--config FILE] [--json]  the policy (or MPC) on test episodes\n"
     "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n"
     "  keygen    --out DIR [--force]                 CURVE keys for distributed training: learner.key/.pub,\n"
-    "                                                worker.key/.pub\n";
+    "                                                worker.key/.pub\n"
+    "  push      POLICY [--domain D] [--timeout S] [--hold] [--security DIR --identity ground]\n"
+    "                                                sends a policy to zerog-edge over DDS; exit 0 active,\n"
+    "                                                1 rejected, 3 no answer\n";
 
 // Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
 std::vector<State> ReadStates(const std::string& path) {
@@ -128,11 +132,12 @@ int Main(int argc, char** argv) {
     if (command == "plot") return Plot(rest);
     if (command == "eval") return Eval(rest);
     if (command == "keygen") return Keygen(rest);
+    if (command == "push") return Push(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train, eval, plot or keygen; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, train, eval, plot, keygen or push; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {

@@ -1,0 +1,80 @@
+// zerog push POLICY [--domain D] [--timeout S] [--hold] [--no-check] [--security DIR --identity ground]
+// Publishes the policy (reliable, transient-local: an agent that starts later still gets it while this
+// publisher lives) and waits for the agent's status for exactly these bytes.
+#include "deploy/cli/push.h"
+
+#include <chrono>
+#include <cstdio>
+#include <cstring>
+#include <thread>
+
+#include "common/files.h"
+#include "common/policy.h"
+#include "deploy/cli/args.h"
+#include "deploy/edge/dds.h"
+#include "deploy/edge/policy_message.h"
+#include "deploy/edge/program_options.h"
+
+namespace zerog::cli {
+
+int Push(const std::vector<std::string>& argv) {
+  std::set<std::string> names = {"timeout"};
+  names.insert(edge::kDdsOptionNames.begin(), edge::kDdsOptionNames.end());
+  const Args args(argv, names, {"hold", "no-check"});
+  if (args.positional().size() != 1) throw UsageError("expected one POLICY file (a policy.pb that zerog train wrote)");
+  const std::string path = args.positional()[0];
+  const double timeout_s = edge::GetNumber(args, "timeout", 30, 0.1, 86400);
+  const edge::DdsOptions dds = edge::DdsFromArgs(args, "ground");
+
+  std::string bytes, error;
+  if (!ReadFile(path, &bytes, &error)) throw UsageError(error);
+  std::uint64_t version = 0;
+  pb::PolicySnapshot snapshot;
+  if (args.Has("no-check")) {
+    // For testing the agent's own checks: the bytes go out as they are.
+    if (snapshot.ParseFromString(bytes)) version = snapshot.policy_version();
+  } else {
+    const Status s = ReadPolicy(path, &snapshot);
+    if (!s.ok()) throw UsageError(s.message() + " (not sent; --no-check sends it anyway)");
+    version = snapshot.policy_version();
+  }
+  const edge::Sha256Digest sha = edge::Sha256(bytes.data(), bytes.size());
+
+  edge::Participant participant(dds);
+  const edge::Topic policy_topic(participant, edge::TopicKind::kPolicy);
+  const edge::Topic status_topic(participant, edge::TopicKind::kPolicyStatus);
+  const edge::Entity writer = edge::CreateWriter(participant, policy_topic);
+  const edge::Entity reader = edge::CreateReader(participant, status_topic);
+  edge::DataWaiter waiter(participant, {reader.get()});
+  const zerog_dds_Policy message = edge::PolicyMessageOver(bytes, version, sha);
+  edge::Check(dds_write(writer.get(), &message), "DDS write policy");
+  std::fprintf(stderr, "zerog push: published %s: version %llu, %zu bytes, sha256 %s; waiting for the agent\n",
+               path.c_str(), static_cast<unsigned long long>(version), bytes.size(), edge::Hex(sha).c_str());
+
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  int code = -1;
+  while (code < 0 && !StopRequested() && std::chrono::steady_clock::now() < deadline) {
+    waiter.WaitUntil(dds_time() + DDS_MSECS(100));
+    edge::TakeAll<zerog_dds_PolicyStatus>(reader.get(), [&](const zerog_dds_PolicyStatus& s, const dds_sample_info_t&) {
+      if (s.version != version || std::memcmp(s.sha256, sha.data(), sha.size()) != 0) return;  // another push's
+      if (s.accepted) {
+        std::printf("active: version %llu on the platform\n", static_cast<unsigned long long>(s.active_version));
+        code = 0;
+      } else {
+        std::printf("rejected: %s (the platform keeps flying version %llu)\n", s.reason,
+                    static_cast<unsigned long long>(s.active_version));
+        code = 1;
+      }
+    });
+  }
+  std::fflush(stdout);
+  if (code < 0) {
+    std::fprintf(stderr, "zerog push: no answer from an edge agent on domain %u within %g s\n", dds.domain, timeout_s);
+    return 3;
+  }
+  // Serve the policy to agents that start later, until stopped.
+  while (args.Has("hold") && !StopRequested()) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  return code;
+}
+
+}  // namespace zerog::cli

@@ -1,0 +1,145 @@
+#include "deploy/edge/dds.h"
+
+#include <filesystem>
+#include <sstream>
+
+namespace zerog::edge {
+
+dds_return_t Check(dds_return_t rc, const std::string& what) {
+  if (rc < 0) throw DdsError(what + ": " + dds_strretcode(rc));
+  return rc;
+}
+
+std::string DdsConfigXml(const DdsOptions& o) {
+  std::ostringstream x;
+  // Unicast discovery on one interface: multicast on loopback is off on Linux, and tests must not leak onto
+  // the lab network. Participant indices make the peers' ports predictable, so that 127.0.0.1 finds them.
+  x << "<CycloneDDS><Domain id=\"any\"><General><Interfaces><NetworkInterface address=\"" << o.interface_address
+    << "\"/></Interfaces><AllowMulticast>false</AllowMulticast></General>"
+    << "<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>40</MaxAutoParticipantIndex>"
+    << "<Peers><Peer address=\"" << o.interface_address << "\"/></Peers></Discovery>";
+  if (!o.security_dir.empty()) {
+    const std::filesystem::path dir = std::filesystem::absolute(o.security_dir);
+    const auto file = [&](const std::string& name) {
+      const auto path = dir / name;
+      if (!std::filesystem::exists(path))
+        throw DdsError("security: missing " + path.string() + " (make it with deploy/dds-security/make-test-pki.sh)");
+      return "file:" + path.string();
+    };
+    if (o.identity.empty()) throw DdsError("security: no identity given (expected ground, edge, sim or rogue)");
+    x << "<Security><Authentication>"
+      << "<Library path=\"dds_security_auth\" initFunction=\"init_authentication\" "
+         "finalizeFunction=\"finalize_authentication\"/>"
+      << "<IdentityCertificate>" << file(o.identity + "_cert.pem") << "</IdentityCertificate>"
+      << "<PrivateKey>" << file(o.identity + "_key.pem") << "</PrivateKey>"
+      << "<IdentityCA>" << file("ca_cert.pem") << "</IdentityCA></Authentication>"
+      << "<AccessControl><Library path=\"dds_security_ac\" initFunction=\"init_access_control\" "
+         "finalizeFunction=\"finalize_access_control\"/>"
+      << "<PermissionsCA>" << file("ca_cert.pem") << "</PermissionsCA>"
+      << "<Governance>" << file("governance.p7s") << "</Governance>"
+      << "<Permissions>" << file(o.identity + "_permissions.p7s") << "</Permissions></AccessControl>"
+      << "<Cryptographic><Library path=\"dds_security_crypto\" initFunction=\"init_crypto\" "
+         "finalizeFunction=\"finalize_crypto\"/></Cryptographic></Security>";
+  }
+  x << "</Domain></CycloneDDS>";
+  return x.str();
+}
+
+Participant::Participant(const DdsOptions& options) {
+  if (options.domain > 230) throw DdsError("--domain " + std::to_string(options.domain) + ": expected 0..230");
+  domain_ = Entity(Check(dds_create_domain(options.domain, DdsConfigXml(options).c_str()),
+                         "DDS domain " + std::to_string(options.domain)));
+  participant_ = Entity(Check(dds_create_participant(options.domain, nullptr, nullptr),
+                              "DDS participant on domain " + std::to_string(options.domain) +
+                                  (options.security_dir.empty() ? "" : " (security: identity " + options.identity + ")")));
+}
+
+namespace {
+
+const dds_topic_descriptor_t* Descriptor(TopicKind kind) {
+  switch (kind) {
+    case TopicKind::kPolicy: return &zerog_dds_Policy_desc;
+    case TopicKind::kPolicyStatus: return &zerog_dds_PolicyStatus_desc;
+    case TopicKind::kPose: return &zerog_dds_Pose_desc;
+    case TopicKind::kValves: return &zerog_dds_Valves_desc;
+    case TopicKind::kTelemetry: return &zerog_dds_Telemetry_desc;
+  }
+  return nullptr;
+}
+
+const char* Name(TopicKind kind) {
+  switch (kind) {
+    case TopicKind::kPolicy: return "zerog_policy";
+    case TopicKind::kPolicyStatus: return "zerog_policy_status";
+    case TopicKind::kPose: return "zerog_pose";
+    case TopicKind::kValves: return "zerog_valves";
+    case TopicKind::kTelemetry: return "zerog_telemetry";
+  }
+  return "";
+}
+
+struct Qos {
+  explicit Qos(TopicKind kind) : q(dds_create_qos()) {
+    switch (kind) {
+      case TopicKind::kPolicy:
+      case TopicKind::kPolicyStatus:
+        // The latest policy (and the answer to it) waits for whoever joins later.
+        dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_SECS(1));
+        dds_qset_durability(q, DDS_DURABILITY_TRANSIENT_LOCAL);
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 1);
+        break;
+      case TopicKind::kPose:
+        // A lost pose is replaced 4 ms later: never retransmit stale data.
+        dds_qset_reliability(q, DDS_RELIABILITY_BEST_EFFORT, 0);
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 16);
+        break;
+      case TopicKind::kValves:
+        // Only the newest command matters, but it must arrive (a close must not be lost).
+        dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_MSECS(10));
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 1);
+        break;
+      case TopicKind::kTelemetry:
+        dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_MSECS(100));
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 64);
+        break;
+    }
+  }
+  ~Qos() { dds_delete_qos(q); }
+  dds_qos_t* q;
+};
+
+}  // namespace
+
+Topic::Topic(const Participant& participant, TopicKind k) : kind(k) {
+  const Qos qos(k);
+  topic = Entity(Check(dds_create_topic(participant.get(), Descriptor(k), Name(k), qos.q, nullptr),
+                       std::string("DDS topic ") + Name(k)));
+}
+
+Entity CreateWriter(const Participant& participant, const Topic& topic) {
+  const Qos qos(topic.kind);
+  return Entity(Check(dds_create_writer(participant.get(), topic.topic.get(), qos.q, nullptr),
+                      std::string("DDS writer on ") + Name(topic.kind)));
+}
+
+Entity CreateReader(const Participant& participant, const Topic& topic) {
+  const Qos qos(topic.kind);
+  return Entity(Check(dds_create_reader(participant.get(), topic.topic.get(), qos.q, nullptr),
+                      std::string("DDS reader on ") + Name(topic.kind)));
+}
+
+DataWaiter::DataWaiter(const Participant& participant, std::initializer_list<dds_entity_t> readers)
+    : waitset_(Check(dds_create_waitset(participant.get()), "DDS waitset")) {
+  for (dds_entity_t r : readers) {
+    // Triggers while unread samples are there, so nothing is missed between a wake-up and the take.
+    const dds_entity_t cond = Check(dds_create_readcondition(r, DDS_NOT_READ_SAMPLE_STATE), "DDS read condition");
+    Check(dds_waitset_attach(waitset_.get(), cond, r), "DDS waitset attach");
+  }
+}
+
+bool DataWaiter::WaitUntil(dds_time_t abstime) {
+  dds_attach_t triggered[8];
+  return Check(dds_waitset_wait_until(waitset_.get(), triggered, 8, abstime), "DDS wait") > 0;
+}
+
+}  // namespace zerog::edge

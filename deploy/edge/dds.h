@@ -1,0 +1,120 @@
+// Cyclone DDS for the edge programs: RAII handles, the domain configuration (loopback or a named interface,
+// optional DDS Security) and the QoS of each topic (protos/edge_topics.idl).
+#pragma once
+
+#include <dds/dds.h>
+
+#include <cstdint>
+#include <functional>
+#include <stdexcept>
+#include <string>
+#include <utility>
+
+#include "edge_topics.h"
+
+namespace zerog::edge {
+
+class DdsError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// Throws DdsError "what: reason" when `rc` is a DDS error code; returns it otherwise.
+dds_return_t Check(dds_return_t rc, const std::string& what);
+
+// Owns one dds_entity_t (participant, topic, reader, writer, waitset...) and deletes it with its children.
+class Entity {
+ public:
+  Entity() = default;
+  explicit Entity(dds_entity_t handle) : handle_(handle) {}
+  Entity(Entity&& other) noexcept : handle_(std::exchange(other.handle_, 0)) {}
+  Entity& operator=(Entity&& other) noexcept {
+    if (this != &other) {
+      Reset();
+      handle_ = std::exchange(other.handle_, 0);
+    }
+    return *this;
+  }
+  Entity(const Entity&) = delete;
+  Entity& operator=(const Entity&) = delete;
+  ~Entity() { Reset(); }
+  dds_entity_t get() const { return handle_; }
+  void Reset() {
+    if (handle_ > 0) dds_delete(handle_);
+    handle_ = 0;
+  }
+
+ private:
+  dds_entity_t handle_ = 0;
+};
+
+// How a program joins DDS. Security is on when security_dir is set: DIR holds the files that
+// deploy/dds-security/make-test-pki.sh writes, and `identity` picks IDENTITY_cert.pem, IDENTITY_key.pem and
+// IDENTITY_permissions.p7s.
+struct DdsOptions {
+  std::uint32_t domain = 0;
+  std::string interface_address = "127.0.0.1";  // unicast discovery to this address, multicast off
+  std::string security_dir;
+  std::string identity;
+};
+
+// The Cyclone XML configuration of `options` (what CYCLONEDDS_URI would hold).
+std::string DdsConfigXml(const DdsOptions& options);
+
+// A domain configured by DdsConfigXml and one participant on it.
+class Participant {
+ public:
+  explicit Participant(const DdsOptions& options);
+  dds_entity_t get() const { return participant_.get(); }
+
+ private:
+  Entity domain_;
+  Entity participant_;
+};
+
+enum class TopicKind { kPolicy, kPolicyStatus, kPose, kValves, kTelemetry };
+
+// The topic of `kind` with its QoS (see the .cpp for each one's reasons); readers and writers on it use the
+// same QoS.
+struct Topic {
+  Topic(const Participant& participant, TopicKind kind);
+  Entity topic;
+  TopicKind kind;
+};
+Entity CreateWriter(const Participant& participant, const Topic& topic);
+Entity CreateReader(const Participant& participant, const Topic& topic);
+
+// Takes every available sample of `reader` (type T as idlc generated it) and passes each valid one to `on`.
+// Returns how many it passed.
+template <class T>
+int TakeAll(dds_entity_t reader, const std::function<void(const T&, const dds_sample_info_t&)>& on) {
+  constexpr int kBatch = 32;
+  int count = 0;
+  for (;;) {
+    void* samples[kBatch] = {};
+    dds_sample_info_t infos[kBatch];
+    const dds_return_t n = dds_take(reader, samples, infos, kBatch, kBatch);
+    if (n <= 0) break;
+    for (int i = 0; i < n; ++i)
+      if (infos[i].valid_data) {
+        on(*static_cast<const T*>(samples[i]), infos[i]);
+        ++count;
+      }
+    dds_return_loan(reader, samples, n);
+    if (n < kBatch) break;
+  }
+  return count;
+}
+
+// Waits for up to `timeout_s` until one of `readers` has data (a waitset on their data-available status).
+class DataWaiter {
+ public:
+  DataWaiter(const Participant& participant, std::initializer_list<dds_entity_t> readers);
+  // False on timeout.
+  bool WaitUntil(dds_time_t abstime);
+
+ private:
+  Entity waitset_;
+};
+
+}  // namespace zerog::edge

@@ -1,0 +1,313 @@
+#include "deploy/edge/edge_agent.h"
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstdio>
+#include <cstring>
+#include <mutex>
+#include <thread>
+
+#include "common/policy.h"
+#include "deploy/edge/control_law.h"
+#include "deploy/edge/policy_message.h"
+#include "deploy/edge/pose_filter.h"
+
+namespace zerog::edge {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+dds_time_t ToDdsTime(Clock::time_point t) {
+  // dds_waitset_wait_until takes the wall clock; convert through the offset between the two clocks now.
+  const auto steady_now = Clock::now();
+  const dds_time_t wall_now = dds_time();
+  return wall_now + std::chrono::duration_cast<std::chrono::nanoseconds>(t - steady_now).count();
+}
+
+// A policy verified off the control thread, waiting to be swapped in at the next tick.
+struct PendingPolicy {
+  std::mutex mutex;
+  std::condition_variable activated;
+  std::unique_ptr<Policy> policy;
+  std::uint64_t version = 0;
+};
+
+}  // namespace
+
+struct EdgeAgent::Impl {
+  explicit Impl(EdgeAgentOptions o) : options(std::move(o)) {}
+  EdgeAgentOptions options;
+  std::atomic<std::uint64_t> active_version{0};
+  std::atomic<bool> stopping{false};
+  PendingPolicy pending;
+  EdgeAgentReport report;
+
+  void PolicyLoop(const Participant& participant, const Topic& policy_topic, const Topic& status_topic);
+  void ControlLoop(const Participant& participant, const Topic& pose_topic, const std::function<bool()>& stop);
+};
+
+EdgeAgent::EdgeAgent(EdgeAgentOptions options) : impl_(std::make_unique<Impl>(std::move(options))) {}
+EdgeAgent::~EdgeAgent() = default;
+
+EdgeAgentReport EdgeAgent::Run(const std::function<bool()>& stop) {
+  const Participant participant(impl_->options.dds);
+  const Topic policy(participant, TopicKind::kPolicy), status(participant, TopicKind::kPolicyStatus),
+      pose(participant, TopicKind::kPose);
+  std::exception_ptr policy_error;
+  std::thread policy_thread([&] {
+    try {
+      impl_->PolicyLoop(participant, policy, status);
+    } catch (...) {
+      policy_error = std::current_exception();
+      impl_->stopping = true;
+    }
+  });
+  try {
+    impl_->ControlLoop(participant, pose, stop);
+  } catch (...) {
+    impl_->stopping = true;
+    policy_thread.join();
+    throw;
+  }
+  impl_->stopping = true;
+  policy_thread.join();
+  if (policy_error) std::rethrow_exception(policy_error);
+  impl_->report.active_version = impl_->active_version;
+  return impl_->report;
+}
+
+void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& policy_topic,
+                                 const Topic& status_topic) {
+  const Entity reader = CreateReader(participant, policy_topic);
+  const Entity writer = CreateWriter(participant, status_topic);
+  DataWaiter waiter(participant, {reader.get()});
+  const auto answer = [&](const zerog_dds_Policy& m, bool accepted, const std::string& reason) {
+    zerog_dds_PolicyStatus s{};
+    s.version = m.version;
+    std::memcpy(s.sha256, m.sha256, sizeof s.sha256);
+    s.accepted = accepted;
+    s.active_version = active_version;
+    s.reason = const_cast<char*>(reason.c_str());
+    Check(dds_write(writer.get(), &s), "DDS write policy status");
+  };
+  while (!stopping) {
+    waiter.WaitUntil(dds_time() + DDS_MSECS(50));
+    TakeAll<zerog_dds_Policy>(reader.get(), [&](const zerog_dds_Policy& m, const dds_sample_info_t&) {
+      pb::PolicySnapshot snapshot;
+      Status verdict = VerifyPolicyMessage(m, &snapshot);
+      auto candidate = std::make_unique<Policy>();
+      if (verdict.ok()) verdict = candidate->Load(snapshot);
+      if (!verdict.ok()) {
+        ++report.policies_rejected;
+        std::fprintf(stderr, "zerog-edge: policy version %llu rejected: %s; keeps flying version %llu\n",
+                     static_cast<unsigned long long>(m.version), verdict.message().c_str(),
+                     static_cast<unsigned long long>(active_version.load()));
+        answer(m, false, verdict.message());
+        return;
+      }
+      // Hand over and wait for the control thread to swap it in, so "accepted" means "flying".
+      std::unique_lock lock(pending.mutex);
+      pending.policy = std::move(candidate);
+      pending.version = m.version;
+      pending.activated.wait_for(lock, std::chrono::seconds(2), [&] { return !pending.policy || stopping; });
+      lock.unlock();
+      ++report.policies_accepted;
+      std::fprintf(stderr, "zerog-edge: policy version %llu active (sha256 %s)\n",
+                   static_cast<unsigned long long>(m.version),
+                   Hex(*reinterpret_cast<const Sha256Digest*>(m.sha256)).substr(0, 16).c_str());
+      answer(m, true, "");
+    });
+  }
+}
+
+namespace {
+
+// The telemetry log: one row per pose, written when the next pose shows how long the row's interval was.
+class TelemetryLog {
+ public:
+  explicit TelemetryLog(const std::string& path) {
+    if (path.empty()) return;
+    file_ = std::fopen(path.c_str(), "w");
+    if (!file_) throw DdsError("--log " + path + ": cannot open for writing: " + std::strerror(errno));
+    std::fputs("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,est_x,est_y,est_vx,est_vy,est_theta,est_omega,"
+               "a_fx,a_fy,a_m,policy_version,tick,missed_ticks,safety\n",
+               file_);
+  }
+  ~TelemetryLog() {
+    if (file_) std::fclose(file_);
+  }
+  bool enabled() const { return file_ != nullptr; }
+  FILE* file() const { return file_; }
+  void Flush() {
+    if (file_) std::fflush(file_);
+  }
+
+ private:
+  FILE* file_ = nullptr;
+};
+
+}  // namespace
+
+void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& pose_topic,
+                                  const std::function<bool()>& stop) {
+  const pb::ExperimentConfig& config = options.config;
+  const Topic valves_topic(participant, TopicKind::kValves), telemetry_topic(participant, TopicKind::kTelemetry);
+  const Entity pose_reader = CreateReader(participant, pose_topic);
+  const Entity valves_writer = CreateWriter(participant, valves_topic);
+  const Entity telemetry_writer = CreateWriter(participant, telemetry_topic);
+  DataWaiter waiter(participant, {pose_reader.get()});
+  TelemetryLog log(options.log_path);
+
+  const double k = options.speed;
+  const auto wall = [k](double platform_s) {
+    return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(platform_s / k));
+  };
+  const auto control_period = wall(config.control_period_s());
+  const auto modulation_period = wall(1.0 / config.pwpf().rate_hz());
+  const auto pose_timeout = wall(options.pose_timeout_s);
+  const Clock::time_point start = Clock::now();
+  const Clock::time_point end = options.duration_s > 0 ? start + wall(options.duration_s) : Clock::time_point::max();
+
+  ControlLaw law(config);
+  PoseFilter filter(options.velocity_window_s);
+  std::unique_ptr<Policy> policy;
+  std::uint64_t version = 0;
+
+  // The latest pose and what came of it.
+  bool have_pose = false;
+  Clock::time_point last_pose_at{};
+  zerog_dds_Pose last_pose{};
+  std::array<std::uint32_t, kNozzleCount> open_steps{};  // modulation steps each nozzle was open since last pose
+  std::uint32_t steps_since_pose = 0;
+  State estimate = State::Zero();
+  Action action = Action::Zero();
+  std::string safety = "no policy";
+  bool latched_outside = false;
+  std::uint8_t valves = 0;
+  bool valves_sent = false;
+
+  const auto publish_valves = [&](bool safe_stop) {
+    zerog_dds_Valves v{};
+    v.timestamp_s = last_pose.timestamp_s;
+    for (int i = 0; i < kNozzleCount; ++i) v.open[i] = (valves >> i) & 1;
+    v.pose_seq = last_pose.seq;
+    v.safe_stop = safe_stop;
+    Check(dds_write(valves_writer.get(), &v), "DDS write valves");
+    valves_sent = true;
+  };
+  const auto write_row = [&]() {
+    if (!log.enabled() || !have_pose) return;
+    FILE* f = log.file();
+    std::fprintf(f, "%.6f,%.6f,%.6f,%.6f", last_pose.timestamp_s, last_pose.x, last_pose.y, last_pose.theta);
+    for (int i = 0; i < kNozzleCount; ++i) {
+      const double frac = steps_since_pose ? static_cast<double>(open_steps[i]) / steps_since_pose : ((valves >> i) & 1);
+      std::fprintf(f, ",%.4g", frac);
+    }
+    for (int i = 0; i < 6; ++i) std::fprintf(f, ",%.6g", estimate[i]);
+    std::fprintf(f, ",%.5g,%.5g,%.5g,%llu,%llu,%llu,%s\n", action[0], action[1], action[2],
+                 static_cast<unsigned long long>(version), static_cast<unsigned long long>(report.ticks),
+                 static_cast<unsigned long long>(report.missed_ticks), safety.c_str());
+  };
+
+  Clock::time_point next_step = start, next_tick = start;
+  while (!stop() && !stopping) {
+    waiter.WaitUntil(ToDdsTime(next_step));
+    TakeAll<zerog_dds_Pose>(pose_reader.get(), [&](const zerog_dds_Pose& p, const dds_sample_info_t&) {
+      if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.theta) || !std::isfinite(p.timestamp_s))
+        return;  // a broken sample is no pose: the staleness timer keeps running
+      write_row();
+      open_steps.fill(0);
+      steps_since_pose = 0;
+      last_pose = p;
+      have_pose = true;
+      last_pose_at = Clock::now();
+      filter.Add(p.timestamp_s, p.x, p.y, p.theta);
+      ++report.poses;
+    });
+    Clock::time_point now = Clock::now();
+    if (now >= end) break;
+    // Far behind (the process was not scheduled): skip the lost modulation steps instead of racing through them.
+    if (now - next_step > 20 * modulation_period) next_step = now;
+    while (next_step <= now) {
+      const bool stale = !have_pose || now - last_pose_at > pose_timeout;
+      if (next_tick <= next_step) {
+        // A control tick. Swap in a verified policy first: between ticks, never inside one.
+        {
+          std::unique_lock lock(pending.mutex, std::try_to_lock);
+          if (lock.owns_lock() && pending.policy) {
+            policy = std::move(pending.policy);
+            version = pending.version;
+            active_version = version;
+            pending.activated.notify_all();
+          }
+        }
+        const bool have_estimate = have_pose && filter.Estimate(&estimate);
+        std::string verdict = "ok";
+        if (!policy) {
+          verdict = "no policy";
+        } else if (stale || !have_estimate) {
+          verdict = "stale pose";
+        } else if (latched_outside || std::abs(estimate[kX]) > options.safe_x_m ||
+                   std::abs(estimate[kY]) > options.safe_y_m) {
+          latched_outside = true;
+          verdict = "outside safe area";
+        } else if (!law.Tick(*policy, estimate, &action)) {
+          verdict = "non-finite output";
+        }
+        if (verdict != "ok") law.Stop();
+        if (verdict != safety)
+          std::fprintf(stderr, "zerog-edge: safety: %s%s\n", verdict.c_str(),
+                       verdict == "ok" ? "" : " (all valves closed)");
+        safety = verdict;
+        ++report.ticks;
+        zerog_dds_Telemetry t{};
+        t.timestamp_s = last_pose.timestamp_s;
+        t.tick = report.ticks;
+        t.missed_ticks = report.missed_ticks;
+        for (int i = 0; i < 6; ++i) t.state[i] = estimate[i];
+        for (int i = 0; i < 3; ++i) t.action[i] = action[i];
+        t.position_error_m = estimate.head<2>().norm();
+        t.attitude_error_deg = std::abs(estimate[kTheta]) * 180.0 / M_PI;
+        t.policy_version = version;
+        t.safety = const_cast<char*>(safety.c_str());
+        Check(dds_write(telemetry_writer.get(), &t), "DDS write telemetry");
+        log.Flush();
+        next_tick += control_period;
+        // A tick that could not run within its period is missed, not made up later.
+        while (next_tick + control_period <= now) {
+          next_tick += control_period;
+          ++report.missed_ticks;
+        }
+        valves_sent = false;  // every tick republishes the valve state
+      }
+      std::uint8_t next = 0;
+      const bool safe_stop = safety != "ok" || stale;
+      if (safe_stop) {
+        if (stale && safety == "ok") {
+          // Between ticks too: a stale pose closes the valves at once, not at the next tick.
+          law.Stop();
+          safety = "stale pose";
+          std::fprintf(stderr, "zerog-edge: safety: stale pose (all valves closed)\n");
+        }
+      } else {
+        next = law.Modulate();
+      }
+      for (int i = 0; i < kNozzleCount; ++i) open_steps[i] += (next >> i) & 1;
+      ++steps_since_pose;
+      if (next != valves || !valves_sent) {
+        valves = next;
+        publish_valves(safe_stop);
+      }
+      next_step += modulation_period;
+    }
+  }
+  // Leave the platform with every valve closed.
+  valves = 0;
+  publish_valves(true);
+  write_row();
+  log.Flush();
+}
+
+}  // namespace zerog::edge

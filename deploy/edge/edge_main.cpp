@@ -1,0 +1,51 @@
+// zerog-edge: the agent on the platform (deploy/edge/edge_agent.h).
+//   zerog-edge --config FILE [--domain D] [--log CSV] [--speed K] [--duration S] [--pose-timeout S]
+//              [--safe-area X,Y] [--security DIR --identity edge]
+#include <cstdio>
+
+#include "common/config.h"
+#include "deploy/cli/args.h"
+#include "deploy/edge/edge_agent.h"
+#include "deploy/edge/program_options.h"
+
+namespace {
+
+int Run(const std::vector<std::string>& argv) {
+  using zerog::cli::UsageError;
+  std::set<std::string> names = {"config", "log", "speed", "duration", "pose-timeout", "safe-area", "velocity-window"};
+  names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
+  const zerog::cli::Args args(argv, names, {});
+  if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
+  zerog::edge::EdgeAgentOptions o;
+  o.config = zerog::LoadConfig(args.Require("config"));
+  o.dds = zerog::edge::DdsFromArgs(args, "edge");
+  o.speed = zerog::edge::GetNumber(args, "speed", 1, 0.01, 100);
+  o.duration_s = zerog::edge::GetNumber(args, "duration", 0, 0, 1e9);
+  o.pose_timeout_s = zerog::edge::GetNumber(args, "pose-timeout", o.config.control_period_s(), 0.001, 10);
+  o.velocity_window_s = zerog::edge::GetNumber(args, "velocity-window", 0.2, 0.01, 1);
+  o.log_path = args.GetOr("log", "");
+  // Default safe area: the floor (mpc.floor_*_m) less the platform's radius on every side.
+  const double r = o.config.platform().radius_m();
+  o.safe_x_m = o.config.mpc().floor_x_m() / 2 - r;
+  o.safe_y_m = o.config.mpc().floor_y_m() / 2 - r;
+  if (const auto area = args.Get("safe-area")) {
+    double x = 0, y = 0;
+    char tail = 0;
+    if (std::sscanf(area->c_str(), "%lf,%lf%c", &x, &y, &tail) != 2 || !(x > 0) || !(y > 0))
+      throw UsageError("--safe-area '" + *area + "': expected X,Y (positive half extents in m around the lab centre)");
+    o.safe_x_m = x;
+    o.safe_y_m = y;
+  }
+  zerog::edge::EdgeAgent agent(o);
+  const auto report = agent.Run(zerog::cli::StopRequested);
+  std::printf("zerog-edge: %llu ticks, %llu missed, %llu poses, policies accepted %llu rejected %llu, active version %llu\n",
+              static_cast<unsigned long long>(report.ticks), static_cast<unsigned long long>(report.missed_ticks),
+              static_cast<unsigned long long>(report.poses), static_cast<unsigned long long>(report.policies_accepted),
+              static_cast<unsigned long long>(report.policies_rejected),
+              static_cast<unsigned long long>(report.active_version));
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) { return zerog::cli::RunProgram("zerog-edge", argc, argv, Run); }

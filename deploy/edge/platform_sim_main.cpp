@@ -1,0 +1,42 @@
+// zerog-platform-sim: the platform and the motion capture on DDS (deploy/edge/platform_simulator.h).
+//   zerog-platform-sim --config FILE [--scenario paper-disturbance|random] [--seed N] [--domain D] [--speed K]
+//                      [--duration S] [--out DIR] [--security DIR --identity sim]
+#include <cstdio>
+#include <filesystem>
+
+#include "common/config.h"
+#include "common/trajectory_csv.h"
+#include "deploy/cli/args.h"
+#include "deploy/cli/scenario_report.h"
+#include "deploy/edge/platform_simulator.h"
+#include "deploy/edge/program_options.h"
+
+namespace {
+
+int Run(const std::vector<std::string>& argv) {
+  using zerog::cli::UsageError;
+  std::set<std::string> names = {"config", "scenario", "seed", "speed", "duration", "out", "pose-rate"};
+  names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
+  const zerog::cli::Args args(argv, names, {});
+  if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
+  zerog::edge::PlatformSimulatorOptions o;
+  o.config = zerog::LoadConfig(args.Require("config"));
+  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random"}, "paper-disturbance");
+  o.seed = args.GetUint("seed", o.config.seed());
+  o.conditions = zerog::ScenarioByName(scenario, o.config, o.seed);
+  o.dds = zerog::edge::DdsFromArgs(args, "sim");
+  o.speed = zerog::edge::GetNumber(args, "speed", 1, 0.01, 100);
+  o.duration_s = zerog::edge::GetNumber(args, "duration", 0, 0, 1e9);
+  o.pose_rate_hz = zerog::edge::GetNumber(args, "pose-rate", 240, 1, 10000);
+  const std::string out = args.GetOr("out", "");
+  if (!out.empty()) std::filesystem::create_directories(out);
+  zerog::edge::PlatformSimulator simulator(o);
+  const zerog::EpisodeResult result = simulator.Run(zerog::cli::StopRequested);
+  if (!out.empty()) zerog::cli::ReportScenario(result, o.conditions, o.config, scenario, out, /*json=*/false);
+  else std::printf("%s\n", zerog::EpisodeSummaryLine(result).c_str());
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) { return zerog::cli::RunProgram("zerog-platform-sim", argc, argv, Run); }

@@ -1,0 +1,86 @@
+#include "deploy/edge/platform_simulator.h"
+
+#include <chrono>
+#include <cmath>
+#include <random>
+#include <thread>
+
+#include "common/platform.h"
+
+namespace zerog::edge {
+
+EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
+  using Clock = std::chrono::steady_clock;
+  const pb::ExperimentConfig& config = options_.config;
+  const EpisodeConditions& cond = options_.conditions;
+  const Participant participant(options_.dds);
+  const Topic pose_topic(participant, TopicKind::kPose), valves_topic(participant, TopicKind::kValves);
+  const Entity pose_writer = CreateWriter(participant, pose_topic);
+  const Entity valves_reader = CreateReader(participant, valves_topic);
+
+  PlatformSim sim(config, cond.truth);
+  sim.Reset(cond.initial);
+  const double h = sim.modulation_period_s();
+  const double duration = options_.duration_s > 0 ? options_.duration_s : cond.time_limit_s;
+  const long total_steps = std::lround(duration / h);
+  const long steps_per_control = std::lround(config.control_period_s() / h);
+  const double pose_period = 1.0 / options_.pose_rate_hz;
+  std::mt19937_64 rng(options_.seed);
+  std::normal_distribution<double> normal;
+
+  EpisodeResult result;
+  StepRecord step;
+  step.state = sim.state();
+  step.nozzle_open.setZero();
+  std::size_t next_push = 0;
+  std::uint8_t valves = 0;
+  std::uint64_t seq = 0;
+  double next_pose_s = 0;
+  const auto wall_step = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(h / options_.speed));
+  const Clock::time_point start = Clock::now();
+  long k = 0;
+  for (; k < total_steps && !stop(); ++k) {
+    const double t = k * h;
+    // Time runs on the wall clock: wait for this step's moment (or run late steps at once, catching up).
+    std::this_thread::sleep_until(start + k * wall_step);
+    TakeAll<zerog_dds_Valves>(valves_reader.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
+      valves = 0;
+      for (int i = 0; i < kNozzleCount; ++i) valves |= (v.open[i] ? 1 : 0) << i;
+    });
+    while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s <= t) {
+      sim.Kick(cond.pushes[next_push].dv_mps, cond.pushes[next_push].dw_radps);
+      step.pushed = true;
+      ++next_push;
+    }
+    if (t + 1e-12 >= next_pose_s) {
+      const State& s = sim.state();
+      zerog_dds_Pose p{};
+      p.timestamp_s = t;
+      p.x = s[kX] + cond.position_noise_m * normal(rng);
+      p.y = s[kY] + cond.position_noise_m * normal(rng);
+      p.theta = WrapAngle(s[kTheta] + cond.attitude_noise_rad * normal(rng));
+      p.seq = ++seq;
+      Check(dds_write(pose_writer.get(), &p), "DDS write pose");
+      next_pose_s += pose_period;
+    }
+    sim.StepValves(valves);
+    for (int i = 0; i < kNozzleCount; ++i) step.nozzle_open[i] += ((valves >> i) & 1) / double(steps_per_control);
+    if ((k + 1) % steps_per_control == 0) {
+      result.steps.push_back(step);
+      step = StepRecord{};
+      step.time_s = (k + 1) * h;
+      step.state = sim.state();
+      step.nozzle_open.setZero();
+    }
+  }
+  result.duration_s = k * h;
+  result.final_state = sim.state();
+  result.final_position_error_m = result.final_state.head<2>().norm();
+  result.final_attitude_error_deg = RadToDeg(std::abs(result.final_state[kTheta]));
+  result.nozzle_seconds = sim.nozzle_seconds();
+  result.step_count = static_cast<int>(result.steps.size());
+  result.success = IsStabilized(result.final_state, config.success());
+  return result;
+}
+
+}  // namespace zerog::edge

@@ -1,0 +1,16 @@
+// Reading back zerog-edge's telemetry log (--log) as an episode, so that a flight gets the same report as a
+// simulated episode (`zerog eval --telemetry LOG`).
+#pragma once
+
+#include <string>
+
+#include "common/episode.h"
+
+namespace zerog::edge {
+
+// One step per control period: the pose as measured at the step's first row, the agent's velocity estimate, and
+// each nozzle's open fraction averaged over the step's rows. Throws std::runtime_error naming the file and line
+// when a column is missing or a value is not a number.
+EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double control_period_s);
+
+}  // namespace zerog::edge
