@@ -1,0 +1,222 @@
+// The edge over real DDS on loopback: zerog-edge, zerog-platform-sim and zerog push as processes, the test as
+// a further DDS peer (ground station, motion capture). Each test has its own domain id, so ctest -j is safe.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <optional>
+
+#include "deploy/edge/dds.h"
+#include "deploy/edge/policy_message.h"
+#include "tests/edge_test_util.h"
+#include "tests/test_util.h"
+
+namespace zerog::testing {
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+std::vector<std::string> EdgeArgs(std::uint32_t domain, const std::string& dir, std::vector<std::string> extra = {}) {
+  std::vector<std::string> a = {ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--domain", std::to_string(domain),
+                                "--log", dir + "/edge.csv"};
+  a.insert(a.end(), extra.begin(), extra.end());
+  return a;
+}
+
+struct StatusAnswer {
+  bool accepted = false;
+  std::string reason;
+  std::uint64_t active_version = 0;
+};
+
+// The ground side as the test plays it: publishes policies, reads answers and telemetry.
+class Ground {
+ public:
+  explicit Ground(std::uint32_t domain)
+      : participant_(Domain(domain)),
+        policy_(participant_, edge::TopicKind::kPolicy),
+        status_(participant_, edge::TopicKind::kPolicyStatus),
+        telemetry_(participant_, edge::TopicKind::kTelemetry),
+        valves_(participant_, edge::TopicKind::kValves),
+        status_reader_(edge::CreateReader(participant_, status_)),
+        telemetry_reader_(edge::CreateReader(participant_, telemetry_)),
+        valves_reader_(edge::CreateReader(participant_, valves_)) {}
+  const edge::Participant& participant() const { return participant_; }
+
+  // Publishes bytes as a policy message (with `sha`, or their true SHA-256) and waits for the answer.
+  std::optional<StatusAnswer> Push(std::string bytes, std::uint64_t version, std::optional<edge::Sha256Digest> sha = {},
+                                   double timeout_s = 10) {
+    const edge::Sha256Digest digest = sha ? *sha : edge::Sha256(bytes.data(), bytes.size());
+    const edge::Entity writer = edge::CreateWriter(participant_, policy_);
+    const zerog_dds_Policy m = edge::PolicyMessageOver(bytes, version, digest);
+    edge::Check(dds_write(writer.get(), &m), "write policy");
+    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+    std::optional<StatusAnswer> answer;
+    while (!answer && Clock::now() < deadline) {
+      edge::TakeAll<zerog_dds_PolicyStatus>(status_reader_.get(), [&](const zerog_dds_PolicyStatus& s, const dds_sample_info_t&) {
+        if (s.version == version && std::memcmp(s.sha256, digest.data(), digest.size()) == 0)
+          answer = StatusAnswer{s.accepted, s.reason, s.active_version};
+      });
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+    return answer;
+  }
+
+  // Telemetry samples received so far (accumulated).
+  const std::vector<zerog_dds_Telemetry>& Telemetry() {
+    edge::TakeAll<zerog_dds_Telemetry>(telemetry_reader_.get(), [&](const zerog_dds_Telemetry& t, const dds_sample_info_t&) {
+      samples_.push_back(t);
+      safety_.push_back(t.safety);
+      samples_.back().safety = nullptr;
+    });
+    return samples_;
+  }
+  const std::vector<std::string>& safety() const { return safety_; }
+
+  // Waits until a valves message satisfies `pred`; returns when it arrived.
+  template <class Pred>
+  std::optional<Clock::time_point> WaitForValves(Pred pred, double timeout_s) {
+    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+    std::optional<Clock::time_point> at;
+    while (!at && Clock::now() < deadline) {
+      edge::TakeAll<zerog_dds_Valves>(valves_reader_.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
+        if (!at && pred(v)) at = Clock::now();
+      });
+      if (!at) std::this_thread::sleep_for(std::chrono::microseconds(500));
+    }
+    return at;
+  }
+
+ private:
+  edge::Participant participant_;
+  edge::Topic policy_, status_, telemetry_, valves_;
+  edge::Entity status_reader_, telemetry_reader_, valves_reader_;
+  std::vector<zerog_dds_Telemetry> samples_;
+  std::vector<std::string> safety_;
+};
+
+bool AnyOpen(const zerog_dds_Valves& v) {
+  for (bool o : v.open)
+    if (o) return true;
+  return false;
+}
+
+std::string Serialized(const pb::PolicySnapshot& s) { return s.SerializeAsString(); }
+
+TEST(Edge, LateJoiningAgentGetsThePolicyPushedBeforeItStarted) {
+  const std::uint32_t domain = 101;
+  const std::string dir = TempDir("edge_late");
+  const std::string policy = dir + "/policy.pb";
+  ASSERT_TRUE(WritePolicy(policy, TestPolicy(7)).ok());
+  ChildProcess push({ZEROG_CLI, "push", policy, "--domain", std::to_string(domain), "--timeout", "30"},
+                    dir + "/push.log");
+  std::this_thread::sleep_for(std::chrono::seconds(1));  // the push is out before the agent exists
+  ASSERT_TRUE(push.running()) << ReadText(dir + "/push.log");
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  EXPECT_EQ(push.Wait(20), 0) << ReadText(dir + "/push.log");
+  EXPECT_NE(ReadText(dir + "/push.log").find("active: version 7"), std::string::npos) << ReadText(dir + "/push.log");
+  EXPECT_EQ(agent.Stop(), 0);
+  EXPECT_NE(ReadText(dir + "/edge.log").find("policy version 7 active"), std::string::npos) << ReadText(dir + "/edge.log");
+}
+
+TEST(Edge, BadPoliciesAreRejectedWithTheReasonAndThePreviousKeepsFlyingWithoutAMissedTick) {
+  const std::uint32_t domain = 102;
+  const std::string dir = TempDir("edge_bad");
+  Ground ground(domain);
+  PoseFeed mocap(ground.participant(), 0.3, -0.2, 0.1);
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  const auto good = ground.Push(Serialized(TestPolicy(1)), 1);
+  ASSERT_TRUE(good && good->accepted) << ReadText(dir + "/edge.log");
+  ASSERT_TRUE(ground.WaitForValves(AnyOpen, 5)) << "the good policy never opened a valve";
+
+  auto shapes = TestPolicy(2);
+  shapes.mutable_layers(1)->set_rows(4);  // layer_sizes say 3 outputs
+  shapes.set_weights_checksum(PolicyChecksum(shapes));
+  auto nan = TestPolicy(3);
+  nan.mutable_layers(0)->set_weight(5, std::nanf(""));
+  nan.set_weights_checksum(PolicyChecksum(nan));
+  const std::string whole = Serialized(TestPolicy(4));
+  struct Case {
+    std::string name, bytes;
+    std::uint64_t version;
+    std::optional<edge::Sha256Digest> sha;
+    std::string reason;
+  };
+  edge::Sha256Digest wrong = edge::Sha256(whole.data(), whole.size());
+  wrong[0] ^= 1;
+  const std::vector<Case> cases = {
+      {"wrong shapes", Serialized(shapes), 2, {}, "layer 1 is 4 x 8, layer_sizes say 3 x 8"},
+      {"NaN weight", Serialized(nan), 3, {}, "layer 0 weight"},
+      {"truncated", whole.substr(0, whole.size() / 2), 4, {}, "not a PolicySnapshot"},
+      {"wrong checksum", whole, 4, wrong, "checksum mismatch"},
+  };
+  for (const Case& c : cases) {
+    const auto answer = ground.Push(c.bytes, c.version, c.sha);
+    ASSERT_TRUE(answer) << c.name << ": no answer";
+    EXPECT_FALSE(answer->accepted) << c.name;
+    EXPECT_NE(answer->reason.find(c.reason), std::string::npos) << c.name << ": " << answer->reason;
+    EXPECT_EQ(answer->active_version, 1u) << c.name;
+  }
+  // zerog push sends bad bytes too when told (--no-check) and says "rejected" with exit code 1.
+  const std::string truncated = WriteText(dir, "truncated.pb", whole.substr(0, 40));
+  const auto cli = Zerog("push " + truncated + " --no-check --domain " + std::to_string(domain) + " --timeout 10");
+  EXPECT_EQ(cli.code, 1) << cli.out;
+  EXPECT_NE(cli.out.find("rejected: snapshot of 40 bytes is not a PolicySnapshot"), std::string::npos) << cli.out;
+  // Without --no-check it refuses to send a bad file at all.
+  const auto refused = Zerog("push " + truncated + " --domain " + std::to_string(domain) + " --timeout 1");
+  EXPECT_EQ(refused.code, 2) << refused.out;
+  EXPECT_NE(refused.out.find("not sent"), std::string::npos) << refused.out;
+
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  const auto& telemetry = ground.Telemetry();
+  ASSERT_GT(telemetry.size(), 15u);
+  for (std::size_t i = 1; i < telemetry.size(); ++i)
+    ASSERT_EQ(telemetry[i].tick, telemetry[i - 1].tick + 1) << "telemetry sample lost or tick skipped at " << i;
+  EXPECT_EQ(telemetry.back().missed_ticks, 0u);
+  EXPECT_EQ(telemetry.back().policy_version, 1u);
+  EXPECT_EQ(ground.safety().back(), "ok");
+  EXPECT_TRUE(ground.WaitForValves(AnyOpen, 2)) << "the previous policy no longer flies";
+}
+
+TEST(Edge, StalePoseClosesAllValvesWithinTwoControlPeriods) {
+  const std::uint32_t domain = 103;
+  const std::string dir = TempDir("edge_stale");
+  Ground ground(domain);
+  auto mocap = std::make_unique<PoseFeed>(ground.participant(), 0.3, 0.2, 0.0);
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
+  ASSERT_TRUE(ground.WaitForValves(AnyOpen, 5)) << ReadText(dir + "/edge.log");
+  const Clock::time_point last_pose = mocap->Stop();
+  const auto closed = ground.WaitForValves([](const zerog_dds_Valves& v) { return v.safe_stop && !AnyOpen(v); }, 2);
+  ASSERT_TRUE(closed) << ReadText(dir + "/edge.log");
+  const double after_s = std::chrono::duration<double>(*closed - last_pose).count();
+  std::printf("valves closed %.1f ms after the last pose (limit: 2 control periods = 200 ms)\n", 1e3 * after_s);
+  EXPECT_LE(after_s, 0.2);
+  std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  ground.Telemetry();
+  EXPECT_EQ(ground.safety().back(), "stale pose");
+  EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.3)) << "a valve opened without poses";
+  EXPECT_NE(ReadText(dir + "/edge.log").find("safety: stale pose (all valves closed)"), std::string::npos);
+}
+
+TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
+  const std::string dir = TempDir("edge_options");
+  for (const auto& [args, expected] : std::vector<std::pair<std::vector<std::string>, std::string>>{
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--speed", "fast"}, "--speed 'fast': expected a number"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--domain", "999"}, "--domain 999: expected 0..230"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--safe-area", "2"}, "--safe-area '2': expected X,Y"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--security", dir}, "missing"},
+           {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "moon"}, "--scenario"},
+       }) {
+    ChildProcess p(args, dir + "/out.log");
+    EXPECT_EQ(p.Wait(10), 2) << args[0];
+    const std::string out = ReadText(dir + "/out.log");
+    EXPECT_NE(out.find(expected), std::string::npos) << out;
+    EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
+  }
+}
+
+}  // namespace
+}  // namespace zerog::testing
