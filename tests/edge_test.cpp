@@ -201,6 +201,73 @@ TEST(Edge, StalePoseClosesAllValvesWithinTwoControlPeriods) {
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: stale pose (all valves closed)"), std::string::npos);
 }
 
+// The trained policy of the paper config, trained once into the build's test cache (about 2 to 6 minutes on
+// this machine, a minute on 16 idle cores) and reused by later runs.
+std::string TrainedPolicy() {
+  const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/hil-run";
+  const std::string policy = dir + "/policy.pb";
+  if (!fs::exists(policy)) {
+    const auto run = Zerog("train --config " + PaperConfigPath() + " --out " + dir + " --episodes 20000");
+    EXPECT_EQ(run.code, 0) << run.out;
+  }
+  return policy;
+}
+
+// Every push of summary.json: recovered, and the errors at the end of its window.
+struct Recovery {
+  bool recovered;
+  double position_m, attitude_deg;
+};
+std::vector<Recovery> Pushes(const std::string& summary_json) {
+  const std::string text = ReadText(summary_json);
+  std::vector<Recovery> out;
+  for (std::size_t at = text.find("\"recovered\":"); at != std::string::npos; at = text.find("\"recovered\":", at + 1)) {
+    Recovery r{};
+    r.recovered = text.compare(at + 12, 4, "true") == 0;
+    r.position_m = std::atof(text.c_str() + text.find("\"position_error_m\":", at) + 19);
+    r.attitude_deg = std::atof(text.c_str() + text.find("\"attitude_error_deg\":", at) + 21);
+    out.push_back(r);
+  }
+  return out;
+}
+
+TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
+  const std::uint32_t domain = 104;
+  const std::string dir = TempDir("edge_hil");
+  const std::string policy = TrainedPolicy();
+  ASSERT_TRUE(fs::exists(policy));
+  const char* env_speed = std::getenv("ZEROG_HIL_SPEED");
+  const std::string speed = env_speed ? env_speed : "4";  // 100 s of platform time in 25 s
+  ChildProcess agent(EdgeArgs(domain, dir, {"--speed", speed}), dir + "/edge.log");
+  const auto push = Zerog("push " + policy + " --domain " + std::to_string(domain) + " --timeout 20");
+  ASSERT_EQ(push.code, 0) << push.out;
+  ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "paper-disturbance",
+                    "--domain", std::to_string(domain), "--speed", speed, "--out", dir + "/truth"},
+                   dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(100 / std::atof(speed.c_str()) + 60), 0) << ReadText(dir + "/sim.log");
+  EXPECT_EQ(agent.Stop(), 0);
+  std::printf("%s%s", ReadText(dir + "/sim.log").c_str(), ReadText(dir + "/edge.log").c_str());
+  // The same report as zerog eval, from what the agent logged.
+  const auto report = Zerog("eval --telemetry " + dir + "/edge.csv --config " + PaperConfigPath() +
+                            " --scenario paper-disturbance --out " + dir + "/telemetry");
+  ASSERT_EQ(report.code, 0) << report.out;
+  std::printf("from the agent's telemetry:\n%s", report.out.c_str());
+  for (const std::string& source : {dir + "/truth", dir + "/telemetry"}) {
+    const auto pushes = Pushes(source + "/summary.json");
+    ASSERT_EQ(pushes.size(), 4u) << source;
+    for (std::size_t i = 0; i < pushes.size(); ++i) {
+      EXPECT_TRUE(pushes[i].recovered) << source << " push " << i + 1;
+      EXPECT_LE(pushes[i].position_m, 0.05) << source << " push " << i + 1;
+      EXPECT_LE(pushes[i].attitude_deg, 5.0) << source << " push " << i + 1;
+    }
+    EXPECT_TRUE(fs::exists(source + "/errors.png") && fs::exists(source + "/nozzles.png")) << source;
+  }
+  // The log's contract with system identification: the pose as received and the nozzles' open fractions.
+  const std::string log = ReadText(dir + "/edge.csv");
+  EXPECT_EQ(log.rfind("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,", 0), 0u);
+  EXPECT_GT(std::count(log.begin(), log.end(), '\n'), 20000);  // 240 Hz for 100 s, less start-up
+}
+
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
   const std::string dir = TempDir("edge_options");
   for (const auto& [args, expected] : std::vector<std::pair<std::vector<std::string>, std::string>>{

@@ -49,6 +49,8 @@ EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double dt) {
     r.steps.push_back(step);
   };
   State last = State::Zero();
+  NozzleDuty last_open = NozzleDuty::Zero();
+  double last_t = 0;
   for (int number = 2; std::getline(in, line); ++number) {
     if (line.empty()) continue;
     const auto cells = Split(line);
@@ -61,6 +63,7 @@ EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double dt) {
       return v;
     };
     const double t = value(ct);
+    if (r.duration_s > 0 || !r.steps.empty()) r.nozzle_seconds += last_open.sum() * (t - last_t);
     last << value(cx), value(cy), value(cvx), value(cvy), value(cth), value(cw);
     NozzleDuty n;
     for (int i = 0; i < kNozzleCount; ++i) n[i] = value(cn[i]);
@@ -74,6 +77,8 @@ EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double dt) {
       step_end = (std::floor(t / dt + 1e-9) + 1) * dt;
     }
     step.nozzle_open += n;
+    last_open = n;
+    last_t = t;
     ++rows_in_step;
     r.duration_s = t;
   }
