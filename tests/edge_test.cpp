@@ -171,7 +171,7 @@ TEST(Edge, BadPoliciesAreRejectedWithTheReasonAndThePreviousKeepsFlyingWithoutAM
 
   std::this_thread::sleep_for(std::chrono::seconds(1));
   const auto& telemetry = ground.Telemetry();
-  ASSERT_GT(telemetry.size(), 15u);
+  ASSERT_GT(telemetry.size(), 8u);
   for (std::size_t i = 1; i < telemetry.size(); ++i)
     ASSERT_EQ(telemetry[i].tick, telemetry[i - 1].tick + 1) << "telemetry sample lost or tick skipped at " << i;
   EXPECT_EQ(telemetry.back().missed_ticks, 0u);

@@ -1,5 +1,6 @@
 #include "deploy/edge/edge_agent.h"
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -194,6 +195,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     for (int i = 0; i < kNozzleCount; ++i) v.open[i] = (valves >> i) & 1;
     v.pose_seq = last_pose.seq;
     v.safe_stop = safe_stop;
+    v.tick = report.ticks;
     Check(dds_write(valves_writer.get(), &v), "DDS write valves");
     valves_sent = true;
   };
@@ -211,6 +213,9 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
                  static_cast<unsigned long long>(report.missed_ticks), safety.c_str());
   };
 
+  // A tick waits up to this long past its time for a fresh pose, so that it flies the newest measurement
+  // instead of one up to a pose period old.
+  const auto tick_grace = wall(0.005);
   Clock::time_point next_step = start, next_tick = start;
   while (!stop() && !stopping) {
     waiter.WaitUntil(ToDdsTime(next_step));
@@ -230,58 +235,61 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     if (now >= end) break;
     // Far behind (the process was not scheduled): skip the lost modulation steps instead of racing through them.
     if (now - next_step > 20 * modulation_period) next_step = now;
+    // A control tick: due at next_tick, run on the first pose after it (or without one after tick_grace).
+    if (next_tick <= now && (last_pose_at >= next_tick || now >= next_tick + tick_grace)) {
+      const bool stale = !have_pose || now - last_pose_at > pose_timeout;
+      // A control tick. Swap in a verified policy first: between ticks, never inside one.
+      {
+        std::unique_lock lock(pending.mutex, std::try_to_lock);
+        if (lock.owns_lock() && pending.policy) {
+          policy = std::move(pending.policy);
+          version = pending.version;
+          active_version = version;
+          pending.activated.notify_all();
+        }
+      }
+      const bool have_estimate = have_pose && filter.Estimate(&estimate);
+      std::string verdict = "ok";
+      if (!policy) {
+        verdict = "no policy";
+      } else if (stale || !have_estimate) {
+        verdict = "stale pose";
+      } else if (latched_outside || std::abs(estimate[kX]) > options.safe_x_m ||
+                 std::abs(estimate[kY]) > options.safe_y_m) {
+        latched_outside = true;
+        verdict = "outside safe area";
+      } else if (!law.Tick(*policy, estimate, &action)) {
+        verdict = "non-finite output";
+      }
+      if (verdict != "ok") law.Stop();
+      if (verdict != safety)
+        std::fprintf(stderr, "zerog-edge: safety: %s%s\n", verdict.c_str(),
+                     verdict == "ok" ? "" : " (all valves closed)");
+      safety = verdict;
+      ++report.ticks;
+      zerog_dds_Telemetry t{};
+      t.timestamp_s = last_pose.timestamp_s;
+      t.tick = report.ticks;
+      t.missed_ticks = report.missed_ticks;
+      for (int i = 0; i < 6; ++i) t.state[i] = estimate[i];
+      for (int i = 0; i < 3; ++i) t.action[i] = action[i];
+      t.position_error_m = estimate.head<2>().norm();
+      t.attitude_error_deg = std::abs(estimate[kTheta]) * 180.0 / M_PI;
+      t.policy_version = version;
+      t.safety = const_cast<char*>(safety.c_str());
+      Check(dds_write(telemetry_writer.get(), &t), "DDS write telemetry");
+      log.Flush();
+      next_tick += control_period;
+      // A tick that could not run within its period is missed, not made up later.
+      while (next_tick + control_period <= now) {
+        next_tick += control_period;
+        ++report.missed_ticks;
+      }
+      valves_sent = false;  // every tick republishes the valve state
+      next_step = std::min(next_step, now);  // the new command reaches the valves now, not a step later
+    }
     while (next_step <= now) {
       const bool stale = !have_pose || now - last_pose_at > pose_timeout;
-      if (next_tick <= next_step) {
-        // A control tick. Swap in a verified policy first: between ticks, never inside one.
-        {
-          std::unique_lock lock(pending.mutex, std::try_to_lock);
-          if (lock.owns_lock() && pending.policy) {
-            policy = std::move(pending.policy);
-            version = pending.version;
-            active_version = version;
-            pending.activated.notify_all();
-          }
-        }
-        const bool have_estimate = have_pose && filter.Estimate(&estimate);
-        std::string verdict = "ok";
-        if (!policy) {
-          verdict = "no policy";
-        } else if (stale || !have_estimate) {
-          verdict = "stale pose";
-        } else if (latched_outside || std::abs(estimate[kX]) > options.safe_x_m ||
-                   std::abs(estimate[kY]) > options.safe_y_m) {
-          latched_outside = true;
-          verdict = "outside safe area";
-        } else if (!law.Tick(*policy, estimate, &action)) {
-          verdict = "non-finite output";
-        }
-        if (verdict != "ok") law.Stop();
-        if (verdict != safety)
-          std::fprintf(stderr, "zerog-edge: safety: %s%s\n", verdict.c_str(),
-                       verdict == "ok" ? "" : " (all valves closed)");
-        safety = verdict;
-        ++report.ticks;
-        zerog_dds_Telemetry t{};
-        t.timestamp_s = last_pose.timestamp_s;
-        t.tick = report.ticks;
-        t.missed_ticks = report.missed_ticks;
-        for (int i = 0; i < 6; ++i) t.state[i] = estimate[i];
-        for (int i = 0; i < 3; ++i) t.action[i] = action[i];
-        t.position_error_m = estimate.head<2>().norm();
-        t.attitude_error_deg = std::abs(estimate[kTheta]) * 180.0 / M_PI;
-        t.policy_version = version;
-        t.safety = const_cast<char*>(safety.c_str());
-        Check(dds_write(telemetry_writer.get(), &t), "DDS write telemetry");
-        log.Flush();
-        next_tick += control_period;
-        // A tick that could not run within its period is missed, not made up later.
-        while (next_tick + control_period <= now) {
-          next_tick += control_period;
-          ++report.missed_ticks;
-        }
-        valves_sent = false;  // every tick republishes the valve state
-      }
       std::uint8_t next = 0;
       const bool safe_stop = safety != "ok" || stale;
       if (safe_stop) {
