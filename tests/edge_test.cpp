@@ -268,6 +268,41 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   EXPECT_GT(std::count(log.begin(), log.end(), '\n'), 20000);  // 240 Hz for 100 s, less start-up
 }
 
+TEST(Edge, WithSecurityOnlyTheGroundIdentityCanFlyAPolicy) {
+  const std::uint32_t domain = 105;
+  const std::string dir = TempDir("edge_security");
+  const std::string pki = dir + "/pki";
+  ASSERT_EQ(std::system((std::string(ZEROG_SOURCE_DIR) + "/deploy/dds-security/make-test-pki.sh " + pki + " > " + dir +
+                         "/pki.log 2>&1").c_str()), 0) << ReadText(dir + "/pki.log");
+  ChildProcess agent(EdgeArgs(domain, dir, {"--security", pki, "--identity", "edge"}), dir + "/edge.log");
+  const auto push = [&](std::uint64_t version, const std::string& security, const std::string& identity, double timeout) {
+    const std::string policy = dir + "/policy" + std::to_string(version) + ".pb";
+    EXPECT_TRUE(WritePolicy(policy, TestPolicy(version)).ok());
+    return Zerog("push " + policy + " --domain " + std::to_string(domain) + " --security " + security +
+                 " --identity " + identity + " --timeout " + std::to_string(timeout));
+  };
+  const auto ground = push(5, pki, "ground", 20);
+  EXPECT_EQ(ground.code, 0) << ground.out;
+  EXPECT_NE(ground.out.find("active: version 5"), std::string::npos) << ground.out;
+  // A valid certificate of the same CA, without permission to publish policies: its DDS refuses the writer.
+  const auto rogue = push(6, pki, "rogue", 5);
+  EXPECT_EQ(rogue.code, 2) << rogue.out;
+  EXPECT_NE(rogue.out.find("Not Allowed By Security"), std::string::npos) << rogue.out;
+  // Another CA that grants itself everything: the agent never authenticates it, so nothing of it arrives.
+  const auto intruder = push(7, pki + "/intruder", "intruder", 5);
+  EXPECT_EQ(intruder.code, 3) << intruder.out;
+  // Without security at all, on the same domain: not even discovered.
+  const std::string plain_policy = dir + "/policy8.pb";
+  ASSERT_TRUE(WritePolicy(plain_policy, TestPolicy(8)).ok());
+  const auto plain = Zerog("push " + plain_policy + " --domain " + std::to_string(domain) + " --timeout 3");
+  EXPECT_EQ(plain.code, 3) << plain.out;
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string log = ReadText(dir + "/edge.log");
+  EXPECT_NE(log.find("policy version 5 active"), std::string::npos) << log;
+  for (const char* v : {"version 6", "version 7", "version 8"}) EXPECT_EQ(log.find(v), std::string::npos) << log;
+  EXPECT_NE(log.find("active version 5"), std::string::npos) << log;
+}
+
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
   const std::string dir = TempDir("edge_options");
   for (const auto& [args, expected] : std::vector<std::pair<std::vector<std::string>, std::string>>{

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <optional>
 #include <thread>
 
 #include "common/files.h"
@@ -41,9 +42,20 @@ int Push(const std::vector<std::string>& argv) {
   const edge::Sha256Digest sha = edge::Sha256(bytes.data(), bytes.size());
 
   edge::Participant participant(dds);
-  const edge::Topic policy_topic(participant, edge::TopicKind::kPolicy);
+  const auto denied = [&](const edge::DdsError& e) {
+    return edge::DdsError(std::string(e.what()) +
+                          (dds.security_dir.empty() ? "" : " (identity '" + dds.identity +
+                                                               "' has no permission to publish policies)"));
+  };
+  std::optional<edge::Topic> policy_topic;
+  edge::Entity writer;
+  try {
+    policy_topic.emplace(participant, edge::TopicKind::kPolicy);
+    writer = edge::CreateWriter(participant, *policy_topic);
+  } catch (const edge::DdsError& e) {
+    throw denied(e);
+  }
   const edge::Topic status_topic(participant, edge::TopicKind::kPolicyStatus);
-  const edge::Entity writer = edge::CreateWriter(participant, policy_topic);
   const edge::Entity reader = edge::CreateReader(participant, status_topic);
   edge::DataWaiter waiter(participant, {reader.get()});
   const zerog_dds_Policy message = edge::PolicyMessageOver(bytes, version, sha);
