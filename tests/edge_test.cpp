@@ -231,6 +231,23 @@ std::vector<Recovery> Pushes(const std::string& summary_json) {
   return out;
 }
 
+TEST(Edge, LeavingTheSafeAreaClosesAllValvesAndLatches) {
+  const std::uint32_t domain = 106;
+  const std::string dir = TempDir("edge_area");
+  Ground ground(domain);
+  auto mocap = std::make_unique<PoseFeed>(ground.participant(), 1.2, 0.0, 0.0);
+  ChildProcess agent(EdgeArgs(domain, dir, {"--safe-area", "1.0,1.0"}), dir + "/edge.log");
+  ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
+  ASSERT_TRUE(ground.WaitForValves([](const zerog_dds_Valves& v) { return v.safe_stop && !AnyOpen(v); }, 5));
+  // Back inside: still closed, a person must look at it first.
+  mocap = std::make_unique<PoseFeed>(ground.participant(), 0.2, 0.0, 0.0);
+  EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.5)) << "a valve opened after leaving the safe area";
+  ground.Telemetry();
+  ASSERT_FALSE(ground.safety().empty());
+  EXPECT_EQ(ground.safety().back(), "outside safe area");
+  EXPECT_NE(ReadText(dir + "/edge.log").find("safety: outside safe area (all valves closed)"), std::string::npos);
+}
+
 TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   const std::uint32_t domain = 104;
   const std::string dir = TempDir("edge_hil");

@@ -1,0 +1,98 @@
+// The edge's pieces without DDS traffic: the pose filter, the platform stepped by external valves, the policy
+// message checks and the telemetry log reader.
+#include <gtest/gtest.h>
+
+#include "common/platform.h"
+#include "common/pwpf.h"
+#include "deploy/edge/dds.h"
+#include "deploy/edge/policy_message.h"
+#include "deploy/edge/pose_filter.h"
+#include "deploy/edge/telemetry_log.h"
+#include "tests/edge_test_util.h"
+#include "tests/test_util.h"
+
+namespace zerog::testing {
+namespace {
+
+TEST(PoseFilter, RecoversPositionAndVelocityOfAConstantVelocityLineAcrossTheAngleWrap) {
+  edge::PoseFilter filter(0.2);
+  State s;
+  EXPECT_FALSE(filter.Estimate(&s));
+  for (int k = 0; k <= 100; ++k) {
+    const double t = k / 240.0;
+    filter.Add(t, 0.5 + 0.1 * t, -0.2 - 0.05 * t, WrapAngle(M_PI - 0.01 + 0.3 * t));
+  }
+  ASSERT_TRUE(filter.Estimate(&s));
+  const double t = 100 / 240.0;
+  EXPECT_NEAR(s[kX], 0.5 + 0.1 * t, 1e-9);
+  EXPECT_NEAR(s[kY], -0.2 - 0.05 * t, 1e-9);
+  EXPECT_NEAR(s[kVx], 0.1, 1e-9);
+  EXPECT_NEAR(s[kVy], -0.05, 1e-9);
+  EXPECT_NEAR(WrapAngle(s[kTheta] - (M_PI - 0.01 + 0.3 * t)), 0, 1e-9);
+  EXPECT_NEAR(s[kOmega], 0.3, 1e-9);
+}
+
+TEST(PlatformSim, SteppingWithTheValvesOfTheSamePwpfReproducesStep) {
+  const auto config = PaperConfig();
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  truth.tilt_accel_mps2 = {0.01, -0.02};
+  PlatformSim inside(config, truth), outside(config, truth);
+  const State start = (State() << 0.3, -0.2, 0.05, 0.01, 0.4, 0.2).finished();
+  inside.Reset(start);
+  outside.Reset(start);
+  PwpfModulator pwpf(config.pwpf());
+  NozzleDuty duty;
+  duty << 0.3, 0, 0.1, 0.6, 0, 0, 0.05, 0.9;
+  for (int step = 0; step < 20; ++step) {
+    inside.Step(duty);
+    for (int k = 0; k < inside.substeps(); ++k) outside.StepValves(pwpf.Step(duty));
+  }
+  EXPECT_LT((inside.state() - outside.state()).cwiseAbs().maxCoeff(), 1e-9)
+      << inside.state().transpose() << "\n" << outside.state().transpose();
+  EXPECT_NEAR(inside.nozzle_seconds(), outside.nozzle_seconds(), 1e-9);
+}
+
+TEST(PolicyMessage, AcceptsAnIntactSnapshotAndNamesWhatIsWrongOtherwise) {
+  std::string bytes = TestPolicy(3).SerializeAsString();
+  pb::PolicySnapshot out;
+  auto m = edge::PolicyMessageOver(bytes, 3, edge::Sha256(bytes.data(), bytes.size()));
+  EXPECT_TRUE(edge::VerifyPolicyMessage(m, &out).ok());
+  EXPECT_EQ(out.policy_version(), 3u);
+  m.version = 4;
+  EXPECT_NE(edge::VerifyPolicyMessage(m, &out).message().find("message version 4 differs"), std::string::npos);
+  m.sha256[31] ^= 0x80;
+  EXPECT_NE(edge::VerifyPolicyMessage(m, &out).message().find("checksum mismatch"), std::string::npos);
+  std::string empty;
+  const auto none = edge::PolicyMessageOver(empty, 0, edge::Sha256(empty.data(), 0));
+  EXPECT_NE(edge::VerifyPolicyMessage(none, &out).message().find("not a PolicySnapshot"), std::string::npos);
+  EXPECT_EQ(edge::Hex(edge::Sha256("abc", 3)), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+}
+
+TEST(TelemetryLog, ReadsStepsAndNamesAMissingColumn) {
+  const std::string dir = TempDir("edge_log");
+  std::string csv = "time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,est_vx,est_vy,est_omega\n";
+  for (int k = 0; k < 48; ++k)
+    csv += std::to_string(k / 240.0) + ",0.01,0.02,0.1," + (k % 2 ? "1" : "0") + ",0,0,0,0,0,0,0.5,0,0,0\n";
+  const auto r = edge::EpisodeFromTelemetryLog(WriteText(dir, "ok.csv", csv), 0.1);
+  ASSERT_EQ(r.steps.size(), 2u);
+  EXPECT_NEAR(r.steps[0].nozzle_open[0], 0.5, 0.03);
+  EXPECT_NEAR(r.steps[0].nozzle_open[7], 0.5, 1e-12);
+  EXPECT_NEAR(r.final_state[kTheta], 0.1, 1e-12);
+  try {
+    edge::EpisodeFromTelemetryLog(WriteText(dir, "bad.csv", "time_s,x,y\n0,0,0\n"), 0.1);
+    FAIL();
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("no column 'theta'"), std::string::npos) << e.what();
+  }
+}
+
+TEST(DdsConfig, PinsDiscoveryToOneAddressWithoutMulticast) {
+  const std::string xml = edge::DdsConfigXml(Domain(7));
+  EXPECT_NE(xml.find("<NetworkInterface address=\"127.0.0.1\"/>"), std::string::npos) << xml;
+  EXPECT_NE(xml.find("<AllowMulticast>false</AllowMulticast>"), std::string::npos);
+  EXPECT_NE(xml.find("<Peer address=\"127.0.0.1\"/>"), std::string::npos);
+  EXPECT_EQ(xml.find("<Security>"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace zerog::testing
