@@ -320,6 +320,21 @@ TEST(Edge, WithSecurityOnlyTheGroundIdentityCanFlyAPolicy) {
   EXPECT_NE(log.find("active version 5"), std::string::npos) << log;
 }
 
+TEST(Edge, TrainingPublishesItsFinalPolicyToTheAgent) {
+  const std::uint32_t domain = 107;
+  const std::string dir = TempDir("edge_train");
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  const auto run = Zerog("train --config " + TinyConfig(dir) + " --out " + dir + "/run --episodes 20 --threads 1" +
+                         " --publish-domain " + std::to_string(domain) + " --publish-every --publish-timeout 20");
+  EXPECT_EQ(run.code, 0) << run.out;
+  EXPECT_NE(run.out.find("active: version 2 on the platform"), std::string::npos) << run.out;
+  EXPECT_EQ(agent.Stop(), 0);
+  EXPECT_NE(ReadText(dir + "/edge.log").find("policy version 2 active"), std::string::npos) << ReadText(dir + "/edge.log");
+  const auto bad = Zerog("train --config " + TinyConfig(dir) + " --out " + dir + "/run2 --publish-every");
+  EXPECT_EQ(bad.code, 2) << bad.out;
+  EXPECT_NE(bad.out.find("need --publish-domain D"), std::string::npos) << bad.out;
+}
+
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
   const std::string dir = TempDir("edge_options");
   for (const auto& [args, expected] : std::vector<std::pair<std::vector<std::string>, std::string>>{

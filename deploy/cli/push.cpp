@@ -3,6 +3,7 @@
 // publisher lives) and waits for the agent's status for exactly these bytes.
 #include "deploy/cli/push.h"
 
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -23,15 +24,16 @@ int Push(const std::vector<std::string>& argv) {
   names.insert(edge::kDdsOptionNames.begin(), edge::kDdsOptionNames.end());
   const Args args(argv, names, {"hold", "no-check"});
   if (args.positional().size() != 1) throw UsageError("expected one POLICY file (a policy.pb that zerog train wrote)");
-  const std::string path = args.positional()[0];
-  const double timeout_s = edge::GetNumber(args, "timeout", 30, 0.1, 86400);
-  const edge::DdsOptions dds = edge::DdsFromArgs(args, "ground");
+  return PushPolicyFile(args.positional()[0], edge::DdsFromArgs(args, "ground"),
+                        edge::GetNumber(args, "timeout", 30, 0.1, 86400), args.Has("hold"), !args.Has("no-check"));
+}
 
+int PushPolicyFile(const std::string& path, const edge::DdsOptions& dds, double timeout_s, bool hold, bool check) {
   std::string bytes, error;
   if (!ReadFile(path, &bytes, &error)) throw UsageError(error);
   std::uint64_t version = 0;
   pb::PolicySnapshot snapshot;
-  if (args.Has("no-check")) {
+  if (!check) {
     // For testing the agent's own checks: the bytes go out as they are.
     if (snapshot.ParseFromString(bytes)) version = snapshot.policy_version();
   } else {
@@ -60,7 +62,7 @@ int Push(const std::vector<std::string>& argv) {
   edge::DataWaiter waiter(participant, {reader.get()});
   const zerog_dds_Policy message = edge::PolicyMessageOver(bytes, version, sha);
   edge::Check(dds_write(writer.get(), &message), "DDS write policy");
-  std::fprintf(stderr, "zerog push: published %s: version %llu, %zu bytes, sha256 %s; waiting for the agent\n",
+  std::fprintf(stderr, "zerog: published %s: version %llu, %zu bytes, sha256 %s; waiting for the agent\n",
                path.c_str(), static_cast<unsigned long long>(version), bytes.size(), edge::Hex(sha).c_str());
 
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
@@ -81,12 +83,48 @@ int Push(const std::vector<std::string>& argv) {
   }
   std::fflush(stdout);
   if (code < 0) {
-    std::fprintf(stderr, "zerog push: no answer from an edge agent on domain %u within %g s\n", dds.domain, timeout_s);
+    std::fprintf(stderr, "zerog: no answer from an edge agent on domain %u within %g s\n", dds.domain, timeout_s);
     return 3;
   }
   // Serve the policy to agents that start later, until stopped.
-  while (args.Has("hold") && !StopRequested()) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  while (hold && !StopRequested()) std::this_thread::sleep_for(std::chrono::milliseconds(100));
   return code;
 }
+
+struct PolicyFilePublisher::Impl {
+  Impl(std::string p, const edge::DdsOptions& dds)
+      : path(std::move(p)), participant(dds), topic(participant, edge::TopicKind::kPolicy),
+        writer(edge::CreateWriter(participant, topic)), thread([this] { Run(); }) {}
+  ~Impl() {
+    stop = true;
+    thread.join();
+  }
+  void Run() {
+    std::string last;
+    while (!stop) {
+      std::string bytes, error;
+      pb::PolicySnapshot snapshot;
+      if (ReadFile(path, &bytes, &error) && bytes != last && ReadPolicy(path, &snapshot).ok()) {
+        const auto message = edge::PolicyMessageOver(bytes, snapshot.policy_version(), edge::Sha256(bytes.data(), bytes.size()));
+        if (dds_write(writer.get(), &message) >= 0) {
+          std::fprintf(stderr, "zerog train: published policy version %llu\n",
+                       static_cast<unsigned long long>(snapshot.policy_version()));
+          last = std::move(bytes);
+        }
+      }
+      for (int i = 0; i < 10 && !stop; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  }
+  std::string path;
+  edge::Participant participant;
+  edge::Topic topic;
+  edge::Entity writer;
+  std::atomic<bool> stop{false};
+  std::thread thread;
+};
+
+PolicyFilePublisher::PolicyFilePublisher(std::string path, const edge::DdsOptions& dds)
+    : impl_(std::make_unique<Impl>(std::move(path), dds)) {}
+PolicyFilePublisher::~PolicyFilePublisher() = default;
 
 }  // namespace zerog::cli

@@ -20,11 +20,14 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <optional>
 #include <thread>
 
 #include "common/config.h"
 #include "common/parallel.h"
 #include "deploy/cli/args.h"
+#include "deploy/cli/push.h"
+#include "deploy/edge/program_options.h"
 #include "deploy/run_folder.h"
 #include "learner/ppo_learner.h"
 #include "worker/rollout_worker.h"
@@ -239,13 +242,9 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
 
 }  // namespace
 
-int Train(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers", "curve-dir"}, {});
-  pb::ExperimentConfig config = LoadConfig(args.Require("config"));
-  if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
-  if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
-  std::string error;
-  if (!ValidateConfig(config, &error)) throw UsageError(error);
+namespace {
+
+int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
   if (args.Get("workers")) {
     const std::uint64_t workers = args.GetUint("workers", 0);
     if (workers < 1 || workers > 256) throw UsageError("--workers: expected 1..256");
@@ -257,6 +256,38 @@ int Train(const std::vector<std::string>& argv) {
       args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
   if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
   return TrainInProcess(args.Require("out"), config, threads);
+}
+
+}  // namespace
+
+int Train(const std::vector<std::string>& argv) {
+  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers", "curve-dir", "publish-domain",
+                         "publish-timeout", "security", "identity"},
+                  {"publish-every"});
+  pb::ExperimentConfig config = LoadConfig(args.Require("config"));
+  if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
+  if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
+  std::string error;
+  if (!ValidateConfig(config, &error)) throw UsageError(error);
+  // --publish-domain D: the final policy.pb goes to the edge agent over DDS (zerog push), and with
+  // --publish-every each new best policy as it is written.
+  std::optional<edge::DdsOptions> publish;
+  if (args.Get("publish-domain")) {
+    std::vector<std::string> dds_args = {"--domain", *args.Get("publish-domain")};
+    for (const char* name : {"security", "identity"})
+      if (const auto v = args.Get(name)) dds_args.insert(dds_args.end(), {std::string("--") + name, *v});
+    publish = edge::DdsFromArgs(Args(dds_args, edge::kDdsOptionNames, {}), "ground");
+  } else if (args.Has("publish-every") || args.Get("publish-timeout") || args.Get("security")) {
+    throw UsageError("--publish-every, --publish-timeout and --security need --publish-domain D");
+  }
+  const double publish_timeout = edge::GetNumber(args, "publish-timeout", 30, 0.1, 86400);
+  const std::string policy_path = (fs::path(args.Require("out")) / "policy.pb").string();
+  std::optional<PolicyFilePublisher> every;
+  if (publish && args.Has("publish-every")) every.emplace(policy_path, *publish);
+  const int code = TrainBody(args, config);
+  every.reset();
+  if (!publish || code != 0) return code;
+  return PushPolicyFile(policy_path, *publish, publish_timeout, /*hold=*/false, /*check=*/true);
 }
 
 }  // namespace zerog::cli
