@@ -201,6 +201,27 @@ TEST(Edge, StalePoseClosesAllValvesWithinTwoControlPeriods) {
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: stale pose (all valves closed)"), std::string::npos);
 }
 
+TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
+  const std::uint32_t domain = 108;
+  const std::string dir = TempDir("edge_nonfinite");
+  Ground ground(domain);
+  PoseFeed mocap(ground.participant(), 0.3, 0.0, 0.0);
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  // Finite weights, so the policy passes every check, but large enough that the output overflows to infinity.
+  auto overflow = TestPolicy(9);
+  for (int i = 0; i < overflow.layers(0).bias_size(); ++i) overflow.mutable_layers(0)->set_bias(i, 1.0f);
+  for (int i = 0; i < overflow.layers(1).weight_size(); ++i) overflow.mutable_layers(1)->set_weight(i, 3e38f);
+  overflow.set_weights_checksum(PolicyChecksum(overflow));
+  const auto answer = ground.Push(Serialized(overflow), 9);
+  ASSERT_TRUE(answer && answer->accepted);
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  ground.Telemetry();
+  ASSERT_FALSE(ground.safety().empty());
+  EXPECT_EQ(ground.safety().back(), "non-finite output");
+  EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.3));
+  EXPECT_NE(ReadText(dir + "/edge.log").find("safety: non-finite output (all valves closed)"), std::string::npos);
+}
+
 // The trained policy of the paper config, trained once into the build's test cache (about 2 to 6 minutes on
 // this machine, a minute on 16 idle cores) and reused by later runs.
 std::string TrainedPolicy() {
