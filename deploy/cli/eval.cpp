@@ -2,6 +2,7 @@
 //   zerog eval POLICY --scenario paper-disturbance --out DIR [--config FILE] [--json]
 //   zerog eval POLICY --episodes N [--seed S] [--config FILE] [--json]
 //   zerog eval --controller mpc --config FILE (--scenario ... --out DIR | --episodes N)
+//   zerog eval --telemetry LOG --config FILE --scenario paper-disturbance --out DIR   (a flight, from zerog-edge's log)
 // The config defaults to config.pbtxt beside the policy (its run folder).
 #include <algorithm>
 #include <cstdio>
