@@ -36,6 +36,10 @@ class PlatformSim {
   // Holds the valve pattern (bit i = nozzle i open) for duration_s, bypassing the PWPF: how the system
   // identification excitation (common/excitation.h) plays whole periods. Same sub-step physics as Step.
   void HoldValves(std::uint8_t valves, double duration_s);
+  // One modulation period with the valves as given instead of the internal PWPF: the platform driven by
+  // valve commands from outside (zerog-platform-sim).
+  void StepValves(std::uint8_t valves) { HoldValves(valves, h_); }
+  double modulation_period_s() const { return h_; }
   // An impulsive push: lab-frame velocity and angular-velocity change.
   void Kick(const Eigen::Vector2d& dv_mps, double dw_radps);
 

@@ -21,6 +21,7 @@
 #include "deploy/cli/args.h"
 #include "deploy/cli/keygen.h"
 #include "deploy/cli/sysid.h"
+#include "deploy/cli/push.h"
 #include "deploy/cli/train.h"
 
 namespace zerog::cli {
@@ -37,11 +38,17 @@ constexpr const char* kUsage =
     "                                                fit mass, inertia, floor tilt, nozzle thrust (Ceres)\n"
     "  train     --config FILE --out DIR [--episodes N] [--seed S] [--threads T] [--calibration FILE]\n"
     "                                                PPO training; resumes from DIR's checkpoint\n"
+    "            [--publish-domain D [--publish-every]]  and pushes the final policy to zerog-edge\n"
     "  eval      POLICY --scenario paper-disturbance --out DIR | POLICY --episodes N [--seed S]\n"
     "            [--controller mpc] [--config FILE] [--truth CALIBRATION] [--json]  the policy (or MPC) on test episodes\n"
+    "  eval      --telemetry LOG --config FILE --scenario paper-disturbance --out DIR\n"
+    "                                                the same report from zerog-edge's log of a flight\n"
     "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n"
     "  keygen    --out DIR [--force]                 CURVE keys for distributed training: learner.key/.pub,\n"
-    "                                                worker.key/.pub\n";
+    "                                                worker.key/.pub\n"
+    "  push      POLICY [--domain D] [--timeout S] [--hold] [--security DIR --identity ground]\n"
+    "                                                sends a policy to zerog-edge over DDS; exit 0 active,\n"
+    "                                                1 rejected, 3 no answer\n";
 
 // Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
 std::vector<State> ReadStates(const std::string& path) {
@@ -157,11 +164,12 @@ int Main(int argc, char** argv) {
     if (command == "eval") return Eval(rest);
     if (command == "keygen") return Keygen(rest);
     if (command == "sysid") return Sysid(rest);
+    if (command == "push") return Push(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, plot or keygen; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, plot, keygen or push; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {
