@@ -3,8 +3,8 @@
 // the caller's matrices; the step walks them in blocks of block_size samples (activations stay in cache)
 // and accumulates the gradients, so a step never allocates.
 //
-// Threads: a minibatch is cut into kGradientShards fixed runs of blocks, each with its own copy of the
-// networks' buffers; the shards' gradients are summed in shard order. The cut does not depend on the thread
+// Threads: a minibatch is cut into kGradientShards fixed runs of blocks, each accumulating its own gradient;
+// the shards' gradients are summed in shard order. The cut does not depend on the thread
 // count, so the result is the same bit for bit with 1 thread or 8.
 #pragma once
 
@@ -60,17 +60,21 @@ class ActorCritic {
   Adam critic_adam;
 
  private:
-  // One shard's networks (parameters copied from the actor and critic per step), gradients and scratch.
-  struct Shard {
+  // One thread's networks (parameters copied from the actor and critic) and scratch.
+  struct Lane {
     Mlp actor, critic;
-    Eigen::VectorXf log_std_grad;
     Eigen::MatrixXf mean_grad;   // 3 x block
     Eigen::MatrixXf value_grad;  // 1 x block
+  };
+  // One shard's gradients, summed in shard order after all shards ran.
+  struct Shard {
+    Eigen::VectorXf actor_grad, critic_grad, log_std_grad;
     MinibatchStats stats;
   };
 
   int block_;
-  std::vector<Shard> shards_;
+  std::vector<Lane> lanes_;    // one per thread: activations stay in that core's cache
+  std::vector<Shard> shards_;  // kGradientShards
   Eigen::VectorXf log_std_grad_;
   std::unique_ptr<ThreadPool> pool_;
 };
