@@ -130,5 +130,5 @@ foreach(lib zerog_learner zerog_worker)
   endif()
 endforeach()
 target_compile_definitions(zerog-bench PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
-  ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>")
-add_dependencies(zerog-bench zerog-edge)
+  ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>")
+add_dependencies(zerog-bench zerog-edge zerog-worker)

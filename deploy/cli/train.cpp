@@ -167,6 +167,8 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out",
                                            args.Require("out"), "--bind", "tcp://127.0.0.1:0",
                                            "--ready-fd", std::to_string(ready[1]),
+                                           // The first batch starts with every worker (they start in ms).
+                                           "--wait-workers", std::to_string(workers),
                                            // On one machine the workers wait while the learner updates and
                                            // evaluates, so those may take every core.
                                            "--threads",

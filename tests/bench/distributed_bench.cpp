@@ -1,9 +1,16 @@
+// The learner's side of distributed training, measured over real ZeroMQ TCP on loopback.
+//
+// BM_WorkerScaling: episodes per second collected from N real zerog-worker processes (the untrained policy,
+// so every episode runs the full 60 s, 600 steps, as in the first updates of a run). One iteration = one
+// batch of 200 episodes; items = episodes. The PPO update is not included: this is what more workers raise.
+//
 // BM_LearnerIngest: how many episodes per second the learner's socket takes in (receive, parse, check,
 // assemble the batch), fed by synthetic senders that speak the worker protocol (protos/distributed.proto)
 // over real ZeroMQ TCP on loopback and answer every Assignment with a recorded 60 s episode at once. Divided
 // by one worker's episode rate, it is the worker count at which the socket, not the workers, limits the
 // collection. One iteration = one batch of 200 episodes; items = episodes.
 #include <benchmark/benchmark.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -96,6 +103,42 @@ void BM_LearnerIngest(benchmark::State& state) {
   state.counters["senders_joined"] = server.worker_count();
 }
 BENCHMARK(BM_LearnerIngest)->Arg(1)->Arg(2)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_WorkerScaling(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt");
+  PpoLearner learner(OptionsFromConfig(config, "bench"));
+  const pb::PolicySnapshot policy = learner.Snapshot();
+  ServerOptions options;
+  options.bind = "tcp://127.0.0.1:0";
+  LearnerServer server(config, options);
+  const int worker_count = static_cast<int>(state.range(0));
+  std::vector<pid_t> workers;
+  for (int i = 0; i < worker_count; ++i) {
+    const pid_t pid = fork();
+    if (pid == 0) {
+      const std::string endpoint = server.endpoint();
+      execl(ZEROG_WORKER_BIN, ZEROG_WORKER_BIN, "--connect", endpoint.c_str(), static_cast<char*>(nullptr));
+      _exit(127);
+    }
+    workers.push_back(pid);
+  }
+  if (server.WaitForWorkers(policy, worker_count, 30, nullptr) < worker_count) {
+    state.SkipWithError("the workers did not join within 30 s");
+  } else {
+    constexpr int kBatch = 200;
+    std::vector<pb::Trajectory> batch;
+    std::uint64_t first = 0;
+    for (auto _ : state) {
+      server.CollectBatch(policy, first, kBatch, &batch, nullptr);
+      first += kBatch;
+    }
+    state.SetItemsProcessed(state.iterations() * kBatch);
+  }
+  server.Shutdown("benchmark done");
+  for (pid_t pid : workers) waitpid(pid, nullptr, 0);
+  state.counters["workers"] = worker_count;
+}
+BENCHMARK(BM_WorkerScaling)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
 
 }  // namespace
 }  // namespace zerog::learner
