@@ -85,7 +85,7 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
   const double c0 = std::cos(theta0), s0 = std::sin(theta0);
   double turned = 0;  // theta - theta0
   std::uint64_t open_count = 0;  // 8 byte counters, <= 255 sub-steps per step (checked at construction)
-  const double h = h_, hh = 0.5 * h * h;
+  const double h = h_;
   for (int k = 0; k < substeps_; ++k) {
     const std::uint8_t valves = pwpf_.Step(duty);
     open_count += kSpread[valves];
@@ -100,12 +100,7 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
       ax += (cm * u[0] - sm * u[1]) * inv_mass_;
       ay += (sm * u[0] + cm * u[1]) * inv_mass_;
     }
-    x += vx * h + ax * hh;
-    y += vy * h + ay * hh;
-    vx += ax * h;
-    vy += ay * h;
-    turned += w * h + alpha * hh;
-    w += alpha * h;
+    AdvanceSubstep(ax, ay, alpha, h, x, y, vx, vy, turned, w);
   }
   state_ << x, y, vx, vy, WrapAngle(theta0 + turned), w;
   NozzleDuty open;
@@ -121,7 +116,7 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
 
 void PlatformSim::HoldValves(std::uint8_t valves, double duration_s) {
   const int n = std::max(1, static_cast<int>(std::ceil(duration_s / h_ - 1e-9)));
-  const double h = duration_s / n, hh = 0.5 * h * h;
+  const double h = duration_s / n;
   const Wrench& u = wrench_of_valves_[valves];
   const double alpha = u[2] * inv_inertia_;
   double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
@@ -131,12 +126,7 @@ void PlatformSim::HoldValves(std::uint8_t valves, double duration_s) {
     const double cm = std::cos(mid), sm = std::sin(mid);
     const double ax = tilt_.x() + (cm * u[0] - sm * u[1]) * inv_mass_;
     const double ay = tilt_.y() + (sm * u[0] + cm * u[1]) * inv_mass_;
-    x += vx * h + ax * hh;
-    y += vy * h + ay * hh;
-    vx += ax * h;
-    vy += ay * h;
-    theta += w * h + alpha * hh;
-    w += alpha * h;
+    AdvanceSubstep(ax, ay, alpha, h, x, y, vx, vy, theta, w);
   }
   state_ << x, y, vx, vy, WrapAngle(theta), w;
   nozzle_seconds_ += std::popcount(valves) * duration_s;

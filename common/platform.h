@@ -24,6 +24,21 @@ struct PlatformTruth {
   static PlatformTruth Nominal(const pb::ExperimentConfig& config);
 };
 
+// The platform's motion over one sub-step of h seconds under constant lab-frame acceleration (ax, ay) and
+// angular acceleration alpha: exact for constant inputs. The simulator and the system identification's model
+// (with Ceres' Jets for T) both step with it, so that the fit sees the same physics.
+template <typename T>
+inline void AdvanceSubstep(const T& ax, const T& ay, const T& alpha, double h, T& x, T& y, T& vx, T& vy, T& theta,
+                           T& w) {
+  const double hh = 0.5 * h * h;
+  x += vx * h + ax * hh;
+  y += vy * h + ay * hh;
+  vx += ax * h;
+  vy += ay * h;
+  theta += w * h + alpha * hh;
+  w += alpha * h;
+}
+
 class PlatformSim {
  public:
   PlatformSim(const pb::ExperimentConfig& config, const PlatformTruth& truth);

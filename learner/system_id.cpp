@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "common/files.h"
+#include "common/platform.h"
 #include "common/thrusters.h"
 
 namespace zerog::learner {
@@ -111,7 +112,7 @@ class SegmentCost {
       }
       const double dt = s_[k + 1].time_s - p.time_s;
       const int sub = std::max(1, static_cast<int>(std::ceil(dt / kMaxSubstepS - 1e-9)));
-      const double h = dt / sub, hh = 0.5 * h * h;
+      const double h = dt / sub;
       const T alpha = m * inv_j;
       for (int j = 0; j < sub; ++j) {
         T ax = gx, ay = gy;
@@ -121,12 +122,7 @@ class SegmentCost {
           ax += (c * fx - sn * fy) * inv_m;
           ay += (sn * fx + c * fy) * inv_m;
         }
-        x += vx * h + ax * hh;
-        y += vy * h + ay * hh;
-        vx += ax * h;
-        vy += ay * h;
-        th += w * h + alpha * hh;
-        w += alpha * h;
+        AdvanceSubstep(ax, ay, alpha, h, x, y, vx, vy, th, w);
       }
     }
     return true;

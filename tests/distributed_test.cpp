@@ -41,52 +41,7 @@ bool WaitFor(const std::function<bool()>& done, double seconds) {
 
 bool Gone(pid_t pid) { return kill(pid, 0) == -1 && errno == ESRCH; }
 
-// A child process with stdout and stderr in a log file; killed and reaped when it goes out of scope.
-class Process {
- public:
-  Process(const std::vector<std::string>& argv, const std::string& log) : log_(log) {
-    pid_ = fork();
-    if (pid_ == 0) {
-      const int fd = open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-      dup2(fd, 1);
-      dup2(fd, 2);
-      std::vector<char*> args;
-      for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
-      args.push_back(nullptr);
-      execv(args[0], args.data());
-      _exit(127);
-    }
-  }
-  ~Process() {
-    if (running()) {
-      kill(pid_, SIGKILL);
-      Wait(10);
-    }
-  }
-  Process(const Process&) = delete;
-  Process& operator=(const Process&) = delete;
-
-  pid_t pid() const { return pid_; }
-  bool running() const { return pid_ > 0 && !reaped_; }
-  std::string log() const { return ReadText(log_); }
-  // The exit code, -SIGNAL when killed, or nullopt when still running after `seconds`.
-  std::optional<int> Wait(double seconds) {
-    if (reaped_) return code_;
-    int status = 0;
-    const bool ended = WaitFor([&] { return waitpid(pid_, &status, WNOHANG) == pid_; }, seconds);
-    if (!ended) return std::nullopt;
-    reaped_ = true;
-    code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
-    return code_;
-  }
-  void Kill(int sig) { kill(pid_, sig); }
-
- private:
-  pid_t pid_ = -1;
-  std::string log_;
-  bool reaped_ = false;
-  int code_ = 0;
-};
+using Process = testing::ChildProcess;
 
 bool LogHas(const Process& p, const std::string& text) { return p.log().find(text) != std::string::npos; }
 

@@ -358,6 +358,7 @@ TEST(Edge, TrainingPublishesItsFinalPolicyToTheAgent) {
 
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
   const std::string dir = TempDir("edge_options");
+  int cases = 0;
   for (const auto& [args, expected] : std::vector<std::pair<std::vector<std::string>, std::string>>{
            {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--speed", "fast"}, "--speed 'fast': expected a number"},
            {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--domain", "999"}, "--domain 999: expected 0..230"},
@@ -365,9 +366,10 @@ TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
            {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--security", dir}, "missing"},
            {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "moon"}, "--scenario"},
        }) {
-    ChildProcess p(args, dir + "/out.log");
+    const std::string log = dir + "/out" + std::to_string(++cases) + ".log";
+    ChildProcess p(args, log);
     EXPECT_EQ(p.Wait(10), 2) << args[0];
-    const std::string out = ReadText(dir + "/out.log");
+    const std::string out = ReadText(log);
     EXPECT_NE(out.find(expected), std::string::npos) << out;
     EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
   }

@@ -19,64 +19,9 @@
 #include "common/policy.h"
 #include "deploy/edge/dds.h"
 #include "deploy/edge/policy_message.h"
+#include "tests/child_process.h"
 
 namespace zerog::testing {
-
-// A program started with fork/exec, its stdout and stderr in `log`. Killed (TERM, then KILL) and reaped when
-// destroyed, so no test leaves a process behind.
-class ChildProcess {
- public:
-  ChildProcess(const std::vector<std::string>& argv, const std::string& log) {
-    pid_ = fork();
-    if (pid_ == 0) {
-      const int fd = open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      if (fd >= 0) {
-        dup2(fd, 1);
-        dup2(fd, 2);
-      }
-      std::vector<char*> args;
-      for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
-      args.push_back(nullptr);
-      execv(args[0], args.data());
-      _exit(127);
-    }
-  }
-  ChildProcess(const ChildProcess&) = delete;
-  ChildProcess& operator=(const ChildProcess&) = delete;
-  ~ChildProcess() { Stop(); }
-
-  // The exit code, or -1 if it has not exited within `timeout_s` (or died of a signal: 128 + signal).
-  int Wait(double timeout_s) {
-    if (pid_ <= 0) return code_;
-    const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
-    for (;;) {
-      int status = 0;
-      if (waitpid(pid_, &status, WNOHANG) == pid_) {
-        pid_ = 0;
-        code_ = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-        return code_;
-      }
-      if (std::chrono::steady_clock::now() > deadline) return -1;
-      std::this_thread::sleep_for(std::chrono::milliseconds(10));
-    }
-  }
-  // SIGTERM (the programs wind down cleanly), then SIGKILL after 3 s.
-  int Stop() {
-    if (pid_ <= 0) return code_;
-    kill(pid_, SIGTERM);
-    if (Wait(3) >= 0) return code_;
-    kill(pid_, SIGKILL);
-    return Wait(10);
-  }
-  void Signal(int sig) {
-    if (pid_ > 0) kill(pid_, sig);
-  }
-  bool running() const { return pid_ > 0; }
-
- private:
-  pid_t pid_ = -1;
-  int code_ = -1;
-};
 
 // A small valid policy: one hidden layer of 8, and a last-layer bias `push` on Fx so that the valves work even
 // with the platform at the centre.

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "common/config.h"
+#include "tests/child_process.h"
 
 namespace zerog::testing {
 
