@@ -66,12 +66,7 @@ if(ZEROG_WORKER_SRC)
   target_link_libraries(zerog_worker PUBLIC zerog_common PkgConfig::ZMQ)
 endif()
 
-# deploy/: the programs a user runs. zerog_deploy holds what several of them share: the run folder, the
-# argument parser and the plots.
-set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/args.cpp
-    ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/scenario_report.cpp)
-add_library(zerog_deploy STATIC ${ZEROG_DEPLOY_SHARED_SRC})
-target_link_libraries(zerog_deploy PUBLIC zerog_learner zerog_worker)
+# deploy/: the programs a user runs.
 # deploy/edge/: the programs on the platform side of DDS (protos/*.idl compiled by idlc into C).
 file(GLOB ZEROG_IDL CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.idl)
 idlc_generate(TARGET zerog_idl FILES ${ZEROG_IDL})
@@ -81,6 +76,14 @@ add_library(zerog_edge STATIC ${ZEROG_EDGE_SRC})
 # The generated edge_topics.c is compiled into zerog_edge only; users get its header through zerog_edge.
 target_link_libraries(zerog_edge PUBLIC zerog_common CycloneDDS::ddsc OpenSSL::Crypto PRIVATE zerog_idl)
 target_include_directories(zerog_edge PUBLIC ${CMAKE_CURRENT_BINARY_DIR})
+# zerog_deploy: what several programs share: the run folder, the argument parser, the plots, the policy push.
+set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/args.cpp
+    ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/scenario_report.cpp
+    ${CMAKE_SOURCE_DIR}/deploy/cli/push.cpp)
+add_library(zerog_deploy STATIC ${ZEROG_DEPLOY_SHARED_SRC})
+target_link_libraries(zerog_deploy PUBLIC zerog_learner zerog_worker zerog_edge)
+# deploy/edge's option parsing uses the argument parser: the two libraries need each other.
+target_link_libraries(zerog_edge PUBLIC zerog_deploy)
 add_executable(zerog-edge ${CMAKE_SOURCE_DIR}/deploy/edge/edge_main.cpp)
 target_link_libraries(zerog-edge PRIVATE zerog_edge zerog_deploy)
 add_executable(zerog-platform-sim ${CMAKE_SOURCE_DIR}/deploy/edge/platform_sim_main.cpp)

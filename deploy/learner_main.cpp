@@ -7,12 +7,16 @@
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
 //                 [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
 //                 [--wait-workers N [--wait-timeout SECONDS]] [--calibration FILE]
+//                 [--publish-domain D [--publish-every] [--publish-timeout S] [--security DIR --identity NAME]]
 //
 // --calibration: a zerog sysid calibration applied to the config (common/calibration.h), as zerog train does.
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
 // the learner exits with 130 (the last checkpoint stays). Errors: one line on stderr, exit code 2.
+//
+// --publish-domain: the final policy.pb is pushed to the edge agent over DDS (deploy/cli/push.h) and the exit
+// code is the push's; --publish-every also publishes each new best policy as it is written.
 //
 // --wait-workers: the first batch starts once N workers have joined (or after --wait-timeout, 60 s, with
 // whoever came); deploy/slurm/train.sbatch passes its worker count. Workers may still join and leave later.
@@ -25,14 +29,15 @@
 
 #include <csignal>
 #include <cstdio>
+#include <filesystem>
 #include <string>
 #include <thread>
 #include <vector>
 
-#include "common/calibration.h"
 #include "common/config.h"
 #include "common/curve_keys.h"
 #include "deploy/cli/args.h"
+#include "deploy/cli/push.h"
 #include "deploy/run_folder.h"
 #include "learner/learner_server.h"
 
@@ -41,20 +46,13 @@ namespace {
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
-  const zerog::cli::Args args(argv, {"config", "bind", "out", "episodes", "seed", "worker-timeout", "max-lag",
-                                     "max-message-mib", "threads", "ready-fd", "curve-secret",
-                                     "curve-authorized", "wait-workers", "wait-timeout", "calibration"},
-                              {});
-  zerog::pb::ExperimentConfig config = zerog::LoadConfig(args.Require("config"));
-  if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
-  if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
+  std::set<std::string> names = {"bind", "out", "worker-timeout", "max-lag", "max-message-mib", "threads", "ready-fd",
+                                 "curve-secret", "curve-authorized", "wait-workers", "wait-timeout"};
+  names.insert(zerog::deploy::kRunConfigOptionNames.begin(), zerog::deploy::kRunConfigOptionNames.end());
+  names.insert(zerog::cli::kPublishOptionNames.begin(), zerog::cli::kPublishOptionNames.end());
+  const zerog::cli::Args args(argv, names, zerog::cli::kPublishSwitchNames);
+  const zerog::pb::ExperimentConfig config = zerog::deploy::RunConfigFromArgs(args);
   std::string error;
-  if (const auto file = args.Get("calibration")) {
-    zerog::pb::Calibration calibration;
-    if (!zerog::ReadCalibration(*file, &calibration, &error) || !zerog::ApplyCalibration(calibration, &config, &error))
-      throw UsageError("--calibration: " + error);
-  }
-  if (!zerog::ValidateConfig(config, &error)) throw UsageError(error);
 
   zerog::learner::ServerOptions options;
   options.bind = args.Require("bind");
@@ -79,6 +77,7 @@ int Run(const std::vector<std::string>& argv) {
   if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
 
   zerog::deploy::RunFolder folder(args.Require("out"), config, threads);
+  zerog::cli::PolicyPublication publication(args, (std::filesystem::path(args.Require("out")) / "policy.pb").string());
   zerog::learner::LearnerServer server(folder.config(), options);
   std::printf("learner: listening on %s%s\n", server.endpoint().c_str(),
               secret ? (" (CURVE, " + std::to_string(options.curve_authorized.size()) + " authorized worker keys)").c_str()
@@ -118,7 +117,7 @@ int Run(const std::vector<std::string>& argv) {
   server.Shutdown("run complete");
   folder.Finish();
   std::printf("learner: counters: %s\n", server.counters().BriefReport().c_str());
-  return 0;
+  return publication.Finish();
 }
 
 }  // namespace

@@ -9,6 +9,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "common/calibration.h"
 #include "common/config.h"
 #include "common/parallel.h"
 #include "common/files.h"
@@ -102,6 +103,20 @@ learner::LearnerOptions LearnerOptionsFor(const pb::ExperimentConfig& config, un
 }
 
 }  // namespace
+
+pb::ExperimentConfig RunConfigFromArgs(const cli::Args& args) {
+  pb::ExperimentConfig config = LoadConfig(args.Require("config"));
+  if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
+  if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
+  std::string error;
+  if (const auto file = args.Get("calibration")) {
+    pb::Calibration calibration;
+    if (!ReadCalibration(*file, &calibration, &error) || !ApplyCalibration(calibration, &config, &error))
+      throw cli::UsageError("--calibration: " + error);
+  }
+  if (!ValidateConfig(config, &error)) throw cli::UsageError(error);
+  return config;
+}
 
 RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned threads)
     : out_(out), config_(CheckedConfig(out, config)), learner_(LearnerOptionsFor(config_, threads)) {

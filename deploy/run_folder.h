@@ -14,12 +14,22 @@
 #include <string>
 #include <vector>
 
+#include "deploy/cli/args.h"
 #include "experiment.pb.h"
 #include "learner/ppo_learner.h"
 #include "trajectory.pb.h"
 #include "worker/rollout_worker.h"
 
 namespace zerog::deploy {
+
+// The options every training command takes for its config, as a set to add to its Args.
+inline const std::set<std::string> kRunConfigOptionNames = {"config", "episodes", "seed", "calibration"};
+
+// The run's config from those options: --config FILE, then --episodes N and --seed S over it, then
+// --calibration FILE (a zerog sysid calibration, common/calibration.h) applied; validated. The calibrated
+// config is the run's config: the run folder stores it, so a resume must bring the same file. Throws
+// cli::UsageError naming what is wrong.
+pb::ExperimentConfig RunConfigFromArgs(const cli::Args& args);
 
 class RunFolder {
  public:

@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <fstream>
 #include <optional>
+#include <regex>
+#include <thread>
 
 #include "deploy/edge/dds.h"
 #include "deploy/edge/policy_message.h"
@@ -354,6 +356,28 @@ TEST(Edge, TrainingPublishesItsFinalPolicyToTheAgent) {
   const auto bad = Zerog("train --config " + TinyConfig(dir) + " --out " + dir + "/run2 --publish-every");
   EXPECT_EQ(bad.code, 2) << bad.out;
   EXPECT_NE(bad.out.find("need --publish-domain D"), std::string::npos) << bad.out;
+}
+
+// zerog-learner itself (as a Slurm job runs it) publishes too: its exit code is the push's.
+TEST(Edge, LearnerProcessPublishesItsFinalPolicyToTheAgent) {
+  const std::uint32_t domain = 109;
+  const std::string dir = TempDir("edge_learner");
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  ChildProcess learner({ZEROG_LEARNER_BIN, "--config", TinyConfig(dir), "--out", dir + "/run", "--episodes", "20",
+                        "--bind", "tcp://127.0.0.1:0", "--threads", "1", "--publish-domain", std::to_string(domain),
+                        "--publish-timeout", "20"},
+                       dir + "/learner.log");
+  std::smatch endpoint;
+  std::string log;
+  for (int i = 0; i < 500 && !std::regex_search(log = learner.log(), endpoint, std::regex("listening on (\\S+)")); ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  ASSERT_FALSE(endpoint.empty()) << log;
+  ChildProcess worker({ZEROG_WORKER_BIN, "--connect", endpoint[1].str()}, dir + "/worker.log");
+  EXPECT_EQ(learner.Wait(60), 0) << learner.log();
+  EXPECT_NE(learner.log().find("active: version 2 on the platform"), std::string::npos) << learner.log();
+  EXPECT_EQ(worker.Wait(10), 0) << worker.log();
+  EXPECT_EQ(agent.Stop(), 0);
+  EXPECT_NE(ReadText(dir + "/edge.log").find("policy version 2 active"), std::string::npos) << ReadText(dir + "/edge.log");
 }
 
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {

@@ -127,4 +127,23 @@ PolicyFilePublisher::PolicyFilePublisher(std::string path, const edge::DdsOption
     : impl_(std::make_unique<Impl>(std::move(path), dds)) {}
 PolicyFilePublisher::~PolicyFilePublisher() = default;
 
+PolicyPublication::PolicyPublication(const Args& args, std::string policy_path) : path_(std::move(policy_path)) {
+  if (const auto domain = args.Get("publish-domain")) {
+    std::vector<std::string> dds_args = {"--domain", *domain};
+    for (const char* name : {"security", "identity"})
+      if (const auto v = args.Get(name)) dds_args.insert(dds_args.end(), {std::string("--") + name, *v});
+    dds_ = edge::DdsFromArgs(Args(dds_args, edge::kDdsOptionNames, {}), "ground");
+  } else if (args.Has("publish-every") || args.Get("publish-timeout") || args.Get("security")) {
+    throw UsageError("--publish-every, --publish-timeout and --security need --publish-domain D");
+  }
+  timeout_s_ = edge::GetNumber(args, "publish-timeout", 30, 0.1, 86400);
+  if (dds_ && args.Has("publish-every")) every_.emplace(path_, *dds_);
+}
+
+int PolicyPublication::Finish() {
+  every_.reset();
+  if (!dds_) return 0;
+  return PushPolicyFile(path_, *dds_, timeout_s_, /*hold=*/false, /*check=*/true);
+}
+
 }  // namespace zerog::cli

@@ -2,9 +2,12 @@
 #pragma once
 
 #include <memory>
+#include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
+#include "deploy/cli/args.h"
 #include "deploy/edge/dds.h"
 
 namespace zerog::cli {
@@ -26,6 +29,27 @@ class PolicyFilePublisher {
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
+};
+
+// How a training run (zerog train, zerog-learner) hands its policy to the edge agent:
+//   --publish-domain D [--publish-every] [--publish-timeout S] [--security DIR --identity NAME]
+// The final policy.pb is always pushed (and its answer awaited) when the run ends; with --publish-every each new
+// best policy is published as it is written.
+inline const std::set<std::string> kPublishOptionNames = {"publish-domain", "publish-timeout", "security", "identity"};
+inline const std::set<std::string> kPublishSwitchNames = {"publish-every"};
+
+class PolicyPublication {
+ public:
+  // Does nothing without --publish-domain; the other options without it are a UsageError.
+  PolicyPublication(const Args& args, std::string policy_path);
+  // Pushes the final policy and waits for the agent: PushPolicyFile's exit code, 0 when not publishing.
+  int Finish();
+
+ private:
+  std::string path_;
+  std::optional<edge::DdsOptions> dds_;
+  double timeout_s_ = 30;
+  std::optional<PolicyFilePublisher> every_;
 };
 
 }  // namespace zerog::cli

@@ -264,39 +264,15 @@ int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
 }  // namespace
 
 int Train(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "out", "episodes", "seed", "threads", "workers", "curve-dir", "calibration",
-                         "publish-domain", "publish-timeout", "security", "identity"},
-                  {"publish-every"});
-  pb::ExperimentConfig config = LoadConfig(args.Require("config"));
-  if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
-  if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
-  std::string error;
-  // The calibrated config is the run's config: the run folder stores it, so a resume must bring the same file.
-  if (const auto file = args.Get("calibration")) {
-    pb::Calibration calibration;
-    if (!ReadCalibration(*file, &calibration, &error) || !ApplyCalibration(calibration, &config, &error))
-      throw UsageError("--calibration: " + error);
-  }
-  if (!ValidateConfig(config, &error)) throw UsageError(error);
-  // --publish-domain D: the final policy.pb goes to the edge agent over DDS (zerog push), and with
-  // --publish-every each new best policy as it is written.
-  std::optional<edge::DdsOptions> publish;
-  if (args.Get("publish-domain")) {
-    std::vector<std::string> dds_args = {"--domain", *args.Get("publish-domain")};
-    for (const char* name : {"security", "identity"})
-      if (const auto v = args.Get(name)) dds_args.insert(dds_args.end(), {std::string("--") + name, *v});
-    publish = edge::DdsFromArgs(Args(dds_args, edge::kDdsOptionNames, {}), "ground");
-  } else if (args.Has("publish-every") || args.Get("publish-timeout") || args.Get("security")) {
-    throw UsageError("--publish-every, --publish-timeout and --security need --publish-domain D");
-  }
-  const double publish_timeout = edge::GetNumber(args, "publish-timeout", 30, 0.1, 86400);
-  const std::string policy_path = (fs::path(args.Require("out")) / "policy.pb").string();
-  std::optional<PolicyFilePublisher> every;
-  if (publish && args.Has("publish-every")) every.emplace(policy_path, *publish);
+  std::set<std::string> names = {"out", "threads", "workers", "curve-dir"};
+  names.insert(deploy::kRunConfigOptionNames.begin(), deploy::kRunConfigOptionNames.end());
+  names.insert(kPublishOptionNames.begin(), kPublishOptionNames.end());
+  const Args args(argv, names, kPublishSwitchNames);
+  const pb::ExperimentConfig config = deploy::RunConfigFromArgs(args);
+  // The final policy.pb goes to the edge agent over DDS when asked (deploy/cli/push.h).
+  PolicyPublication publication(args, (fs::path(args.Require("out")) / "policy.pb").string());
   const int code = TrainBody(args, config);
-  every.reset();
-  if (!publish || code != 0) return code;
-  return PushPolicyFile(policy_path, *publish, publish_timeout, /*hold=*/false, /*check=*/true);
+  return code != 0 ? code : publication.Finish();
 }
 
 }  // namespace zerog::cli
