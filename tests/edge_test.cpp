@@ -9,6 +9,8 @@
 #include <regex>
 #include <thread>
 
+#include "common/calibration.h"
+#include "common/excitation.h"
 #include "deploy/edge/dds.h"
 #include "deploy/edge/policy_message.h"
 #include "tests/edge_test_util.h"
@@ -306,6 +308,37 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   const std::string log = ReadText(dir + "/edge.csv");
   EXPECT_EQ(log.rfind("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,", 0), 0u);
   EXPECT_GT(std::count(log.begin(), log.end(), '\n'), 20000);  // 240 Hz for 100 s, less start-up
+}
+
+// System identification over the whole chain: the agent flies the excitation against the platform simulator's
+// sysid scenario (a platform drawn from the config's ranges), and zerog sysid fits the agent's telemetry log
+// to that platform with the tolerances (the mass weighed, as pose alone cannot tell it from thrust).
+TEST(Edge, ExcitationFlightLogFitsTheSimulatedPlatform) {
+  const std::uint32_t domain = 110;
+  const std::string dir = TempDir("edge_sysid");
+  const std::string speed = "4";  // 60 s of excitation in 15 s
+  const std::uint64_t seed = 11;
+  ChildProcess agent(EdgeArgs(domain, dir, {"--speed", speed, "--excitation"}), dir + "/edge.log");
+  ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "sysid", "--seed",
+                    std::to_string(seed), "--domain", std::to_string(domain), "--speed", speed},
+                   dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(60 / std::atof(speed.c_str()) + 60), 0) << ReadText(dir + "/sim.log");
+  EXPECT_EQ(agent.Stop(), 0) << ReadText(dir + "/edge.log");
+  const PlatformTruth truth = SysidScenario(PaperConfig(), seed).truth;
+  const auto fit = Zerog("sysid " + dir + "/edge.csv --config " + PaperConfigPath() + " --out " + dir +
+                         "/calibration.pbtxt --mass-kg " + std::to_string(truth.mass_kg));
+  ASSERT_EQ(fit.code, 0) << fit.out << ReadText(dir + "/edge.log");
+  pb::Calibration c;
+  std::string error;
+  ASSERT_TRUE(ReadCalibration(dir + "/calibration.pbtxt", &c, &error)) << error;
+  EXPECT_NEAR(c.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02) << fit.out;
+  const Eigen::Vector2d tilt_deg(RadToDeg(std::asin(truth.tilt_accel_mps2.x() / 9.80665)),
+                                 RadToDeg(std::asin(truth.tilt_accel_mps2.y() / 9.80665)));  // g sin(beta)
+  const Eigen::Vector2d measured(c.tilt_x_deg().value(), c.tilt_y_deg().value());
+  EXPECT_LE((measured - tilt_deg).norm(), std::max(0.01, 0.05 * tilt_deg.norm())) << fit.out;
+  for (int i = 0; i < kNozzleCount; ++i)
+    EXPECT_NEAR(c.force_scale(i).value() / truth.force_scale[i], 1, 0.03) << "nozzle " << i << "\n" << fit.out;
+  std::printf("%s", fit.out.c_str());
 }
 
 TEST(Edge, WithSecurityOnlyTheGroundIdentityCanFlyAPolicy) {

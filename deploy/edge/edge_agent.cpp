@@ -8,8 +8,10 @@
 #include <cstdio>
 #include <cstring>
 #include <mutex>
+#include <optional>
 #include <thread>
 
+#include "common/excitation.h"
 #include "common/policy.h"
 #include "deploy/edge/control_law.h"
 #include "deploy/edge/policy_message.h"
@@ -172,6 +174,10 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   const Clock::time_point end = options.duration_s > 0 ? start + wall(options.duration_s) : Clock::time_point::max();
 
   ControlLaw law(config);
+  std::optional<Excitation> excitation;
+  if (options.excitation) excitation.emplace(ThrusterLayout(config.thrusters()));
+  std::uint8_t excitation_valves = 0;  // the pattern of the current control period
+  std::uint64_t excitation_periods = 0;  // periods of the script flown: it starts at the first good tick
   PoseFilter filter(options.velocity_window_s);
   std::unique_ptr<Policy> policy;
   std::uint64_t version = 0;
@@ -250,7 +256,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       }
       const bool have_estimate = have_pose && filter.Estimate(&estimate);
       std::string verdict = "ok";
-      if (!policy) {
+      if (!policy && !excitation) {
         verdict = "no policy";
       } else if (stale || !have_estimate) {
         verdict = "stale pose";
@@ -258,10 +264,17 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
                  std::abs(estimate[kY]) > options.safe_y_m) {
         latched_outside = true;
         verdict = "outside safe area";
+      } else if (excitation) {
+        // Patterns change only at ticks, one whole control period each.
+        excitation_valves =
+            excitation->Valves(static_cast<double>(excitation_periods++) * config.control_period_s(), estimate);
       } else if (!law.Tick(*policy, estimate, &action)) {
         verdict = "non-finite output";
       }
-      if (verdict != "ok") law.Stop();
+      if (verdict != "ok") {
+        law.Stop();
+        excitation_valves = 0;
+      }
       if (verdict != safety)
         std::fprintf(stderr, "zerog-edge: safety: %s%s\n", verdict.c_str(),
                      verdict == "ok" ? "" : " (all valves closed)");
@@ -300,7 +313,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
           std::fprintf(stderr, "zerog-edge: safety: stale pose (all valves closed)\n");
         }
       } else {
-        next = law.Modulate();
+        next = excitation ? excitation_valves : law.Modulate();
       }
       for (int i = 0; i < kNozzleCount; ++i) open_steps[i] += (next >> i) & 1;
       ++steps_since_pose;

@@ -7,6 +7,8 @@
 //   out  zerog_telemetry      (Telemetry)     one sample per control tick
 //   file --log                CSV, one row per pose received (see README, "Edge: flying the policy over DDS")
 //
+// With options.excitation the valves play the sysid excitation instead of the policy (for `zerog sysid`).
+//
 // Safety: a pose older than pose_timeout_s, a non-finite policy output or an estimate outside the safe area
 // closes all valves and says so in telemetry. Leaving the safe area latches (a person must look); the other two
 // clear when good poses and outputs return.
@@ -31,6 +33,9 @@ struct EdgeAgentOptions {
   double velocity_window_s = 0.2;
   double duration_s = 0;        // platform seconds to run; 0 = until stopped
   std::string log_path;         // empty = no log
+  // Fly the system identification's excitation (common/excitation.h) instead of a policy: whole 0.1 s valve
+  // patterns from the first tick on, logged for zerog sysid. Safety stays on; policies are still verified.
+  bool excitation = false;
 };
 
 // Counts over one run, for the exit line and tests.

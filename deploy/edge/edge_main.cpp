@@ -1,6 +1,8 @@
 // zerog-edge: the agent on the platform (deploy/edge/edge_agent.h).
 //   zerog-edge --config FILE [--domain D] [--log CSV] [--speed K] [--duration S] [--pose-timeout S]
-//              [--safe-area X,Y] [--security DIR --identity edge]
+//              [--safe-area X,Y] [--security DIR --identity edge] [--excitation]
+// --excitation: fly the system identification's excitation instead of a policy (common/excitation.h); the --log
+// is then a recording for zerog sysid.
 #include <cstdio>
 
 #include "common/config.h"
@@ -14,7 +16,7 @@ int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   std::set<std::string> names = {"config", "log", "speed", "duration", "pose-timeout", "safe-area", "velocity-window"};
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
-  const zerog::cli::Args args(argv, names, {});
+  const zerog::cli::Args args(argv, names, {"excitation"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
   zerog::edge::EdgeAgentOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
@@ -24,6 +26,7 @@ int Run(const std::vector<std::string>& argv) {
   o.pose_timeout_s = zerog::edge::GetNumber(args, "pose-timeout", o.config.control_period_s(), 0.001, 10);
   o.velocity_window_s = zerog::edge::GetNumber(args, "velocity-window", 0.2, 0.01, 1);
   o.log_path = args.GetOr("log", "");
+  o.excitation = args.Has("excitation");
   // Default safe area: the floor (mpc.floor_*_m) less the platform's radius on every side.
   const double r = o.config.platform().radius_m();
   o.safe_x_m = o.config.mpc().floor_x_m() / 2 - r;

@@ -1,5 +1,5 @@
 // zerog-platform-sim: the platform and the motion capture on DDS (deploy/edge/platform_simulator.h).
-//   zerog-platform-sim --config FILE [--scenario paper-disturbance|random] [--seed N] [--domain D] [--speed K]
+//   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid] [--seed N] [--domain D] [--speed K]
 //                      [--duration S] [--out DIR] [--security DIR --identity sim]
 #include <cstdio>
 #include <filesystem>
@@ -21,7 +21,7 @@ int Run(const std::vector<std::string>& argv) {
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
   zerog::edge::PlatformSimulatorOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
-  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random"}, "paper-disturbance");
+  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random", "sysid"}, "paper-disturbance");
   o.seed = args.GetUint("seed", o.config.seed());
   o.conditions = zerog::ScenarioByName(scenario, o.config, o.seed);
   o.dds = zerog::edge::DdsFromArgs(args, "sim");
