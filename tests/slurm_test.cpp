@@ -70,6 +70,7 @@ class SlurmCluster : public ::testing::Test {
   // sbatch from the repository root (train.sbatch's paths are relative to the submit folder), then the job's
   // end, polled every 0.1 s (sbatch --wait polls every few seconds). Returns the job's exit code.
   int Submit(const std::string& sbatch_args, const std::string& script_args) {
+    std::filesystem::remove(dir_ + "/job.out");  // the log is this job's alone
     const auto submitted = Shell("cd " + std::string(ZEROG_SOURCE_DIR) + " && sbatch --parsable --overcommit -o " +
                                  dir_ + "/job.out " + sbatch_args + " " + kScripts + "/train.sbatch " + script_args);
     EXPECT_EQ(submitted.code, 0) << submitted.out;
@@ -106,8 +107,13 @@ TEST_F(SlurmCluster, SbatchRunsTheLearnerAndTheOtherTasksAsWorkers) {
   EXPECT_NE(log.find("train.sbatch: learner exited with 0"), std::string::npos) << log;
   EXPECT_TRUE(fs::exists(dir_ + "/run/policy.pb"));
   EXPECT_TRUE(fs::exists(dir_ + "/run/checkpoint.pb"));
+  // Submitted again with a larger budget, the job resumes the run folder.
+  ASSERT_EQ(Submit("-n 3", config + " " + dir_ + "/run -- --episodes 40"), 0) << ReadText(dir_ + "/job.out");
+  const std::string again = ReadText(dir_ + "/job.out");
+  EXPECT_NE(again.find("resuming " + dir_ + "/run at update 3, episode 30"), std::string::npos) << again;
+  EXPECT_NE(again.find("update    4  episodes     40/40"), std::string::npos) << again;
   // The same policy as in one process: the batch does not depend on where the episodes ran.
-  const auto local = testing::Zerog("train --config " + config + " --out " + dir_ + "/local --episodes 30");
+  const auto local = testing::Zerog("train --config " + config + " --out " + dir_ + "/local --episodes 40");
   ASSERT_EQ(local.code, 0) << local.out;
   EXPECT_EQ(ReadText(dir_ + "/run/last_policy.pb"), ReadText(dir_ + "/local/last_policy.pb"));
 }

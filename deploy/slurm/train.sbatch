@@ -4,8 +4,8 @@
 #
 #   sbatch -n 9 deploy/slurm/train.sbatch CONFIG [OUT] [-- LEARNER_OPTION...]     1 learner + 8 workers
 #
-# OUT defaults to runs/<config name>-<job id>; LEARNER_OPTIONs go to zerog-learner (--episodes N, --seed S,
-# --curve-secret ... --curve-authorized ...). Environment: ZEROG_BIN (the build folder, default build/ under the
+# OUT defaults to runs/<config name>; submitting again with the same OUT resumes from its checkpoint.
+# LEARNER_OPTIONs go to zerog-learner (--episodes N, --seed S, --curve-secret ... --curve-authorized ...). Environment: ZEROG_BIN (the build folder, default build/ under the
 # submit folder), ZEROG_PORT (the learner's TCP port, default 20000 + job id mod 20000), ZEROG_WORKER_ARGS
 # (extra zerog-worker options, e.g. the CURVE key files).
 # The learner and the workers are two job steps started with srun --overlap (heterogeneous jobs never start
@@ -18,7 +18,7 @@ fail() { echo "train.sbatch: $*" >&2; exit 2; }
 [[ -n ${SLURM_JOB_ID:-} ]] || fail "not inside a Slurm job: submit with sbatch -n TASKS $0 CONFIG"
 [[ $# -ge 1 ]] || fail "usage: sbatch -n TASKS $0 CONFIG [OUT] [-- LEARNER_OPTION...]"
 config=$1; shift
-out=runs/$(basename "${config%.*}")-$SLURM_JOB_ID
+out=runs/$(basename "${config%.*}")
 if [[ $# -ge 1 && $1 != -- ]]; then out=$1; shift; fi
 [[ ${1:-} == -- ]] && shift
 cd "${SLURM_SUBMIT_DIR:-.}" || fail "cannot enter the submit folder ${SLURM_SUBMIT_DIR:-}"
