@@ -11,8 +11,6 @@
 namespace zerog {
 namespace {
 
-constexpr double kGravity = 9.80665;
-
 std::string Num(double v) {
   std::ostringstream s;
   s << v;
@@ -111,7 +109,7 @@ PlatformTruth TruthFromCalibration(const pb::Calibration& c) {
   PlatformTruth t;
   t.mass_kg = c.mass_kg().value();
   t.inertia_kgm2 = c.inertia_kgm2().value();
-  t.tilt_accel_mps2 = kGravity * Eigen::Vector2d(std::sin(DegToRad(c.tilt_x_deg().value())),
+  t.tilt_accel_mps2 = kGravityMps2 * Eigen::Vector2d(std::sin(DegToRad(c.tilt_x_deg().value())),
                                                  std::sin(DegToRad(c.tilt_y_deg().value())));
   for (int i = 0; i < kNozzleCount && i < c.force_scale_size(); ++i) t.force_scale[i] = c.force_scale(i).value();
   return t;

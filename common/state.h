@@ -26,6 +26,9 @@ inline double WrapAngle(double a) {
   return a <= -std::numbers::pi ? a + 2.0 * std::numbers::pi : a;
 }
 
+// Standard gravity: a floor tilted by beta accelerates the platform by kGravityMps2 * sin(beta).
+constexpr double kGravityMps2 = 9.80665;
+
 constexpr double DegToRad(double deg) { return deg * std::numbers::pi / 180.0; }
 constexpr double RadToDeg(double rad) { return rad * 180.0 / std::numbers::pi; }
 

@@ -9,8 +9,6 @@
 namespace zerog {
 namespace {
 
-constexpr double kGravity = 9.80665;
-
 std::uint64_t SplitMix(std::uint64_t x) {
   x += 0x9e3779b97f4a7c15ull;
   x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
@@ -36,7 +34,7 @@ class Draw {
 
 Eigen::Vector2d TiltAcceleration(double magnitude_deg, double direction_deg) {
   const double a = DegToRad(direction_deg);
-  return kGravity * std::sin(DegToRad(magnitude_deg)) * Eigen::Vector2d(std::cos(a), std::sin(a));
+  return kGravityMps2 * std::sin(DegToRad(magnitude_deg)) * Eigen::Vector2d(std::cos(a), std::sin(a));
 }
 
 void ApplySensing(const pb::ExperimentConfig& config, EpisodeConditions& c) {
@@ -68,9 +66,9 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
 
   if (u.tilt().enabled()) {
     const double beta = draw.Uniform(0, u.tilt().max_deg());
-    c.truth.tilt_accel_mps2 = kGravity * std::sin(DegToRad(beta)) * draw.Direction();
+    c.truth.tilt_accel_mps2 = kGravityMps2 * std::sin(DegToRad(beta)) * draw.Direction();
     // A measured tilt (zerog sysid) centres the draw; zero by default.
-    c.truth.tilt_accel_mps2 += kGravity * Eigen::Vector2d(std::sin(DegToRad(u.tilt().centre_x_deg())),
+    c.truth.tilt_accel_mps2 += kGravityMps2 * Eigen::Vector2d(std::sin(DegToRad(u.tilt().centre_x_deg())),
                                                           std::sin(DegToRad(u.tilt().centre_y_deg())));
   }
   if (u.pushes().enabled()) {

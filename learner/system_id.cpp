@@ -19,7 +19,6 @@
 namespace zerog::learner {
 namespace {
 
-constexpr double kGravity = 9.80665;
 constexpr double kDeg = std::numbers::pi / 180.0;
 constexpr int kGlobalCount = 12;          // mass, inertia, 8 scales, 2 tilt components
 constexpr double kMaxSubstepS = 1.0 / 200;  // a 240 Hz row is one sub-step; a 10 Hz row is split in 20
@@ -93,7 +92,7 @@ class SegmentCost {
     T x = state[0], y = state[1], vx = state[2], vy = state[3], th = state[4], w = state[5];
     const double delta = *delta_;
     const T inv_m = 1.0 / mass[0], inv_j = 1.0 / inertia[0];
-    const T gx = kGravity * sin(tilt_deg[0] * kDeg), gy = kGravity * sin(tilt_deg[1] * kDeg);
+    const T gx = kGravityMps2 * sin(tilt_deg[0] * kDeg), gy = kGravityMps2 * sin(tilt_deg[1] * kDeg);
     for (int k = 0; k < n_; ++k) {
       const PoseSample& p = s_[k];
       r[3 * k] = Robust(T((x - p.x) * inv_sp_), delta);

@@ -332,8 +332,8 @@ TEST(Edge, ExcitationFlightLogFitsTheSimulatedPlatform) {
   std::string error;
   ASSERT_TRUE(ReadCalibration(dir + "/calibration.pbtxt", &c, &error)) << error;
   EXPECT_NEAR(c.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02) << fit.out;
-  const Eigen::Vector2d tilt_deg(RadToDeg(std::asin(truth.tilt_accel_mps2.x() / 9.80665)),
-                                 RadToDeg(std::asin(truth.tilt_accel_mps2.y() / 9.80665)));  // g sin(beta)
+  const Eigen::Vector2d tilt_deg(RadToDeg(std::asin(truth.tilt_accel_mps2.x() / kGravityMps2)),
+                                 RadToDeg(std::asin(truth.tilt_accel_mps2.y() / kGravityMps2)));  // g sin(beta)
   const Eigen::Vector2d measured(c.tilt_x_deg().value(), c.tilt_y_deg().value());
   EXPECT_LE((measured - tilt_deg).norm(), std::max(0.01, 0.05 * tilt_deg.norm())) << fit.out;
   for (int i = 0; i < kNozzleCount; ++i)

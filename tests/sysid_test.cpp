@@ -16,8 +16,6 @@
 namespace zerog {
 namespace {
 
-constexpr double kGravity = 9.80665;
-
 // A platform unlike the nominal one: mass and inertia -20..+25 %, tilt up to 0.2 deg in any direction, nozzles at
 // 80..105 % of their thrust.
 PlatformTruth RandomTruth(const pb::ExperimentConfig& config, std::mt19937_64& rng) {
@@ -26,7 +24,7 @@ PlatformTruth RandomTruth(const pb::ExperimentConfig& config, std::mt19937_64& r
   t.mass_kg *= 0.8 + 0.45 * u(rng);
   t.inertia_kgm2 *= 0.8 + 0.45 * u(rng);
   const double beta = DegToRad(0.2 * u(rng)), dir = 2 * std::numbers::pi * u(rng);
-  t.tilt_accel_mps2 = kGravity * std::sin(beta) * Eigen::Vector2d(std::cos(dir), std::sin(dir));
+  t.tilt_accel_mps2 = kGravityMps2 * std::sin(beta) * Eigen::Vector2d(std::cos(dir), std::sin(dir));
   for (double& s : t.force_scale) s = 0.8 + 0.25 * u(rng);
   return t;
 }
@@ -50,7 +48,8 @@ learner::Recording Record(const pb::ExperimentConfig& config, const PlatformTrut
 
 // The tilt as lab-frame angles in degrees (the calibration's convention).
 Eigen::Vector2d TiltDeg(const PlatformTruth& t) {
-  return {RadToDeg(std::asin(t.tilt_accel_mps2.x() / kGravity)), RadToDeg(std::asin(t.tilt_accel_mps2.y() / kGravity))};
+  return {RadToDeg(std::asin(t.tilt_accel_mps2.x() / kGravityMps2)),
+          RadToDeg(std::asin(t.tilt_accel_mps2.y() / kGravityMps2))};
 }
 
 TEST(SystemId, RecoversTwentyRandomPlatformsWithinTolerance) {
@@ -324,7 +323,7 @@ TEST(Calibration, CentresTheConfigOnTheEstimates) {
     const EpisodeConditions e = SampleConditions(config, k, true);
     EXPECT_NEAR(e.truth.mass_kg, 6.5, 6.5 * 0.0101);
     EXPECT_NEAR(e.truth.force_scale[3], 0.7, 0.7 * 0.021);
-    EXPECT_NEAR(RadToDeg(std::asin(e.truth.tilt_accel_mps2.x() / kGravity)), 0.1, 0.011);
+    EXPECT_NEAR(RadToDeg(std::asin(e.truth.tilt_accel_mps2.x() / kGravityMps2)), 0.1, 0.011);
   }
   c.mutable_mass_kg()->set_value(-1);
   EXPECT_FALSE(ApplyCalibration(c, &config, &error));

@@ -26,7 +26,7 @@ TEST(Uncertainty, EpisodeSeedsDifferAcrossWorkersAndEpisodes) {
 TEST(Uncertainty, DrawsStayInsideTheConfiguredRanges) {
   const auto config = testing::PaperConfig();
   const auto& u = config.uncertainty();
-  const double g_tilt = 9.80665 * std::sin(DegToRad(u.tilt().max_deg()));
+  const double g_tilt = kGravityMps2 * std::sin(DegToRad(u.tilt().max_deg()));
   bool some_push = false, some_tilt = false;
   for (std::uint64_t seed = 0; seed < 500; ++seed) {
     const auto c = SampleConditions(config, seed, true);

@@ -5,6 +5,7 @@
 
 #include <charconv>
 #include <cmath>
+#include <sstream>
 
 namespace zerog::cli {
 
@@ -67,14 +68,34 @@ std::uint64_t Args::GetUint(const std::string& name, std::uint64_t fallback) con
   return out;
 }
 
-double Args::GetSeconds(const std::string& name, double fallback) const {
+namespace {
+
+// The whole text as one finite number.
+bool ParseFinite(const std::string& text, double* out) {
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), *out);
+  return ec == std::errc() && end == text.data() + text.size() && std::isfinite(*out);
+}
+
+}  // namespace
+
+double Args::GetNumber(const std::string& name, double fallback, double low, double high) const {
   const auto v = Get(name);
   if (!v) return fallback;
-  double s = 0;
-  const auto [end, ec] = std::from_chars(v->data(), v->data() + v->size(), s);
-  if (ec != std::errc() || end != v->data() + v->size() || !std::isfinite(s) || s <= 0)
-    throw UsageError("--" + name + ": '" + *v + "': expected seconds > 0");
-  return s;
+  double out = 0;
+  if (!ParseFinite(*v, &out) || out < low || out > high) {
+    std::ostringstream range;
+    range << low << ".." << high;
+    throw UsageError("--" + name + " '" + *v + "': expected a number in " + range.str());
+  }
+  return out;
+}
+
+double Args::GetPositive(const std::string& name, double fallback, const std::string& expected) const {
+  const auto v = Get(name);
+  if (!v) return fallback;
+  double out = 0;
+  if (!ParseFinite(*v, &out) || out <= 0) throw UsageError("--" + name + ": '" + *v + "': expected " + expected);
+  return out;
 }
 
 std::string Args::GetChoice(const std::string& name, const std::set<std::string>& allowed,

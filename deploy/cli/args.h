@@ -27,8 +27,13 @@ class Args {
   std::string Require(const std::string& name) const;
   std::string GetOr(const std::string& name, const std::string& fallback) const;
   std::uint64_t GetUint(const std::string& name, std::uint64_t fallback) const;
-  // A finite number of seconds > 0.
-  double GetSeconds(const std::string& name, double fallback) const;
+  // A finite number in [low, high].
+  double GetNumber(const std::string& name, double fallback, double low, double high) const;
+  // A finite number > 0; otherwise UsageError "--name: 'value': expected <expected>".
+  double GetPositive(const std::string& name, double fallback, const std::string& expected) const;
+  double GetSeconds(const std::string& name, double fallback) const {
+    return GetPositive(name, fallback, "seconds > 0");
+  }
   // One of `allowed`, or fallback when absent.
   std::string GetChoice(const std::string& name, const std::set<std::string>& allowed, const std::string& fallback) const;
   bool Has(const std::string& name) const { return switches_.count(name) > 0; }

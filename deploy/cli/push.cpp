@@ -25,7 +25,7 @@ int Push(const std::vector<std::string>& argv) {
   const Args args(argv, names, {"hold", "no-check"});
   if (args.positional().size() != 1) throw UsageError("expected one POLICY file (a policy.pb that zerog train wrote)");
   return PushPolicyFile(args.positional()[0], edge::DdsFromArgs(args, "ground"),
-                        edge::GetNumber(args, "timeout", 30, 0.1, 86400), args.Has("hold"), !args.Has("no-check"));
+                        args.GetNumber("timeout", 30, 0.1, 86400), args.Has("hold"), !args.Has("no-check"));
 }
 
 int PushPolicyFile(const std::string& path, const edge::DdsOptions& dds, double timeout_s, bool hold, bool check) {
@@ -136,7 +136,7 @@ PolicyPublication::PolicyPublication(const Args& args, std::string policy_path) 
   } else if (args.Has("publish-every") || args.Get("publish-timeout") || args.Get("security")) {
     throw UsageError("--publish-every, --publish-timeout and --security need --publish-domain D");
   }
-  timeout_s_ = edge::GetNumber(args, "publish-timeout", 30, 0.1, 86400);
+  timeout_s_ = args.GetNumber("publish-timeout", 30, 0.1, 86400);
   if (dds_ && args.Has("publish-every")) every_.emplace(path_, *dds_);
 }
 

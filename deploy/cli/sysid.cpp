@@ -8,7 +8,6 @@
 #include <glog/logging.h>
 #include <google/protobuf/text_format.h>
 
-#include <cmath>
 #include <cstdio>
 
 #include "common/config.h"
@@ -17,21 +16,6 @@
 #include "learner/system_id.h"
 
 namespace zerog::cli {
-namespace {
-
-double GetDouble(const Args& args, const std::string& name, double fallback, const char* expected) {
-  const auto v = args.Get(name);
-  if (!v) return fallback;
-  try {
-    std::size_t used = 0;
-    const double d = std::stod(*v, &used);
-    if (used == v->size() && std::isfinite(d) && d > 0) return d;
-  } catch (const std::exception&) {
-  }
-  throw UsageError("--" + name + ": '" + *v + "': expected " + expected);
-}
-
-}  // namespace
 
 int Sysid(const std::vector<std::string>& argv) {
   const Args args(argv, {"config", "out", "mass-kg", "mass-std-kg", "segment-s", "threads"}, {});
@@ -40,9 +24,9 @@ int Sysid(const std::vector<std::string>& argv) {
   const auto config = LoadConfig(args.Require("config"));
   const std::string out = args.Require("out");
   learner::FitOptions options = learner::FitOptionsFromConfig(config);
-  options.weighed_mass_kg = GetDouble(args, "mass-kg", 0, "the weighed mass in kg (> 0)");
-  options.weighed_mass_std_kg = GetDouble(args, "mass-std-kg", options.weighed_mass_std_kg, "kg (> 0)");
-  options.segment_s = GetDouble(args, "segment-s", options.segment_s, "seconds (> 0)");
+  options.weighed_mass_kg = args.GetPositive("mass-kg", 0, "the weighed mass in kg (> 0)");
+  options.weighed_mass_std_kg = args.GetPositive("mass-std-kg", options.weighed_mass_std_kg, "kg (> 0)");
+  options.segment_s = args.GetPositive("segment-s", options.segment_s, "seconds (> 0)");
   options.threads = static_cast<int>(args.GetUint("threads", 1));
   if (options.threads < 1 || options.threads > 256) throw UsageError("--threads: expected 1..256");
 

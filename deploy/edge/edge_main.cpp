@@ -21,10 +21,10 @@ int Run(const std::vector<std::string>& argv) {
   zerog::edge::EdgeAgentOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
   o.dds = zerog::edge::DdsFromArgs(args, "edge");
-  o.speed = zerog::edge::GetNumber(args, "speed", 1, 0.01, 100);
-  o.duration_s = zerog::edge::GetNumber(args, "duration", 0, 0, 1e9);
-  o.pose_timeout_s = zerog::edge::GetNumber(args, "pose-timeout", o.config.control_period_s(), 0.001, 10);
-  o.velocity_window_s = zerog::edge::GetNumber(args, "velocity-window", 0.2, 0.01, 1);
+  o.speed = args.GetNumber("speed", 1, 0.01, 100);
+  o.duration_s = args.GetNumber("duration", 0, 0, 1e9);
+  o.pose_timeout_s = args.GetNumber("pose-timeout", o.config.control_period_s(), 0.001, 10);
+  o.velocity_window_s = args.GetNumber("velocity-window", 0.2, 0.01, 1);
   o.log_path = args.GetOr("log", "");
   o.excitation = args.Has("excitation");
   // Default safe area: the floor (mpc.floor_*_m) less the platform's radius on every side.

@@ -25,9 +25,9 @@ int Run(const std::vector<std::string>& argv) {
   o.seed = args.GetUint("seed", o.config.seed());
   o.conditions = zerog::ScenarioByName(scenario, o.config, o.seed);
   o.dds = zerog::edge::DdsFromArgs(args, "sim");
-  o.speed = zerog::edge::GetNumber(args, "speed", 1, 0.01, 100);
-  o.duration_s = zerog::edge::GetNumber(args, "duration", 0, 0, 1e9);
-  o.pose_rate_hz = zerog::edge::GetNumber(args, "pose-rate", 240, 1, 10000);
+  o.speed = args.GetNumber("speed", 1, 0.01, 100);
+  o.duration_s = args.GetNumber("duration", 0, 0, 1e9);
+  o.pose_rate_hz = args.GetNumber("pose-rate", 240, 1, 10000);
   const std::string out = args.GetOr("out", "");
   if (!out.empty()) std::filesystem::create_directories(out);
   zerog::edge::PlatformSimulator simulator(o);

@@ -1,8 +1,5 @@
 #include "deploy/edge/program_options.h"
 
-#include <charconv>
-#include <cmath>
-#include <sstream>
 
 namespace zerog::edge {
 
@@ -24,19 +21,6 @@ DdsOptions DdsFromArgs(const cli::Args& args, const std::string& default_identit
     }
   }
   return o;
-}
-
-double GetNumber(const cli::Args& args, const std::string& name, double fallback, double low, double high) {
-  const auto v = args.Get(name);
-  if (!v) return fallback;
-  double out = 0;
-  const auto [end, ec] = std::from_chars(v->data(), v->data() + v->size(), out);
-  if (ec != std::errc() || end != v->data() + v->size() || !std::isfinite(out) || out < low || out > high) {
-    std::ostringstream range;
-    range << low << ".." << high;
-    throw cli::UsageError("--" + name + " '" + *v + "': expected a number in " + range.str());
-  }
-  return out;
 }
 
 }  // namespace zerog::edge

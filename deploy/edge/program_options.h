@@ -15,7 +15,4 @@ inline const std::set<std::string> kDdsOptionNames = {"domain", "interface", "se
 // --domain D (0..230), --interface ADDRESS (default 127.0.0.1), --security DIR --identity NAME.
 DdsOptions DdsFromArgs(const cli::Args& args, const std::string& default_identity);
 
-// --name as a finite number in [low, high], or fallback when absent; UsageError otherwise.
-double GetNumber(const cli::Args& args, const std::string& name, double fallback, double low, double high);
-
 }  // namespace zerog::edge
