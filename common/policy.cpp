@@ -172,9 +172,7 @@ Status WritePolicy(const std::string& path, const pb::PolicySnapshot& snapshot) 
   return Status::Ok();
 }
 
-Status ReadPolicy(const std::string& path, pb::PolicySnapshot* snapshot) {
-  std::string bytes, error;
-  if (!ReadFile(path, &bytes, &error)) return Status::Error("policy " + path + ": " + error);
+Status ParsePolicy(const std::string& bytes, const std::string& path, pb::PolicySnapshot* snapshot) {
   pb::PolicySnapshot parsed;
   if (!parsed.ParseFromString(bytes))
     return Status::Error("policy " + path + ": not a PolicySnapshot (cannot parse; truncated or corrupt)");
@@ -182,6 +180,12 @@ Status ReadPolicy(const std::string& path, pb::PolicySnapshot* snapshot) {
     return Status::Error(path + ": " + status.message());
   *snapshot = std::move(parsed);
   return Status::Ok();
+}
+
+Status ReadPolicy(const std::string& path, pb::PolicySnapshot* snapshot) {
+  std::string bytes, error;
+  if (!ReadFile(path, &bytes, &error)) return Status::Error("policy " + path + ": " + error);
+  return ParsePolicy(bytes, path, snapshot);
 }
 
 }  // namespace zerog

@@ -76,5 +76,7 @@ class Policy {
 // policy.pb files: a plain serialized PolicySnapshot, written atomically. ReadPolicy also validates it.
 Status WritePolicy(const std::string& path, const pb::PolicySnapshot& snapshot);
 Status ReadPolicy(const std::string& path, pb::PolicySnapshot* snapshot);
+// ReadPolicy's checks on bytes already read from `path` (the bytes checked are the bytes sent).
+Status ParsePolicy(const std::string& bytes, const std::string& path, pb::PolicySnapshot* snapshot);
 
 }  // namespace zerog

@@ -37,7 +37,7 @@ int PushPolicyFile(const std::string& path, const edge::DdsOptions& dds, double 
     // For testing the agent's own checks: the bytes go out as they are.
     if (snapshot.ParseFromString(bytes)) version = snapshot.policy_version();
   } else {
-    const Status s = ReadPolicy(path, &snapshot);
+    const Status s = ParsePolicy(bytes, path, &snapshot);
     if (!s.ok()) throw UsageError(s.message() + " (not sent; --no-check sends it anyway)");
     version = snapshot.policy_version();
   }
@@ -104,10 +104,11 @@ struct PolicyFilePublisher::Impl {
     while (!stop) {
       std::string bytes, error;
       pb::PolicySnapshot snapshot;
-      if (ReadFile(path, &bytes, &error) && bytes != last && ReadPolicy(path, &snapshot).ok()) {
+      // One read: the snapshot sent is the one checked, even when training replaces the file meanwhile.
+      if (ReadFile(path, &bytes, &error) && bytes != last && ParsePolicy(bytes, path, &snapshot).ok()) {
         const auto message = edge::PolicyMessageOver(bytes, snapshot.policy_version(), edge::Sha256(bytes.data(), bytes.size()));
         if (dds_write(writer.get(), &message) >= 0) {
-          std::fprintf(stderr, "zerog train: published policy version %llu\n",
+          std::fprintf(stderr, "published policy version %llu over DDS\n",
                        static_cast<unsigned long long>(snapshot.policy_version()));
           last = std::move(bytes);
         }
