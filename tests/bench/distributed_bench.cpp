@@ -10,10 +10,11 @@
 // by one worker's episode rate, it is the worker count at which the socket, not the workers, limits the
 // collection. One iteration = one batch of 200 episodes; items = episodes.
 #include <benchmark/benchmark.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <filesystem>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -23,6 +24,7 @@
 #include "distributed.pb.h"
 #include "learner/learner_server.h"
 #include "learner/ppo_learner.h"
+#include "tests/child_process.h"
 #include "worker/rollout_worker.h"
 
 namespace zerog::learner {
@@ -112,16 +114,12 @@ void BM_WorkerScaling(benchmark::State& state) {
   options.bind = "tcp://127.0.0.1:0";
   LearnerServer server(config, options);
   const int worker_count = static_cast<int>(state.range(0));
-  std::vector<pid_t> workers;
-  for (int i = 0; i < worker_count; ++i) {
-    const pid_t pid = fork();
-    if (pid == 0) {
-      const std::string endpoint = server.endpoint();
-      execl(ZEROG_WORKER_BIN, ZEROG_WORKER_BIN, "--connect", endpoint.c_str(), static_cast<char*>(nullptr));
-      _exit(127);
-    }
-    workers.push_back(pid);
-  }
+  // Stopped and reaped when they go out of scope, also when they never joined.
+  std::vector<std::unique_ptr<testing::ChildProcess>> workers;
+  for (int i = 0; i < worker_count; ++i)
+    workers.push_back(std::make_unique<testing::ChildProcess>(
+        std::vector<std::string>{ZEROG_WORKER_BIN, "--connect", server.endpoint()},
+        (std::filesystem::temp_directory_path() / ("zerog_bench_worker_" + std::to_string(i) + ".log")).string()));
   if (server.WaitForWorkers(policy, worker_count, 30, nullptr) < worker_count) {
     state.SkipWithError("the workers did not join within 30 s");
   } else {
@@ -135,7 +133,7 @@ void BM_WorkerScaling(benchmark::State& state) {
     state.SetItemsProcessed(state.iterations() * kBatch);
   }
   server.Shutdown("benchmark done");
-  for (pid_t pid : workers) waitpid(pid, nullptr, 0);
+  for (auto& w : workers) w->Wait(10);
   state.counters["workers"] = worker_count;
 }
 BENCHMARK(BM_WorkerScaling)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
