@@ -1,8 +1,12 @@
 #include "deploy/cli/scenario_report.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <sstream>
+#include <string>
+#include <utility>
 
 #include "common/files.h"
 #include "common/trajectory_csv.h"
@@ -11,31 +15,47 @@
 namespace zerog::cli {
 namespace fs = std::filesystem;
 
+namespace {
+
+// The paper's "predefined range" that the errors must stay in once the platform is back.
+bool WithinErrorRange(const State& s, const pb::SuccessCriteria& c) {
+  return s.head<2>().norm() <= c.position_m() && std::abs(WrapAngle(s[kTheta])) <= DegToRad(c.attitude_deg());
+}
+
+}  // namespace
 
 std::vector<PushRecovery> Recoveries(const EpisodeResult& r, const EpisodeConditions& cond,
                                      const pb::SuccessCriteria& criteria) {
   std::vector<PushRecovery> out;
   for (std::size_t i = 0; i < cond.pushes.size(); ++i) {
     const double start = cond.pushes[i].time_s;
-    const double end = i + 1 < cond.pushes.size() ? cond.pushes[i + 1].time_s : r.duration_s + 1;
+    const bool last_window = i + 1 == cond.pushes.size();
+    const double end = last_window ? r.duration_s + 1 : cond.pushes[i + 1].time_s;
+    std::vector<std::pair<double, const State*>> window;
+    for (const StepRecord& s : r.steps)
+      if (s.time_s >= start && s.time_s < end) window.emplace_back(s.time_s, &s.state);
+    if (last_window || window.empty()) window.emplace_back(r.duration_s, &r.final_state);
+    const auto stabilized = [&](std::size_t k) { return IsStabilized(*window[k].second, criteria); };
+
     PushRecovery p;
     p.time_s = start;
-    double since = -1;
-    const StepRecord* last = nullptr;
-    for (const StepRecord& s : r.steps) {
-      if (s.time_s < start || s.time_s >= end) continue;
-      last = &s;
-      if (IsStabilized(s.state, criteria)) {
-        if (since < 0) since = s.time_s;
-      } else {
-        since = -1;
-      }
-    }
-    const State final_state = (i + 1 == cond.pushes.size() || !last) ? r.final_state : last->state;
+    const State& final_state = *window.back().second;
     p.position_error_m = final_state.head<2>().norm();
-    p.attitude_error_deg = RadToDeg(std::abs(final_state[kTheta]));
-    p.recovered = IsStabilized(final_state, criteria);
-    p.recovery_time_s = p.recovered && since >= 0 ? since - start : -1;
+    p.attitude_error_deg = RadToDeg(std::abs(WrapAngle(final_state[kTheta])));
+    p.in_range_at_end = WithinErrorRange(final_state, criteria);
+    // The errors stay in the range from `held` on; the push shows from `shown` on (some samples show it late: the
+    // step at its time, a velocity estimated over past poses), and a push never shown is recovered at once.
+    std::size_t held = window.size();
+    while (held > 0 && WithinErrorRange(*window[held - 1].second, criteria)) --held;
+    std::size_t shown = 0;
+    while (shown < window.size() && stabilized(shown)) ++shown;
+    if (shown == window.size()) {
+      p.return_time_s = 0;
+    } else {
+      for (std::size_t k = std::max(held, shown + 1); k < window.size() && p.return_time_s < 0; ++k)
+        if (stabilized(k)) p.return_time_s = window[k].first - start;
+    }
+    p.recovered = p.in_range_at_end && p.return_time_s >= 0;
     out.push_back(p);
   }
   return out;
@@ -90,7 +110,7 @@ void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const
     const auto& p = recoveries[i];
     js << (i ? "," : "") << "{\"time_s\":" << p.time_s << ",\"recovered\":" << (p.recovered ? "true" : "false")
        << ",\"position_error_m\":" << p.position_error_m << ",\"attitude_error_deg\":" << p.attitude_error_deg
-       << ",\"recovery_time_s\":" << p.recovery_time_s << "}";
+       << ",\"return_time_s\":" << p.return_time_s << "}";
   }
   js << "]}";
   WriteFileOrThrow((fs::path(dir) / "summary.json").string(), js.str() + "\n");
@@ -100,9 +120,11 @@ void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const
     std::printf("%s\n", EpisodeSummaryLine(r).c_str());
     for (std::size_t i = 0; i < recoveries.size(); ++i) {
       const auto& p = recoveries[i];
-      std::printf("push %zu at %5.1f s: %s  position error %.4f m  attitude error %.2f deg  recovery time %.1f s\n",
-                  i + 1, p.time_s, p.recovered ? "recovered" : "NOT recovered", p.position_error_m,
-                  p.attitude_error_deg, p.recovery_time_s);
+      const char* verdict = p.recovered            ? "recovered"
+                            : !p.in_range_at_end ? "NOT recovered (outside the range at the end)"
+                                                 : "NOT recovered (never back to the stabilization condition)";
+      std::printf("push %zu at %5.1f s: %s  back after %.1f s  position error %.4f m  attitude error %.2f deg\n",
+                  i + 1, p.time_s, verdict, p.return_time_s, p.position_error_m, p.attitude_error_deg);
     }
     std::printf("wrote %s/trajectory.csv, summary.json%s\n", dir.c_str(),
                 plotted ? ", errors.png, nozzles.png" : (" (no plots: " + plot_error + ")").c_str());

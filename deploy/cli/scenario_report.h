@@ -12,14 +12,18 @@
 
 namespace zerog::cli {
 
+// The paper's reading of a recovery: the platform returns to the stabilization condition (every success criterion
+// holds), and from then until the next push its errors remain within the range (the position and attitude
+// criteria). A single sample over the rate criterion at the window's end does not undo it.
 struct PushRecovery {
   double time_s = 0;
   bool recovered = false;
+  double return_time_s = -1;  // from the push to the return, once in the range for good; -1: never back
+  bool in_range_at_end = false;
   double position_error_m = 0, attitude_error_deg = 0;  // at the end of the window, before the next push
-  double recovery_time_s = -1;                           // from the push until the criteria hold to the window's end
 };
 
-// Per push: the errors at the end of its window (before the next push) and how long recovery took.
+// Per push (each window runs to the next push, the last one to the end of the episode).
 std::vector<PushRecovery> Recoveries(const EpisodeResult& r, const EpisodeConditions& cond,
                                      const pb::SuccessCriteria& criteria);
 
