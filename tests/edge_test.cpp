@@ -79,6 +79,18 @@ class Ground {
   }
   const std::vector<std::string>& safety() const { return safety_; }
 
+  // Waits until a telemetry sample arriving from now on reports `reason`.
+  bool WaitForSafety(const std::string& reason, double timeout_s) {
+    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+    for (std::size_t seen = Telemetry().size(); Clock::now() < deadline; seen = safety_.size()) {
+      Telemetry();
+      for (std::size_t i = seen; i < safety_.size(); ++i)
+        if (safety_[i] == reason) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    return false;
+  }
+
   // Waits until a valves message satisfies `pred`; returns when it arrived.
   template <class Pred>
   std::optional<Clock::time_point> WaitForValves(Pred pred, double timeout_s) {
@@ -218,11 +230,10 @@ TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
   overflow.set_weights_checksum(PolicyChecksum(overflow));
   const auto answer = ground.Push(Serialized(overflow), 9);
   ASSERT_TRUE(answer && answer->accepted);
-  std::this_thread::sleep_for(std::chrono::milliseconds(500));
-  ground.Telemetry();
-  ASSERT_FALSE(ground.safety().empty());
-  EXPECT_EQ(ground.safety().back(), "non-finite output");
+  ASSERT_TRUE(ground.WaitForSafety("non-finite output", 5)) << ReadText(dir + "/edge.log");
   EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.3));
+  ground.Telemetry();
+  EXPECT_EQ(ground.safety().back(), "non-finite output");
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: non-finite output (all valves closed)"), std::string::npos);
 }
 
@@ -263,7 +274,9 @@ TEST(Edge, LeavingTheSafeAreaClosesAllValvesAndLatches) {
   auto mocap = std::make_unique<PoseFeed>(ground.participant(), 1.2, 0.0, 0.0);
   ChildProcess agent(EdgeArgs(domain, dir, {"--safe-area", "1.0,1.0"}), dir + "/edge.log");
   ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
-  ASSERT_TRUE(ground.WaitForValves([](const zerog_dds_Valves& v) { return v.safe_stop && !AnyOpen(v); }, 5));
+  // (Before its first pose the agent also stops safely, for a stale pose: wait for this reason.)
+  ASSERT_TRUE(ground.WaitForSafety("outside safe area", 5)) << ReadText(dir + "/edge.log");
+  ASSERT_TRUE(ground.WaitForValves([](const zerog_dds_Valves& v) { return v.safe_stop && !AnyOpen(v); }, 1));
   // Back inside: still closed, a person must look at it first.
   mocap = std::make_unique<PoseFeed>(ground.participant(), 0.2, 0.0, 0.0);
   EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.5)) << "a valve opened after leaving the safe area";
