@@ -14,7 +14,7 @@ namespace zerog::cli {
 
 // The paper's reading of a recovery: the platform returns to the stabilization condition (every success criterion
 // holds), and from then until the next push its errors remain within the range (the position and attitude
-// criteria). A single sample over the rate criterion at the window's end does not undo it.
+// criteria). A sample over the speed or rate criterion after the return does not undo it; leaving the range does.
 struct PushRecovery {
   double time_s = 0;
   bool recovered = false;
