@@ -26,6 +26,11 @@ class Recovery : public ::testing::Test {
     return r;
   }
 
+  // Knocked out of the criteria by the first push (the steps 1.1-1.5 s), `then` elsewhere.
+  EpisodeResult FirstPushThen(const std::function<State(double)>& then) const {
+    return Episode([&](double t) { return t > 1.05 && t < 1.55 ? Offset(0.2) : then(t); });
+  }
+
   static State Offset(double x_m, double omega_degps = 0) {
     State s = State::Zero();
     s[kX] = x_m;
@@ -53,10 +58,7 @@ TEST_F(Recovery, BackAndHeldIsRecoveredWithTheTimeToReturn) {
 
 TEST_F(Recovery, ARateBlipAtTheEndOfTheWindowIsStillWithinTheRange) {
   // 1.2 deg/s (over the 1 deg/s criterion) at the last step before the second push: still in the range.
-  const auto r = Episode([](double t) {
-    if (t > 1.05 && t < 1.55) return Offset(0.2);
-    return Offset(0.01, t > 2.85 && t < 2.95 ? 1.2 : 0.0);
-  });
+  const auto r = FirstPushThen([](double t) { return Offset(0.01, t > 2.85 && t < 2.95 ? 1.2 : 0.0); });
   const auto p = Recoveries(r, cond_, criteria_);
   EXPECT_TRUE(p[0].recovered);
   EXPECT_NEAR(p[0].return_time_s, 0.6, 1e-9);
@@ -64,20 +66,14 @@ TEST_F(Recovery, ARateBlipAtTheEndOfTheWindowIsStillWithinTheRange) {
 
 TEST_F(Recovery, TheReturnCountsOnceTheErrorsStayInTheRange) {
   // Slowed under the speed criterion at 1.6 s while still inside 0.05 m, then drifted out until 2.5 s.
-  const auto r = Episode([](double t) {
-    if (t > 1.05 && t < 1.55) return Offset(0.2);
-    return t > 2.05 && t < 2.45 ? Offset(0.06) : Offset(0.01);
-  });
+  const auto r = FirstPushThen([](double t) { return t > 2.05 && t < 2.45 ? Offset(0.06) : Offset(0.01); });
   const auto p = Recoveries(r, cond_, criteria_);
   EXPECT_TRUE(p[0].recovered);
   EXPECT_NEAR(p[0].return_time_s, 1.5, 1e-9);
 }
 
 TEST_F(Recovery, OutsideTheRangeAtTheEndIsNotRecovered) {
-  const auto r = Episode([](double t) {
-    if (t > 1.05 && t < 1.55) return Offset(0.2);
-    return t > 2.45 && t < 3.0 ? Offset(0.06) : Offset(0.01);
-  });
+  const auto r = FirstPushThen([](double t) { return t > 2.45 && t < 3.0 ? Offset(0.06) : Offset(0.01); });
   const auto p = Recoveries(r, cond_, criteria_);
   EXPECT_FALSE(p[0].recovered);
   EXPECT_FALSE(p[0].in_range_at_end);
