@@ -5,7 +5,6 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <array>
-#include <charconv>
 #include <chrono>
 #include <cmath>
 #include <map>
@@ -13,6 +12,7 @@
 #include <sstream>
 
 #include "common/files.h"
+#include "common/named_csv.h"
 #include "common/platform.h"
 #include "common/thrusters.h"
 
@@ -27,25 +27,6 @@ constexpr int kMinSegmentSamples = 5;
 constexpr int kMinSamples = 10;
 
 const char* const kRequired[] = {"time_s", "x", "y", "theta", "n0", "n1", "n2", "n3", "n4", "n5", "n6", "n7"};
-
-std::string Trim(std::string_view s) {
-  const auto b = s.find_first_not_of(" \t\r");
-  if (b == std::string_view::npos) return "";
-  const auto e = s.find_last_not_of(" \t\r");
-  return std::string(s.substr(b, e - b + 1));
-}
-
-std::vector<std::string> SplitCells(const std::string& line) {
-  std::vector<std::string> cells;
-  std::size_t start = 0;
-  for (;;) {
-    const auto comma = line.find(',', start);
-    cells.push_back(Trim(std::string_view(line).substr(start, comma == std::string::npos ? std::string::npos
-                                                                                           : comma - start)));
-    if (comma == std::string::npos) return cells;
-    start = comma + 1;
-  }
-}
 
 std::string Fmt(double v, const char* format = "%.4g") {
   char buf[64];
@@ -253,62 +234,25 @@ void SetEstimate(pb::Estimate* e, double value, double std_dev) {
 bool ParseRecording(const std::string& text, const std::string& source, Recording* out, std::string* error) {
   out->source = source;
   out->samples.clear();
-  std::istringstream lines(text);
-  std::string line;
-  int number = 0;
-  std::vector<std::string> header;
-  while (header.empty() && std::getline(lines, line)) {
-    ++number;
-    if (!Trim(line).empty()) header = SplitCells(line);
-  }
-  if (header.empty()) {
-    *error = source + ": empty: expected a header row naming time_s, x, y, theta, n0..n7 and pose rows";
-    return false;
-  }
-  std::array<int, std::size(kRequired)> col;
-  for (std::size_t k = 0; k < std::size(kRequired); ++k) {
-    const auto it = std::find(header.begin(), header.end(), kRequired[k]);
-    if (it == header.end()) {
-      *error = source + ":" + std::to_string(number) + ": header has no column '" + kRequired[k] +
-               "': expected time_s, x, y, theta, n0..n7 (by name, any order)";
-      return false;
-    }
-    col[k] = static_cast<int>(it - header.begin());
-  }
-  const std::string where = source + ":";
-  while (std::getline(lines, line)) {
-    ++number;
-    if (Trim(line).empty()) continue;
-    const auto cells = SplitCells(line);
-    const std::string at = where + std::to_string(number) + ": ";
-    if (cells.size() < header.size()) {
-      *error = at + "truncated row: " + std::to_string(cells.size()) + " of " + std::to_string(header.size()) +
-               " columns";
-      return false;
-    }
-    std::array<double, std::size(kRequired)> v;
-    for (std::size_t k = 0; k < std::size(kRequired); ++k) {
-      const std::string& cell = cells[col[k]];
-      const auto [end, ec] = std::from_chars(cell.data(), cell.data() + cell.size(), v[k]);
-      if (ec != std::errc() || end != cell.data() + cell.size() || !std::isfinite(v[k])) {
-        *error = at + "column '" + kRequired[k] + "': '" + cell + "': expected a finite number";
+  auto csv = NamedCsv::Open(text, source, {std::begin(kRequired), std::end(kRequired)},
+                            "time_s, x, y, theta, n0..n7", error);
+  if (!csv) return false;
+  csv->RequireIncreasing(0, "time");
+  std::vector<double> v;
+  while (csv->Next(&v, error)) {
+    for (std::size_t k = 4; k < v.size(); ++k) {
+      if (!(v[k] >= 0 && v[k] <= 1)) {
+        *error = csv->Where() + "column '" + csv->Column(k) + "': '" + csv->Cell(k) +
+                 "': expected a fraction in [0, 1]";
         return false;
       }
-      if (k >= 4 && !(v[k] >= 0 && v[k] <= 1)) {
-        *error = at + "column '" + kRequired[k] + "': '" + cell + "': expected a fraction in [0, 1]";
-        return false;
-      }
-    }
-    if (!out->samples.empty() && !(v[0] > out->samples.back().time_s)) {
-      *error = at + "column 'time_s': " + cells[col[0]] + " after " + Fmt(out->samples.back().time_s, "%.9g") +
-               ": expected strictly increasing time";
-      return false;
     }
     PoseSample p;
     p.time_s = v[0], p.x = v[1], p.y = v[2], p.theta = v[3];
     for (int i = 0; i < kNozzleCount; ++i) p.open[i] = v[4 + i];
     out->samples.push_back(p);
   }
+  if (!error->empty()) return false;
   if (out->samples.size() < static_cast<std::size_t>(kMinSamples)) {
     *error = source + ": " + std::to_string(out->samples.size()) + " pose rows: expected at least " +
              std::to_string(kMinSamples);

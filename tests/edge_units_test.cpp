@@ -84,6 +84,21 @@ TEST(TelemetryLog, ReadsStepsAndNamesAMissingColumn) {
   } catch (const std::runtime_error& e) {
     EXPECT_NE(std::string(e.what()).find("no column 'theta'"), std::string::npos) << e.what();
   }
+  const std::string header = csv.substr(0, csv.find('\n') + 1);
+  const auto error = [&](const std::string& rows) -> std::string {
+    try {
+      edge::EpisodeFromTelemetryLog(WriteText(dir, "bad.csv", header + rows), 0.1);
+    } catch (const std::runtime_error& e) {
+      return e.what();
+    }
+    return "no error";
+  };
+  EXPECT_EQ(error("0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n"),
+            dir + "/bad.csv:3: column 'time_s': 0 after 0: expected strictly increasing time");
+  EXPECT_EQ(error("0,0,nan,0,0,0,0,0,0,0,0,0,0,0,0\n"),
+            dir + "/bad.csv:2: column 'y': 'nan': expected a finite number");
+  EXPECT_EQ(error("0,0,0\n"), dir + "/bad.csv:2: truncated row: 3 of 15 columns");
+  EXPECT_EQ(error(""), dir + "/bad.csv: no rows after the header");
 }
 
 TEST(DdsConfig, PinsDiscoveryToOneAddressWithoutMulticast) {

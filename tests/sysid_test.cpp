@@ -183,7 +183,8 @@ std::string GoodRows(int count) {
 const char* const kHeader = "time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7\n";
 
 TEST(SystemIdRecording, EmptyFileIsRefused) {
-  EXPECT_EQ(ParseError(""), "log.csv: empty: expected a header row naming time_s, x, y, theta, n0..n7 and pose rows");
+  EXPECT_EQ(ParseError(""), "log.csv: empty: expected a header row naming time_s, x, y, theta, n0..n7, then rows of "
+                            "numbers");
   EXPECT_NE(ParseError(kHeader).find("0 pose rows: expected at least 10"), std::string::npos);
 }
 

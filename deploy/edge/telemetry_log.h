@@ -10,7 +10,7 @@ namespace zerog::edge {
 
 // One step per control period: the pose as measured at the step's first row, the agent's velocity estimate, and
 // each nozzle's open fraction averaged over the step's rows. Throws std::runtime_error naming the file and line
-// when a column is missing or a value is not a number.
+// when a column is missing, a row is truncated, a value is not a finite number or time does not increase.
 EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double control_period_s);
 
 }  // namespace zerog::edge

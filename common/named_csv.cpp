@@ -1,0 +1,105 @@
+#include "common/named_csv.h"
+
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+
+namespace zerog {
+namespace {
+
+std::string Trim(std::string_view s) {
+  const auto b = s.find_first_not_of(" \t\r");
+  if (b == std::string_view::npos) return "";
+  const auto e = s.find_last_not_of(" \t\r");
+  return std::string(s.substr(b, e - b + 1));
+}
+
+void SplitCells(std::string_view line, std::vector<std::string>* cells) {
+  cells->clear();
+  for (std::size_t start = 0;;) {
+    const auto comma = line.find(',', start);
+    const auto length = comma == std::string_view::npos ? std::string_view::npos : comma - start;
+    cells->push_back(Trim(line.substr(start, length)));
+    if (comma == std::string_view::npos) return;
+    start = comma + 1;
+  }
+}
+
+// The next non-blank line of `text` from `*at`, counting lines; false at the end.
+bool NextLine(std::string_view text, std::size_t* at, int* line, std::string_view* out) {
+  while (*at < text.size()) {
+    const auto end = std::min(text.find('\n', *at), text.size());
+    *out = text.substr(*at, end - *at);
+    *at = end + 1;
+    ++*line;
+    if (!Trim(*out).empty()) return true;
+  }
+  return false;
+}
+
+}  // namespace
+
+std::optional<NamedCsv> NamedCsv::Open(std::string_view text, const std::string& source,
+                                       const std::vector<std::string>& columns, const std::string& expected,
+                                       std::string* error) {
+  NamedCsv csv;
+  csv.text_ = std::string(text);
+  csv.source_ = source;
+  csv.columns_ = columns;
+  std::string_view header;
+  if (!NextLine(csv.text_, &csv.at_, &csv.line_, &header)) {
+    *error = source + ": empty: expected a header row naming " + expected + ", then rows of numbers";
+    return std::nullopt;
+  }
+  SplitCells(header, &csv.cells_);
+  csv.header_size_ = csv.cells_.size();
+  for (const std::string& name : columns) {
+    const auto it = std::find(csv.cells_.begin(), csv.cells_.end(), name);
+    if (it == csv.cells_.end()) {
+      *error = csv.Where() + "header has no column '" + name + "': expected a header row naming " + expected +
+               " (by name, any order)";
+      return std::nullopt;
+    }
+    csv.index_.push_back(static_cast<std::size_t>(it - csv.cells_.begin()));
+  }
+  return csv;
+}
+
+bool NamedCsv::Next(std::vector<double>* values, std::string* error) {
+  error->clear();
+  std::string_view line;
+  if (!NextLine(text_, &at_, &line_, &line)) return false;
+  SplitCells(line, &cells_);
+  if (cells_.size() < header_size_) {
+    *error = Where() + "truncated row: " + std::to_string(cells_.size()) + " of " + std::to_string(header_size_) +
+             " columns";
+    return false;
+  }
+  values->resize(columns_.size());
+  for (std::size_t k = 0; k < columns_.size(); ++k) {
+    const std::string& cell = Cell(k);
+    double& v = (*values)[k];
+    const auto [end, ec] = std::from_chars(cell.data(), cell.data() + cell.size(), v);
+    if (ec != std::errc() || end != cell.data() + cell.size() || !std::isfinite(v)) {
+      *error = Where() + "column '" + columns_[k] + "': '" + cell + "': expected a finite number";
+      return false;
+    }
+  }
+  if (increasing_) {
+    const double now = (*values)[*increasing_];
+    if (previous_ && !(now > *previous_)) {
+      char before[32];
+      std::snprintf(before, sizeof before, "%.9g", *previous_);
+      *error = Where() + "column '" + columns_[*increasing_] + "': " + Cell(*increasing_) + " after " + before +
+               ": expected strictly increasing " + increasing_what_;
+      return false;
+    }
+    previous_ = now;
+  }
+  return true;
+}
+
+std::string NamedCsv::Where() const { return source_ + ":" + std::to_string(line_) + ": "; }
+
+}  // namespace zerog

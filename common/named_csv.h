@@ -1,0 +1,48 @@
+// Rows of numbers from a CSV text whose header row names the columns: the edge agent's telemetry log and a
+// motion-capture recording are both read this way. Columns are found by name in any order, others are ignored,
+// blank lines are skipped, and every error names the source, the line and what was expected.
+#pragma once
+
+#include <optional>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+namespace zerog {
+
+class NamedCsv {
+ public:
+  // Finds `columns` in the header. `expected` says what the header should name, for the errors.
+  static std::optional<NamedCsv> Open(std::string_view text, const std::string& source,
+                                      const std::vector<std::string>& columns, const std::string& expected,
+                                      std::string* error);
+
+  // From now on column k must strictly increase from row to row (`what` names it in the error: "time").
+  void RequireIncreasing(std::size_t k, std::string what) { increasing_ = k, increasing_what_ = std::move(what); }
+
+  // The next row's values of the columns, in the order Open was given them; each a finite number. False at the
+  // end (`error` left empty) or at a bad row (`error` set).
+  bool Next(std::vector<double>* values, std::string* error);
+
+  // "SOURCE:LINE: " of the row just read, and its cell under column k as written: for the caller's own checks.
+  std::string Where() const;
+  const std::string& Cell(std::size_t k) const { return cells_[index_[k]]; }
+  const std::string& Column(std::size_t k) const { return columns_[k]; }
+
+ private:
+  NamedCsv() = default;
+
+  std::string text_, source_;
+  std::size_t at_ = 0;  // where the next line starts
+  int line_ = 0;
+  std::vector<std::string> columns_;
+  std::vector<std::size_t> index_;  // of each column in the header
+  std::size_t header_size_ = 0;
+  std::vector<std::string> cells_;
+  std::optional<std::size_t> increasing_;
+  std::string increasing_what_;
+  std::optional<double> previous_;  // the increasing column's value in the row before
+};
+
+}  // namespace zerog
