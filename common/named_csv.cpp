@@ -4,6 +4,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstdio>
+#include <utility>
 
 namespace zerog {
 namespace {
@@ -40,11 +41,11 @@ bool NextLine(std::string_view text, std::size_t* at, int* line, std::string_vie
 
 }  // namespace
 
-std::optional<NamedCsv> NamedCsv::Open(std::string_view text, const std::string& source,
+std::optional<NamedCsv> NamedCsv::Open(std::string text, const std::string& source,
                                        const std::vector<std::string>& columns, const std::string& expected,
                                        std::string* error) {
   NamedCsv csv;
-  csv.text_ = std::string(text);
+  csv.text_ = std::move(text);
   csv.source_ = source;
   csv.columns_ = columns;
   std::string_view header;

@@ -14,7 +14,7 @@ namespace zerog {
 class NamedCsv {
  public:
   // Finds `columns` in the header. `expected` says what the header should name, for the errors.
-  static std::optional<NamedCsv> Open(std::string_view text, const std::string& source,
+  static std::optional<NamedCsv> Open(std::string text, const std::string& source,
                                       const std::vector<std::string>& columns, const std::string& expected,
                                       std::string* error);
 

@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <stdexcept>
+#include <utility>
 #include <vector>
 
 #include "common/files.h"
@@ -14,7 +15,8 @@ EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double dt) {
   if (!ReadFile(path, &text, &error)) throw std::runtime_error(error);
   std::vector<std::string> columns = {"time_s", "x", "y", "theta", "est_vx", "est_vy", "est_omega"};
   for (int i = 0; i < kNozzleCount; ++i) columns.push_back("n" + std::to_string(i));
-  auto csv = NamedCsv::Open(text, path, columns, "time_s, x, y, theta, est_vx, est_vy, est_omega, n0..n7", &error);
+  auto csv = NamedCsv::Open(std::move(text), path, columns, "time_s, x, y, theta, est_vx, est_vy, est_omega, n0..n7",
+                            &error);
   if (!csv) throw std::runtime_error(error);
   csv->RequireIncreasing(0, "time");
 
