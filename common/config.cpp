@@ -228,6 +228,13 @@ bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
   return c.ok();
 }
 
+bool ValidatePpoParams(const pb::PpoParams& ppo, std::string* error) {
+  Checker c;
+  CheckPpo(ppo, c);
+  if (!c.ok() && error) *error = c.error();
+  return c.ok();
+}
+
 pb::ExperimentConfig ParseConfig(const std::string& text, const std::string& source) {
   pb::ExperimentConfig config;
   google::protobuf::TextFormat::Parser parser;

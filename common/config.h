@@ -23,6 +23,9 @@ pb::ExperimentConfig ParseConfig(const std::string& text, const std::string& sou
 // Checks every field; on failure returns false and sets *error to "field: value: expected".
 bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error);
 
+// The ppo section alone, by the same rules (the learner checks its options with it).
+bool ValidatePpoParams(const pb::PpoParams& ppo, std::string* error);
+
 // The config as text format (resolved config in a run folder) and a stable hash of it.
 std::string ConfigToText(const pb::ExperimentConfig& config);
 std::string ConfigHash(const pb::ExperimentConfig& config);

@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "checkpoint.pb.h"
+#include "common/config.h"
 #include "learner/actor_critic.h"
 #include "common/files.h"
 #include "learner/gae.h"
@@ -80,30 +81,8 @@ LearnerOptions OptionsFromConfig(const pb::ExperimentConfig& config, std::string
   o.action_scale = {static_cast<float>(config.limits().force_n()), static_cast<float>(config.limits().force_n()),
                     static_cast<float>(config.limits().torque_nm())};
   o.config_hash = std::move(config_hash);
+  o.training_config = config;
   return o;
-}
-
-bool ValidatePpoParams(const pb::PpoParams& p, std::string* error) {
-  auto fail = [&](const char* field, double value, const char* expected) {
-    if (error) *error = std::string("ppo.") + field + ": " + Str(value) + ": expected " + expected;
-    return false;
-  };
-  if (!(p.gamma() > 0 && p.gamma() <= 1)) return fail("gamma", p.gamma(), "in (0, 1]");
-  if (!(p.gae_lambda() >= 0 && p.gae_lambda() <= 1)) return fail("gae_lambda", p.gae_lambda(), "in [0, 1]");
-  if (!(p.kl_target() > 0)) return fail("kl_target", p.kl_target(), "> 0");
-  if (!(p.kl_adapt_factor() >= 1)) return fail("kl_adapt_factor", p.kl_adapt_factor(), ">= 1");
-  if (!(p.clip_min() > 0 && p.clip_min() <= p.clip_max())) return fail("clip_min", p.clip_min(), "in (0, clip_max]");
-  if (!(p.clip_initial() >= p.clip_min() && p.clip_initial() <= p.clip_max()))
-    return fail("clip_initial", p.clip_initial(), "in [clip_min, clip_max]");
-  if (!(p.lr_min() > 0 && p.lr_min() <= p.lr_max())) return fail("lr_min", p.lr_min(), "in (0, lr_max]");
-  if (!(p.lr_initial() >= p.lr_min() && p.lr_initial() <= p.lr_max()))
-    return fail("lr_initial", p.lr_initial(), "in [lr_min, lr_max]");
-  if (!(p.critic_lr() > 0)) return fail("critic_lr", p.critic_lr(), "> 0");
-  if (p.epochs() < 1) return fail("epochs", p.epochs(), ">= 1");
-  if (p.minibatch_size() < 1) return fail("minibatch_size", p.minibatch_size(), ">= 1");
-  if (!(p.kl_early_stop() > 0)) return fail("kl_early_stop", p.kl_early_stop(), "> 0");
-  if (!std::isfinite(p.initial_log_std())) return fail("initial_log_std", p.initial_log_std(), "a finite number");
-  return true;
 }
 
 bool BootstrapsValue(const pb::Trajectory& t, const pb::PpoParams& params) {
@@ -481,6 +460,7 @@ pb::PolicySnapshot PpoLearner::Snapshot() const {
   for (float v : m.net.log_std) s.add_log_std(v);
   s.set_policy_version(m.version);
   s.set_config_hash(m.options.config_hash);
+  if (m.options.training_config) *s.mutable_training_config() = *m.options.training_config;
   pb::TrainingSummary* t = s.mutable_summary();
   t->set_episodes(m.episodes);
   t->set_updates(m.updates);

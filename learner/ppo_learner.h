@@ -20,6 +20,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
 
@@ -35,15 +36,13 @@ struct LearnerOptions {
   std::uint64_t seed = 0;
   std::array<float, kActionSize> action_scale = {1, 1, 1};  // [force_n, force_n, torque_nm]
   std::string config_hash;
+  std::optional<pb::ExperimentConfig> training_config;  // copied into every snapshot, so an agent can check it
   int block_size = 256;  // samples per forward/backward pass: keeps activations in cache
   unsigned threads = 1;  // for the update's passes; the result does not depend on it (actor_critic.h)
 };
 
 // Options from an experiment config (ppo, seed, wrench limits); config_hash as the caller computed it.
 LearnerOptions OptionsFromConfig(const pb::ExperimentConfig& config, std::string config_hash);
-
-// Checks the PPO parameters; on failure sets *error to "ppo.field: value: expected ...".
-bool ValidatePpoParams(const pb::PpoParams& params, std::string* error);
 
 
 // Whether the episode's advantages bootstrap V(final_observation): it was cut off by the time limit, or

@@ -382,6 +382,16 @@ TEST(Edge, WithSecurityOnlyTheGroundIdentityCanFlyAPolicy) {
   ASSERT_TRUE(WritePolicy(plain_policy, TestPolicy(8)).ok());
   const auto plain = Zerog("push " + plain_policy + " --domain " + std::to_string(domain) + " --timeout 3");
   EXPECT_EQ(plain.code, 3) << plain.out;
+  // rogue may publish nothing: neither play the agent (status, valves, telemetry) nor the motion capture.
+  for (const auto& [args, what] : std::vector<std::pair<std::vector<std::string>, std::string>>{
+           {EdgeArgs(domain + 100, dir, {"--security", pki, "--identity", "rogue", "--duration", "5"}), "agent"},
+           {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--domain", std::to_string(domain + 100),
+             "--security", pki, "--identity", "rogue", "--duration", "5"},
+            "motion capture"}}) {
+    ChildProcess impostor(args, dir + "/rogue-" + what + ".log");
+    EXPECT_EQ(impostor.Wait(30), 2) << what << ": " << impostor.log();
+    EXPECT_NE(impostor.log().find("Not Allowed By Security"), std::string::npos) << what << ": " << impostor.log();
+  }
   EXPECT_EQ(agent.Stop(), 0);
   const std::string log = ReadText(dir + "/edge.log");
   EXPECT_NE(log.find("policy version 5 active"), std::string::npos) << log;
@@ -424,6 +434,31 @@ TEST(Edge, LearnerProcessPublishesItsFinalPolicyToTheAgent) {
   EXPECT_EQ(worker.Wait(10), 0) << worker.log();
   EXPECT_EQ(agent.Stop(), 0);
   EXPECT_NE(ReadText(dir + "/edge.log").find("policy version 2 active"), std::string::npos) << ReadText(dir + "/edge.log");
+}
+
+// A policy trained for other wrench limits, pushed to an agent flying the paper config: refused with the reason,
+// and nothing flies.
+TEST(Edge, RefusesAPolicyTrainedForOtherWrenchLimits) {
+  const std::uint32_t domain = 111;
+  const std::string dir = TempDir("edge_foreign");
+  const std::string config =
+      TinyConfig(dir, "weak.pbtxt", "limits {\n  force_n: 1.0", "limits {\n  force_n: 0.5");
+  std::string text = ReadText(config);
+  text.replace(text.find("  torque_nm: 0.5 "), 16, "  torque_nm: 0.25");
+  WriteText(dir, "weak.pbtxt", text);
+  const auto run = Zerog("train --config " + config + " --out " + dir + "/run --episodes 10 --threads 1");
+  ASSERT_EQ(run.code, 0) << run.out;
+  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  const auto push = Zerog("push " + dir + "/run/policy.pb --domain " + std::to_string(domain) + " --timeout 20");
+  std::printf("zerog push of the 0.5 N / 0.25 N m policy to the paper agent:\n%s", push.out.c_str());
+  EXPECT_EQ(push.code, 1) << push.out;
+  EXPECT_NE(push.out.find("rejected: action_scale [0.5, 0.5, 0.25] differs from this agent's wrench limits [1, 1, 0.5]"),
+            std::string::npos)
+      << push.out;
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string log = ReadText(dir + "/edge.log");
+  EXPECT_NE(log.find("rejected: action_scale"), std::string::npos) << log;
+  EXPECT_EQ(log.find(" active (sha256"), std::string::npos) << log;
 }
 
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {

@@ -15,6 +15,7 @@
 #include <thread>
 #include <vector>
 
+#include "common/config.h"
 #include "common/observation.h"
 #include "common/policy.h"
 #include "deploy/edge/dds.h"
@@ -23,8 +24,8 @@
 
 namespace zerog::testing {
 
-// A small valid policy: one hidden layer of 8, and a last-layer bias `push` on Fx so that the valves work even
-// with the platform at the centre.
+// A small valid policy for the paper config: one hidden layer of 8, and a last-layer bias `push` on Fx so that
+// the valves work even with the platform at the centre.
 inline pb::PolicySnapshot TestPolicy(std::uint64_t version, float push = 0.4f) {
   pb::PolicySnapshot s;
   s.set_format_version(kPolicyFormatVersion);
@@ -48,6 +49,7 @@ inline pb::PolicySnapshot TestPolicy(std::uint64_t version, float push = 0.4f) {
   for (float v : {1.0f, 1.0f, 0.5f}) s.add_action_scale(v);
   for (int i = 0; i < kActionSize; ++i) s.add_log_std(-1);
   s.set_policy_version(version);
+  *s.mutable_training_config() = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt");
   s.set_weights_checksum(PolicyChecksum(s));
   return s;
 }

@@ -68,6 +68,50 @@ TEST(PolicyMessage, AcceptsAnIntactSnapshotAndNamesWhatIsWrongOtherwise) {
   EXPECT_EQ(edge::Hex(edge::Sha256("abc", 3)), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
 }
 
+// The agent flies a policy only as it was trained: the wrench scale and the flight fields of its training config.
+TEST(PolicyMessage, RefusesAPolicyTrainedForAnotherPlatformNamingTheFields) {
+  const pb::ExperimentConfig agent = PaperConfig();
+  EXPECT_TRUE(edge::CheckFlightCompatibility(TestPolicy(1), agent).ok());
+
+  // Trained with limits { force_n: 0.5 torque_nm: 0.25 }: the agent would multiply its action by 1 N.
+  pb::PolicySnapshot weak = TestPolicy(1);
+  weak.mutable_training_config()->mutable_limits()->set_force_n(0.5);
+  weak.mutable_training_config()->mutable_limits()->set_torque_nm(0.25);
+  weak.set_action_scale(0, 0.5);
+  weak.set_action_scale(1, 0.5);
+  weak.set_action_scale(2, 0.25);
+  EXPECT_EQ(edge::CheckFlightCompatibility(weak, agent).message(),
+            "action_scale [0.5, 0.5, 0.25] differs from this agent's wrench limits [1, 1, 0.5] (limits.force_n, "
+            "limits.torque_nm): the policy was trained for other limits");
+  // A scale no 8 nozzles of 1 N realize.
+  pb::PolicySnapshot strong = TestPolicy(1);
+  strong.set_action_scale(0, 3);
+  strong.set_action_scale(1, 3);
+  EXPECT_NE(edge::CheckFlightCompatibility(strong, agent).message().find("exceeds what this platform's nozzles realize"),
+            std::string::npos);
+  // Same scale, but another modulator and control period: both named, with both values.
+  pb::PolicySnapshot other = TestPolicy(1);
+  other.mutable_training_config()->mutable_pwpf()->set_km(agent.pwpf().km() * 2);
+  other.mutable_training_config()->set_control_period_s(0.2);
+  EXPECT_EQ(edge::CheckFlightCompatibility(other, agent).message(),
+            "trained with a config this agent cannot fly as trained: control_period_s 0.2 (agent 0.1), pwpf.km " +
+                std::to_string(static_cast<int>(agent.pwpf().km() * 2)) + " (agent " +
+                std::to_string(static_cast<int>(agent.pwpf().km())) + ")");
+  // Training-only fields (reward, PPO, uncertainty) do not matter to the flight.
+  pb::PolicySnapshot reward = TestPolicy(1);
+  reward.mutable_training_config()->mutable_ppo()->set_gamma(0.9);
+  reward.mutable_training_config()->mutable_uncertainty()->Clear();
+  EXPECT_TRUE(edge::CheckFlightCompatibility(reward, agent).ok());
+  // An older snapshot without its training config must carry the agent's config hash.
+  pb::PolicySnapshot old = TestPolicy(1);
+  old.clear_training_config();
+  old.set_config_hash("0123");
+  EXPECT_NE(edge::CheckFlightCompatibility(old, agent).message().find("config_hash '0123' differs from this agent's"),
+            std::string::npos);
+  old.set_config_hash(ConfigHash(agent));
+  EXPECT_TRUE(edge::CheckFlightCompatibility(old, agent).ok());
+}
+
 TEST(TelemetryLog, ReadsStepsAndNamesAMissingColumn) {
   const std::string dir = TempDir("edge_log");
   std::string csv = "time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,est_vx,est_vy,est_omega\n";

@@ -3,12 +3,14 @@
 
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <limits>
 #include <random>
 #include <string>
 #include <vector>
 
 #include "checkpoint.pb.h"
+#include "common/config.h"
 #include "learner/gaussian.h"
 #include "common/files.h"
 #include "common/policy.h"
@@ -21,6 +23,10 @@ namespace {
 pb::PpoParams BanditParams() {
   pb::PpoParams p;
   p.set_episodes_per_batch(256);
+  p.set_total_episodes(256 * 40);
+  p.set_checkpoint_every(1);
+  p.set_eval_every(1);
+  p.set_eval_episodes(1);
   p.set_gamma(0.98);
   p.set_gae_lambda(0.95);
   p.set_kl_target(0.01);
@@ -201,7 +207,30 @@ TEST(PpoLearner, RejectsInvalidParamsNamingTheField) {
     PpoLearner learner(Options(p));
     FAIL() << "expected std::invalid_argument";
   } catch (const std::invalid_argument& e) {
-    EXPECT_STREQ(e.what(), "ppo.gamma: 1.5: expected in (0, 1]");
+    EXPECT_STREQ(e.what(), "ppo.gamma: 1.5: expected a value in (0, 1)");
+  }
+}
+
+// The values on which the config and the learner once disagreed: both refuse them, with the same message.
+TEST(PpoLearner, RefusesWhatTheConfigRefusesWithTheSameMessage) {
+  const std::vector<std::pair<std::function<void(pb::PpoParams*)>, std::string>> cases = {
+      {[](pb::PpoParams* p) { p->set_gamma(1); }, "ppo.gamma: 1: expected a value in (0, 1)"},
+      {[](pb::PpoParams* p) { p->set_kl_adapt_factor(1); }, "ppo.kl_adapt_factor: 1: expected a value > 1"},
+      {[](pb::PpoParams* p) { p->set_kl_early_stop(0.5); },
+       "ppo.kl_early_stop: 0.5: expected a value > 1 (times kl_target)"},
+  };
+  for (const auto& [change, message] : cases) {
+    pb::ExperimentConfig config = testing::PaperConfig();
+    change(config.mutable_ppo());
+    std::string config_error;
+    EXPECT_FALSE(ValidateConfig(config, &config_error)) << message;
+    EXPECT_EQ(config_error, message);
+    try {
+      PpoLearner learner(OptionsFromConfig(config, "hash"));
+      ADD_FAILURE() << "the learner accepted what the config refuses: " << message;
+    } catch (const std::invalid_argument& e) {
+      EXPECT_EQ(std::string(e.what()), message);
+    }
   }
 }
 

@@ -6,7 +6,8 @@
 #   NAME_permissions.p7s                    what each identity may publish and subscribe to (below)
 #   intruder/                               a second, unrelated CA with an identity "intruder" that grants itself
 #                                           everything: the same files, for --security DIR/intruder
-# Only ground may publish zerog_policy. rogue holds a valid certificate of the same CA but no such permission.
+# Only ground may publish zerog_policy. rogue holds a valid certificate of the same CA but may only read status
+# and telemetry: it can publish nothing.
 # Test material only: keys are unencrypted and live next to the certificates.
 #   usage: deploy/dds-security/make-test-pki.sh DIR
 set -euo pipefail
@@ -78,8 +79,12 @@ XML
   sign "$1" governance.xml governance.p7s
 }
 
-write_permissions() {  # DIR NAME PUBLISH_TOPICS SUBSCRIBE_TOPICS (space-separated lists)
+write_permissions() {  # DIR NAME PUBLISH_TOPICS SUBSCRIBE_TOPICS (space-separated lists; "" for none)
+  local publish="" subscribe=""
   # shellcheck disable=SC2086
+  [[ -n $3 ]] && publish="<publish>$(topics $3)</publish>"
+  # shellcheck disable=SC2086
+  [[ -n $4 ]] && subscribe="<subscribe>$(topics $4)</subscribe>"
   cat >"$1/$2_permissions.xml" <<XML
 <?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
@@ -90,8 +95,8 @@ write_permissions() {  # DIR NAME PUBLISH_TOPICS SUBSCRIBE_TOPICS (space-separat
       <validity><not_before>$not_before</not_before><not_after>$not_after</not_after></validity>
       <allow_rule>
         $domains
-        <publish>$(topics $3)</publish>
-        <subscribe>$(topics $4)</subscribe>
+        $publish
+        $subscribe
       </allow_rule>
       <default>DENY</default>
     </grant>
@@ -107,7 +112,8 @@ write_governance "$dir"
 write_permissions "$dir" ground "zerog_policy" "zerog_policy_status zerog_telemetry zerog_valves"
 write_permissions "$dir" edge "zerog_policy_status zerog_valves zerog_telemetry" "zerog_policy zerog_pose"
 write_permissions "$dir" sim "zerog_pose" "zerog_valves"
-write_permissions "$dir" rogue "zerog_telemetry" "zerog_policy_status zerog_telemetry"
+# rogue may read what the ground reads about the platform, and publish nothing at all.
+write_permissions "$dir" rogue "" "zerog_policy_status zerog_telemetry"
 
 mkdir -p "$dir/intruder"
 make_ca "$dir/intruder" intruder-ca

@@ -100,6 +100,7 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
     TakeAll<zerog_dds_Policy>(reader.get(), [&](const zerog_dds_Policy& m, const dds_sample_info_t&) {
       pb::PolicySnapshot snapshot;
       Status verdict = VerifyPolicyMessage(m, &snapshot);
+      if (verdict.ok()) verdict = CheckFlightCompatibility(snapshot, options.config);
       auto candidate = std::make_unique<Policy>();
       if (verdict.ok()) verdict = candidate->Load(snapshot);
       if (!verdict.ok()) {

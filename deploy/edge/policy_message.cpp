@@ -2,7 +2,14 @@
 
 #include <openssl/evp.h>
 
+#include <cmath>
 #include <cstring>
+#include <functional>
+#include <sstream>
+#include <vector>
+
+#include "common/config.h"
+#include "common/thrusters.h"
 
 namespace zerog::edge {
 
@@ -38,6 +45,72 @@ Status VerifyPolicyMessage(const zerog_dds_Policy& m, pb::PolicySnapshot* snapsh
     return Status::Error("message version " + std::to_string(m.version) + " differs from the snapshot's policy_version " +
                          std::to_string(s.policy_version()));
   *snapshot = std::move(s);
+  return Status::Ok();
+}
+
+namespace {
+
+std::string Num(double v) {
+  std::ostringstream s;
+  s << v;
+  return s.str();
+}
+
+// Equal as the learner stored them: action_scale is float, the config double.
+bool Same(double a, double b) { return std::abs(a - b) <= 1e-6 * std::max(std::abs(a), std::abs(b)); }
+
+// The fields of a config that the flight uses: the rest (rewards, PPO, uncertainty) only shaped training.
+struct FlightField {
+  const char* name;
+  std::function<double(const pb::ExperimentConfig&)> get;
+};
+const std::vector<FlightField>& FlightFields() {
+  static const std::vector<FlightField> fields = {
+      {"control_period_s", [](const pb::ExperimentConfig& c) { return c.control_period_s(); }},
+      {"pwpf.rate_hz", [](const pb::ExperimentConfig& c) { return c.pwpf().rate_hz(); }},
+      {"pwpf.km", [](const pb::ExperimentConfig& c) { return c.pwpf().km(); }},
+      {"pwpf.tm_s", [](const pb::ExperimentConfig& c) { return c.pwpf().tm_s(); }},
+      {"pwpf.u_on", [](const pb::ExperimentConfig& c) { return c.pwpf().u_on(); }},
+      {"pwpf.u_off", [](const pb::ExperimentConfig& c) { return c.pwpf().u_off(); }},
+      {"thrusters.nozzle_force_n", [](const pb::ExperimentConfig& c) { return c.thrusters().nozzle_force_n(); }},
+      {"thrusters.anchor_radius_m", [](const pb::ExperimentConfig& c) { return c.thrusters().anchor_radius_m(); }},
+      {"thrusters.first_anchor_deg", [](const pb::ExperimentConfig& c) { return c.thrusters().first_anchor_deg(); }},
+      {"limits.force_n", [](const pb::ExperimentConfig& c) { return c.limits().force_n(); }},
+      {"limits.torque_nm", [](const pb::ExperimentConfig& c) { return c.limits().torque_nm(); }},
+  };
+  return fields;
+}
+
+}  // namespace
+
+Status CheckFlightCompatibility(const pb::PolicySnapshot& s, const pb::ExperimentConfig& agent) {
+  // ValidatePolicySnapshot has checked that there are 3 finite, positive scales.
+  const double force = agent.limits().force_n(), torque = agent.limits().torque_nm();
+  const std::string scale = "action_scale [" + Num(s.action_scale(0)) + ", " + Num(s.action_scale(1)) + ", " +
+                            Num(s.action_scale(2)) + "]";
+  const std::string limits = "[" + Num(force) + ", " + Num(force) + ", " + Num(torque) + "]";
+  if (!(s.action_scale(0) == s.action_scale(1)) ||
+      !ThrusterLayout(agent.thrusters()).RealizesBox(s.action_scale(0), s.action_scale(2)))
+    return Status::Error(scale + " exceeds what this platform's nozzles realize (" +
+                         Num(agent.thrusters().nozzle_force_n()) + " N each; expected the agent's limits " + limits +
+                         ")");
+  if (!Same(s.action_scale(0), force) || !Same(s.action_scale(2), torque))
+    return Status::Error(scale + " differs from this agent's wrench limits " + limits +
+                         " (limits.force_n, limits.torque_nm): the policy was trained for other limits");
+  const std::string agent_hash = ConfigHash(agent);
+  if (!s.has_training_config()) {
+    if (s.config_hash() == agent_hash) return Status::Ok();
+    return Status::Error("config_hash '" + s.config_hash() + "' differs from this agent's '" + agent_hash +
+                         "', and the snapshot has no training_config to compare the flight fields with");
+  }
+  std::string differing;
+  for (const FlightField& f : FlightFields()) {
+    const double trained = f.get(s.training_config()), here = f.get(agent);
+    if (!Same(trained, here))
+      differing += std::string(differing.empty() ? "" : ", ") + f.name + " " + Num(trained) + " (agent " + Num(here) + ")";
+  }
+  if (!differing.empty())
+    return Status::Error("trained with a config this agent cannot fly as trained: " + differing);
   return Status::Ok();
 }
 
