@@ -2,10 +2,13 @@
 #pragma once
 
 #include <fcntl.h>
+#include <poll.h>
 #include <signal.h>
+#include <sys/syscall.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <fstream>
 #include <iterator>
@@ -48,28 +51,40 @@ class ChildProcess {
   void Kill(int sig) {
     if (running()) kill(pid_, sig);
   }
-  // The exit code, -SIGNAL when killed by one, or nullopt when still running after `seconds`.
+  // The exit code, -SIGNAL when killed by one, or nullopt when still running after `seconds` (a hang guard: the
+  // wait ends on the child's exit itself, through a pidfd, not on a poll interval).
   std::optional<int> Wait(double seconds) {
     if (!running()) return pid_ > 0 ? std::optional<int>(code_) : std::nullopt;
     const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+    const int pidfd = static_cast<int>(syscall(SYS_pidfd_open, pid_, 0));
     for (;;) {
       int status = 0;
       if (waitpid(pid_, &status, WNOHANG) == pid_) {
+        if (pidfd >= 0) close(pidfd);
         reaped_ = true;
         code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
         return code_;
       }
-      if (std::chrono::steady_clock::now() > deadline) return std::nullopt;
-      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+      if (left.count() <= 0) {
+        if (pidfd >= 0) close(pidfd);
+        return std::nullopt;
+      }
+      if (pidfd >= 0) {
+        pollfd p{pidfd, POLLIN, 0};
+        poll(&p, 1, static_cast<int>(std::min<long long>(left.count() + 1, 1 << 30)));  // readable once it exits
+      } else {
+        std::this_thread::sleep_for(std::chrono::milliseconds(10));  // kernels without pidfd_open (< 5.3)
+      }
     }
   }
-  // SIGTERM (the programs wind down cleanly), SIGKILL after 3 s; the exit code as Wait gives it.
+  // SIGTERM (the programs wind down cleanly), SIGKILL if still running after 20 s; the exit code as Wait gives it.
   std::optional<int> Stop() {
     if (!running()) return Wait(0);
     Kill(SIGTERM);
-    if (const auto code = Wait(3)) return code;
+    if (const auto code = Wait(20)) return code;
     Kill(SIGKILL);
-    return Wait(10);
+    return Wait(20);
   }
 
  private:

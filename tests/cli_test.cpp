@@ -9,9 +9,13 @@
 #include <unistd.h>
 
 #include <sstream>
+#include <vector>
 
 #include "common/config.h"
+#include "common/episode.h"
 #include "common/mpc_reference.h"
+#include "common/trajectory_csv.h"
+#include "common/uncertainty.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -21,8 +25,17 @@ using testing::TempDir;
 using testing::WriteText;
 using testing::Zerog;
 using testing::CliRun;
+using testing::ReadText;
 
 const std::string kConfig = " --config " + testing::PaperConfigPath();
+
+// The 9 numbers of a printed row.
+std::vector<double> Numbers(const std::string& row) {
+  std::vector<double> v;
+  std::istringstream in(row);
+  for (std::string cell; std::getline(in, cell, ',');) v.push_back(std::stod(cell));
+  return v;
+}
 
 TEST(ZerogCli, MpcPrintsTheSolutionForEachRow) {
   const std::string dir = TempDir("mpc");
@@ -30,22 +43,31 @@ TEST(ZerogCli, MpcPrintsTheSolutionForEachRow) {
   const CliRun r = Zerog("mpc" + kConfig + " --states " + states);
   ASSERT_EQ(r.code, 0) << r.out;
   std::istringstream lines(r.out);
-  std::string header, row1, row2;
+  std::string header, row1, row2, extra;
   std::getline(lines, header);
   std::getline(lines, row1);
   std::getline(lines, row2);
   EXPECT_EQ(header, "Fx,Fy,M,dx,dy,dvx,dvy,dtheta,domega");
-  // Compare with the library at the same state.
+  EXPECT_FALSE(std::getline(lines, extra)) << "one row per state (the blank line is skipped): " << r.out;
+  // Every column of both rows against the library at the same state: u*_0 in the body frame, then s'.
   MpcReference mpc(testing::PaperConfig());
-  MpcSolution sol;
-  State s;
-  s << 0.5, -0.2, 0, 0.01, 0.3, 0;
-  ASSERT_TRUE(mpc.Solve(s, &sol));
-  double fx = 0;
-  ASSERT_EQ(std::sscanf(row1.c_str(), "%lf", &fx), 1);
-  EXPECT_NEAR(fx, sol.input_body[0], 1e-8);
-  EXPECT_EQ(row2.substr(0, 2), "0,");
-  EXPECT_EQ(std::count(row1.begin(), row1.end(), ','), 8);
+  const std::string rows[] = {row1, row2};
+  State states_in[2];
+  states_in[0] << 0.5, -0.2, 0, 0.01, 0.3, 0;
+  states_in[1] = State::Zero();
+  for (int k = 0; k < 2; ++k) {
+    MpcSolution sol;
+    ASSERT_TRUE(mpc.Solve(states_in[k], &sol));
+    const std::vector<double> printed = Numbers(rows[k]);
+    ASSERT_EQ(printed.size(), 9u) << rows[k];
+    for (int i = 0; i < 3; ++i) EXPECT_NEAR(printed[i], sol.input_body[i], 1e-8) << "row " << k << " column " << i;
+    for (int i = 0; i < 6; ++i)
+      EXPECT_NEAR(printed[3 + i], sol.derivative[i], 1e-8) << "row " << k << " column " << 3 + i;
+  }
+  // At the origin at rest the MPC asks for nothing.
+  for (double v : Numbers(row2)) EXPECT_NEAR(v, 0.0, 1e-12) << row2;
+  // Away from it, it pushes back toward the origin (x > 0 in the lab frame: Fx_lab < 0).
+  EXPECT_LT(Numbers(row1)[5], 0.0) << row1;  // dvx < 0
 }
 
 TEST(ZerogCli, MalformedStateRowNamesFileLineAndExpectation) {
@@ -60,10 +82,16 @@ TEST(ZerogCli, MalformedStateRowNamesFileLineAndExpectation) {
 
 TEST(ZerogCli, TooFewColumnsAndNonFiniteValuesAreRejected) {
   const std::string dir = TempDir("few");
-  EXPECT_EQ(Zerog("mpc" + kConfig + " --states " + WriteText(dir, "a.csv", "1,2,3\n")).code, 2);
-  EXPECT_EQ(Zerog("mpc" + kConfig + " --states " + WriteText(dir, "b.csv", "1,2,3,4,5,nan\n")).code, 2);
-  EXPECT_EQ(Zerog("mpc" + kConfig + " --states " + WriteText(dir, "c.csv", "1,2,3,4,5,6,7\n")).code, 2);
-  EXPECT_EQ(Zerog("mpc" + kConfig + " --states " + WriteText(dir, "d.csv", "")).code, 2);
+  for (const auto& [name, text] : {std::pair{"a.csv", "1,2,3\n"}, {"b.csv", "1,2,3,4,5,nan\n"},
+                                   {"c.csv", "1,2,3,4,5,6,7\n"}}) {
+    const CliRun r = Zerog("mpc" + kConfig + " --states " + WriteText(dir, name, text));
+    EXPECT_EQ(r.code, 2) << name;
+    EXPECT_NE(r.out.find(std::string(name) + ":1"), std::string::npos) << r.out;
+    EXPECT_NE(r.out.find("expected 6 finite numbers"), std::string::npos) << r.out;
+  }
+  const CliRun empty = Zerog("mpc" + kConfig + " --states " + WriteText(dir, "d.csv", ""));
+  EXPECT_EQ(empty.code, 2);
+  EXPECT_NE(empty.out.find("d.csv"), std::string::npos) << empty.out;
 }
 
 TEST(ZerogCli, BadConfigIsOneLineAndExitCode2) {
@@ -86,6 +114,7 @@ TEST(ZerogCli, UsageErrorsExitWith2) {
   EXPECT_EQ(unknown.code, 2);
   EXPECT_NE(unknown.out.find("unknown option --speed"), std::string::npos) << unknown.out;
   const CliRun choice = Zerog("simulate" + kConfig + " --out /tmp/x --controller pid");
+  EXPECT_EQ(choice.code, 2);
   EXPECT_NE(choice.out.find("expected mpc|zero"), std::string::npos) << choice.out;
   EXPECT_EQ(Zerog("simulate" + kConfig + " --out /tmp/x --seed -4").code, 2);
 }
@@ -94,8 +123,14 @@ TEST(ZerogCli, SimulateWritesTheTrajectoryAndASummary) {
   const std::string dir = TempDir("simulate");
   const CliRun r = Zerog("simulate" + kConfig + " --controller mpc --scenario paper-disturbance --out " + dir);
   ASSERT_EQ(r.code, 0) << r.out;
-  EXPECT_NE(r.out.find("success="), std::string::npos);
-  EXPECT_NE(r.out.find("nozzle_seconds="), std::string::npos);
+  // The summary is the episode's: the same scenario flown here by the library gives the same line.
+  const auto config = testing::PaperConfig();
+  EpisodeRunner runner(config);
+  const EpisodeResult expected =
+      runner.Run(ScenarioByName("paper-disturbance", config, config.seed()), MpcController(config), true);
+  EXPECT_EQ(r.out.rfind(EpisodeSummaryLine(expected) + " controller=mpc scenario=paper-disturbance", 0), 0u)
+      << r.out << "\nexpected: " << EpisodeSummaryLine(expected);
+  EXPECT_EQ(ReadText(dir + "/trajectory.csv"), TrajectoryCsv(expected));
   std::ifstream csv(dir + "/trajectory.csv");
   ASSERT_TRUE(csv.good());
   int lines = 0;

@@ -2,8 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <google/protobuf/descriptor.h>
+#include <google/protobuf/message.h>
+
 #include <filesystem>
 #include <fstream>
+#include <functional>
 
 #include "common/files.h"
 #include "tests/test_util.h"
@@ -107,12 +111,100 @@ TEST(Config, MissingFileNamesThePath) {
   }
 }
 
+// Calls `visit` with a copy of `config` in which one set value (a scalar, or the first element of a repeated
+// field) has been changed, once for every such value in the message tree; `path` names it.
+void ForEachOneValueChange(const pb::ExperimentConfig& config,
+                           const std::function<void(const pb::ExperimentConfig&, const std::string& path)>& visit) {
+  using google::protobuf::FieldDescriptor;
+  using google::protobuf::Message;
+  // Walks `m` (inside `root`, reached from root's copy through `reach`) and changes each leaf in a fresh copy.
+  std::function<void(const Message&, const std::function<Message*(pb::ExperimentConfig*)>&, const std::string&)> walk =
+      [&](const Message& m, const std::function<Message*(pb::ExperimentConfig*)>& reach, const std::string& prefix) {
+        std::vector<const FieldDescriptor*> fields;
+        m.GetReflection()->ListFields(m, &fields);
+        for (const FieldDescriptor* f : fields) {
+          const std::string path = prefix + f->name();
+          if (f->cpp_type() == FieldDescriptor::CPPTYPE_MESSAGE) {
+            if (f->is_repeated()) {
+              walk(m.GetReflection()->GetRepeatedMessage(m, f, 0),
+                   [=](pb::ExperimentConfig* c) {
+                     Message* parent = reach(c);
+                     return parent->GetReflection()->MutableRepeatedMessage(parent, f, 0);
+                   },
+                   path + "[0].");
+            } else {
+              walk(m.GetReflection()->GetMessage(m, f),
+                   [=](pb::ExperimentConfig* c) {
+                     Message* parent = reach(c);
+                     return parent->GetReflection()->MutableMessage(parent, f);
+                   },
+                   path + ".");
+            }
+            continue;
+          }
+          pb::ExperimentConfig changed = config;
+          Message* target = reach(&changed);
+          const auto* r = target->GetReflection();
+          const bool rep = f->is_repeated();
+          switch (f->cpp_type()) {
+            case FieldDescriptor::CPPTYPE_DOUBLE:
+              rep ? r->SetRepeatedDouble(target, f, 0, r->GetRepeatedDouble(*target, f, 0) + 1)
+                  : r->SetDouble(target, f, r->GetDouble(*target, f) + 1);
+              break;
+            case FieldDescriptor::CPPTYPE_FLOAT:
+              rep ? r->SetRepeatedFloat(target, f, 0, r->GetRepeatedFloat(*target, f, 0) + 1)
+                  : r->SetFloat(target, f, r->GetFloat(*target, f) + 1);
+              break;
+            case FieldDescriptor::CPPTYPE_INT32:
+              rep ? r->SetRepeatedInt32(target, f, 0, r->GetRepeatedInt32(*target, f, 0) + 1)
+                  : r->SetInt32(target, f, r->GetInt32(*target, f) + 1);
+              break;
+            case FieldDescriptor::CPPTYPE_INT64:
+              rep ? r->SetRepeatedInt64(target, f, 0, r->GetRepeatedInt64(*target, f, 0) + 1)
+                  : r->SetInt64(target, f, r->GetInt64(*target, f) + 1);
+              break;
+            case FieldDescriptor::CPPTYPE_UINT32:
+              rep ? r->SetRepeatedUInt32(target, f, 0, r->GetRepeatedUInt32(*target, f, 0) + 1)
+                  : r->SetUInt32(target, f, r->GetUInt32(*target, f) + 1);
+              break;
+            case FieldDescriptor::CPPTYPE_UINT64:
+              rep ? r->SetRepeatedUInt64(target, f, 0, r->GetRepeatedUInt64(*target, f, 0) + 1)
+                  : r->SetUInt64(target, f, r->GetUInt64(*target, f) + 1);
+              break;
+            case FieldDescriptor::CPPTYPE_BOOL:
+              rep ? r->SetRepeatedBool(target, f, 0, !r->GetRepeatedBool(*target, f, 0))
+                  : r->SetBool(target, f, !r->GetBool(*target, f));
+              break;
+            case FieldDescriptor::CPPTYPE_ENUM: {
+              const auto* e = f->enum_type();
+              const int now = rep ? r->GetRepeatedEnumValue(*target, f, 0) : r->GetEnumValue(*target, f);
+              const int other = e->value(0)->number() == now ? e->value(e->value_count() - 1)->number()
+                                                             : e->value(0)->number();
+              rep ? r->SetRepeatedEnumValue(target, f, 0, other) : r->SetEnumValue(target, f, other);
+              break;
+            }
+            case FieldDescriptor::CPPTYPE_STRING:
+              rep ? r->SetRepeatedString(target, f, 0, r->GetRepeatedString(*target, f, 0) + "x")
+                  : r->SetString(target, f, r->GetString(*target, f) + "x");
+              break;
+            default: break;
+          }
+          visit(changed, path);
+        }
+      };
+  walk(config, [](pb::ExperimentConfig* c) -> Message* { return c; }, "");
+}
+
 TEST(Config, HashIsStableAndChangesWithAnyField) {
-  auto a = testing::PaperConfig();
-  auto b = testing::PaperConfig();
-  EXPECT_EQ(ConfigHash(a), ConfigHash(b));
-  b.mutable_reward()->set_scale(0.002);
-  EXPECT_NE(ConfigHash(a), ConfigHash(b));
+  const auto a = testing::PaperConfig();
+  EXPECT_EQ(ConfigHash(a), ConfigHash(testing::PaperConfig()));
+  // Every value the paper config sets, changed one at a time, changes the hash (a resume would be refused).
+  int changes = 0;
+  ForEachOneValueChange(a, [&](const pb::ExperimentConfig& changed, const std::string& path) {
+    EXPECT_NE(ConfigHash(changed), ConfigHash(a)) << path;
+    ++changes;
+  });
+  EXPECT_GT(changes, 60);  // the walk reached the whole tree, not the top level alone
 }
 
 TEST(Config, TextRoundTripGivesTheSameConfig) {

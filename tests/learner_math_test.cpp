@@ -102,6 +102,8 @@ TEST(Observation, IsBuiltFromTheStateWithThetaAsCosSin) {
   s << 0.5, -0.25, 0.1, -0.2, std::numbers::pi / 2, 0.3;
   const Observation o = FromState(s);
   EXPECT_FLOAT_EQ(o[0], 0.5f);
+  EXPECT_FLOAT_EQ(o[1], -0.25f);
+  EXPECT_FLOAT_EQ(o[2], 0.1f);
   EXPECT_FLOAT_EQ(o[3], -0.2f);
   EXPECT_NEAR(o[4], 0.0f, 1e-7);
   EXPECT_FLOAT_EQ(o[5], 1.0f);
@@ -139,9 +141,11 @@ TEST(RunningNormalizer, LeavesCosAndSinUnscaledAndClipsAtTen) {
   EXPECT_EQ(norm.std()[4], 1.0f);
   EXPECT_EQ(norm.mean()[5], 0.0f);
   Observation raw = data.col(0);
-  raw[0] = 1e3f;  // far outside the data
+  raw[0] = 1e3f;  // far outside the data, on both sides
+  raw[1] = -1e3f;
   const Observation z = norm.Normalize(raw);
   EXPECT_EQ(z[0], 10.0f);
+  EXPECT_EQ(z[1], -10.0f);
   EXPECT_FLOAT_EQ(z[4], raw[4]);
 }
 

@@ -6,18 +6,30 @@
 #include <limits>
 #include <vector>
 
+#include "common/config.h"
 #include "experiment.pb.h"
+#include "tests/test_util.h"
 
 namespace zerog {
 namespace {
 
-pb::PwpfParams DefaultParams(double rate_hz = 1000) {
-  pb::PwpfParams p;  // deploy/configs/paper.pbtxt
+// Coarse gains with long pulses (tens of ms: tens of periods at 1 kHz), so that the sampled modulator can be held
+// to the continuous closed form within a small discretization error. Not paper.pbtxt's gains: those are
+// PaperParams() below, with pulses under a millisecond.
+pb::PwpfParams CoarseParams(double rate_hz = 1000) {
+  pb::PwpfParams p;
   p.set_rate_hz(rate_hz);
   p.set_km(4.0);
   p.set_tm_s(0.1);
   p.set_u_on(0.2);
   p.set_u_off(0.1);
+  return p;
+}
+
+// deploy/configs/paper.pbtxt's modulator, at `rate_hz` (its own 1 kHz when 0).
+pb::PwpfParams PaperParams(double rate_hz = 0) {
+  pb::PwpfParams p = testing::PaperConfig().pwpf();
+  if (rate_hz > 0) p.set_rate_hz(rate_hz);
   return p;
 }
 
@@ -52,16 +64,16 @@ Measured Simulate(const pb::PwpfParams& params, double r, double settle_s, doubl
   return m;
 }
 
-TEST(PwpfStaticPulse, MatchesTheClosedFormAtDefaultParams) {
+TEST(PwpfStaticPulse, MatchesTheClosedFormAtCoarseGains) {
   // r = 0.5: off 0.1 ln(1.9/1.8), on 0.1 ln(2.2/2.1).
-  const auto p = PwpfModulator::StaticPulse(DefaultParams(), 0.5);
+  const auto p = PwpfModulator::StaticPulse(CoarseParams(), 0.5);
   EXPECT_NEAR(p.off_s, 0.1 * std::log(1.9 / 1.8), 1e-15);
   EXPECT_NEAR(p.on_s, 0.1 * std::log(2.2 / 2.1), 1e-15);
   EXPECT_NEAR(p.duty, p.on_s / (p.on_s + p.off_s), 1e-15);
 }
 
 TEST(PwpfStaticPulse, HasADeadZoneAndSaturation) {
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   EXPECT_EQ(PwpfModulator::StaticPulse(params, 0.0).duty, 0.0);
   EXPECT_EQ(PwpfModulator::StaticPulse(params, 0.05).duty, 0.0);  // km r = u_on
   EXPECT_TRUE(std::isinf(PwpfModulator::StaticPulse(params, 0.04).off_s));
@@ -79,7 +91,7 @@ TEST(PwpfStaticPulse, HasADeadZoneAndSaturation) {
 }
 
 TEST(PwpfStaticPulse, DutyIsMonotoneInTheCommand) {
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   double last = -1;
   for (int i = 0; i <= 1000; ++i) {
     const double d = PwpfModulator::StaticPulse(params, i / 1000.0).duty;
@@ -89,14 +101,14 @@ TEST(PwpfStaticPulse, DutyIsMonotoneInTheCommand) {
 }
 
 TEST(PwpfModulator, NeverFiresInTheDeadZone) {
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   PwpfModulator pwpf(params);
   const double r = 0.999 * params.u_on() / params.km();
   for (int n = 0; n < 100000; ++n) ASSERT_EQ(pwpf.Step(All(r)), 0) << "step " << n;
 }
 
 TEST(PwpfModulator, StaysOnInSaturation) {
-  auto params = DefaultParams();
+  auto params = CoarseParams();
   params.set_u_off(-0.05);  // km (r - 1) = 0 >= u_off at r = 1
   PwpfModulator pwpf(params);
   int n = 0;
@@ -122,7 +134,7 @@ Bounds DiscretizationBounds(const pb::PwpfParams& p, double r, double period) {
 }
 
 TEST(PwpfModulator, LimitCycleMatchesStaticPulseAt100kHz) {
-  const auto params = DefaultParams(100e3);
+  const auto params = CoarseParams(100e3);
   const double period = 1e-5;
   for (double r : {0.06, 0.1, 0.3, 0.5, 0.8, 0.95, 1.0}) {
     const auto expected = PwpfModulator::StaticPulse(params, r);
@@ -142,8 +154,8 @@ TEST(PwpfModulator, LimitCycleMatchesStaticPulseAt100kHz) {
   }
 }
 
-TEST(PwpfModulator, MeanDutyOver10sMatchesTheClosedFormAtDefaultParams) {
-  const auto params = DefaultParams();
+TEST(PwpfModulator, MeanDutyOver10sMatchesTheClosedFormAtCoarseGains) {
+  const auto params = CoarseParams();
   double last = -1;
   for (int i = 0; i <= 100; ++i) {
     const double r = i / 100.0;
@@ -156,7 +168,7 @@ TEST(PwpfModulator, MeanDutyOver10sMatchesTheClosedFormAtDefaultParams) {
 }
 
 TEST(PwpfModulator, ChannelsAreIndependentAndBitIIsNozzleI) {
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   NozzleDuty r;
   r << 0.0, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8, 1.0;
   PwpfModulator mixed(params);
@@ -176,7 +188,7 @@ TEST(PwpfModulator, ChannelsAreIndependentAndBitIIsNozzleI) {
 }
 
 TEST(PwpfModulator, ResetClearsTheState) {
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   PwpfModulator used(params), fresh(params);
   for (int n = 0; n < 1234; ++n) used.Step(All(0.4));
   used.Reset();
@@ -185,7 +197,7 @@ TEST(PwpfModulator, ResetClearsTheState) {
 }
 
 TEST(PwpfModulator, ClampsTheCommandAndTreatsNaNAsZero) {
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   const double nan = std::numeric_limits<double>::quiet_NaN();
   PwpfModulator a(params), b(params);
   // Prime both so that a NaN that leaked into the filter would show.
@@ -203,7 +215,7 @@ TEST(PwpfModulator, FirstPulseFromRestFollowsTheExactFilterResponse) {
   // From rest f(t) = km r (1 - exp(-t / Tm)) reaches u_on at t1 = -Tm ln(1 - u_on / (km r)); just above
   // the dead zone t1 is long, so a filter discretized with Euler instead of the exact step (Tm off by
   // half a percent at 1 kHz) would fire two periods early.
-  const auto params = DefaultParams();
+  const auto params = CoarseParams();
   for (double r : {0.0505, 0.07, 0.2}) {
     const double t1 = -params.tm_s() * std::log(1 - params.u_on() / (params.km() * r));
     const double steps = t1 * params.rate_hz();
@@ -215,8 +227,67 @@ TEST(PwpfModulator, FirstPulseFromRestFollowsTheExactFilterResponse) {
   }
 }
 
+// --- paper.pbtxt's gains (km 8, Tm 0.1 s, u_on 0.05, u_off 0.02) -------------------------------------------
+
+TEST(PwpfPaperGains, StaticPulseMatchesTheClosedForm) {
+  const auto params = PaperParams();
+  ASSERT_EQ(params.km(), 8.0);
+  ASSERT_EQ(params.tm_s(), 0.1);
+  ASSERT_EQ(params.u_on(), 0.05);
+  ASSERT_EQ(params.u_off(), 0.02);
+  // r = 0.5: off Tm ln((km r - u_off) / (km r - u_on)), on Tm ln((u_on - km (r - 1)) / (u_off - km (r - 1))).
+  const auto p = PwpfModulator::StaticPulse(params, 0.5);
+  EXPECT_NEAR(p.off_s, 0.1 * std::log(3.98 / 3.95), 1e-15);
+  EXPECT_NEAR(p.on_s, 0.1 * std::log(4.05 / 4.02), 1e-15);
+  // The dead zone ends at km r = u_on: r = 0.00625 (0.6 % duty, as paper.pbtxt says).
+  EXPECT_EQ(PwpfModulator::StaticPulse(params, 0.0062).duty, 0.0);
+  EXPECT_GT(PwpfModulator::StaticPulse(params, 0.0063).duty, 0.0);
+}
+
+TEST(PwpfPaperGains, NeverFiresInTheDeadZoneAt1kHz) {
+  const auto params = PaperParams();
+  ASSERT_EQ(params.rate_hz(), 1000.0);
+  PwpfModulator pwpf(params);
+  const double r = 0.999 * params.u_on() / params.km();
+  for (int n = 0; n < 100000; ++n) ASSERT_EQ(pwpf.Step(All(r)), 0) << "step " << n;
+}
+
+TEST(PwpfPaperGains, LimitCycleMatchesStaticPulseAt1MHz) {
+  // paper.pbtxt's pulses are under a millisecond at mid commands: sampled at 1 MHz, each phase is still tens of
+  // samples, within the discretization bound of the closed form.
+  const auto params = PaperParams(1e6);
+  const double period = 1e-6;
+  for (double r : {0.01, 0.1, 0.5, 0.9}) {
+    const auto expected = PwpfModulator::StaticPulse(params, r);
+    const Measured m = Simulate(params, r, 0.5, 2.0);
+    ASSERT_GT(m.on_s.size(), 10u) << "r = " << r;
+    const Bounds b = DiscretizationBounds(params, r, period);
+    for (double on : m.on_s) {
+      ASSERT_GE(on, expected.on_s - 1e-12) << "r = " << r;
+      ASSERT_LE(on, expected.on_s + b.on_extra) << "r = " << r;
+    }
+    for (double off : m.off_s) {
+      ASSERT_GE(off, expected.off_s - 1e-12) << "r = " << r;
+      ASSERT_LE(off, expected.off_s + b.off_extra) << "r = " << r;
+    }
+  }
+}
+
+TEST(PwpfPaperGains, FirstPulseFromRestFollowsTheExactFilterResponseAt1kHz) {
+  const auto params = PaperParams();
+  for (double r : {0.0065, 0.009, 0.02}) {
+    const double t1 = -params.tm_s() * std::log(1 - params.u_on() / (params.km() * r));
+    const double steps = t1 * params.rate_hz();
+    ASSERT_GT(std::abs(steps - std::round(steps)), 0.05) << "pick r away from a sample instant: " << steps;
+    PwpfModulator pwpf(params);
+    int n = 1;
+    while (pwpf.Step(All(r)) == 0) ++n;
+    EXPECT_EQ(n, static_cast<int>(std::ceil(steps))) << "r = " << r;
+  }
+}
+
 TEST(PwpfModulator, PeriodIsOneOverRate) {
-  EXPECT_DOUBLE_EQ(PwpfModulator(DefaultParams(1000)).period_s(), 1e-3);
+  EXPECT_DOUBLE_EQ(PwpfModulator(CoarseParams(1000)).period_s(), 1e-3);
 }
 
 }  // namespace

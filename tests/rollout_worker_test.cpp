@@ -60,12 +60,30 @@ TEST(RolloutWorker, RefusesAnInvalidPolicyAndKeepsTheCurrentOne) {
 
 TEST(RolloutWorker, TestEpisodesUseTheMeanAction) {
   const auto config = testing::PaperConfig();
+  // Wide exploration noise (std e^0.5 = 1.6), so that a sampled action could never pass for the mean.
+  pb::PolicySnapshot wide = FreshPolicy(config);
+  for (int i = 0; i < 3; ++i) wide.set_log_std(i, 0.5f);
+  wide.set_weights_checksum(PolicyChecksum(wide));
   RolloutWorker worker(config, 0);
-  ASSERT_TRUE(worker.SetPolicy(FreshPolicy(config)).ok());
+  ASSERT_TRUE(worker.SetPolicy(wide).ok());
+  Policy reference;  // the same snapshot, evaluated apart from the worker
+  ASSERT_TRUE(reference.Load(wide).ok());
   const auto cond = SampleConditions(config, 8, false);
-  const auto r1 = worker.RunTestEpisode(cond, true), r2 = worker.RunTestEpisode(cond, true);
-  ASSERT_EQ(r1.steps.size(), r2.steps.size());
-  EXPECT_EQ(r1.steps.back().action, r2.steps.back().action);
+  const auto r = worker.RunTestEpisode(cond, true);
+  ASSERT_GT(r.steps.size(), 10u);
+  // Every step's action is clip(mean, -1, 1) of what the controller observed at that step.
+  for (std::size_t k = 0; k < r.steps.size(); ++k)
+    ASSERT_EQ(r.steps[k].action, reference.Act(r.steps[k].observed)) << "step " << k;
+  // A training episode with this policy does sample: its actions are not the mean of its observations.
+  const pb::Trajectory t = worker.RunTrainingEpisode(8);
+  int off_mean = 0;
+  for (int k = 0; k < t.reward_size(); ++k) {
+    Observation obs;
+    for (int i = 0; i < kObservationSize; ++i) obs[i] = t.observation(kObservationSize * k + i);
+    const Eigen::Vector3f mean = reference.Mean(obs);
+    for (int i = 0; i < 3; ++i) off_mean += std::abs(t.action(3 * k + i) - mean[i]) > 1e-3f;
+  }
+  EXPECT_GT(off_mean, 3 * t.reward_size() * 9 / 10);  // P(|N(0, 1.6)| < 1e-3) is under 0.1 %
 }
 
 }  // namespace

@@ -79,6 +79,10 @@ TEST_F(Recovery, OutsideTheRangeAtTheEndIsNotRecovered) {
   EXPECT_FALSE(p[0].in_range_at_end);
   EXPECT_NEAR(p[0].position_error_m, 0.06, 1e-12);
   EXPECT_TRUE(p[1].recovered);
+  // The first window ends at the second push.
+  EXPECT_NE(RecoveryLine(1, p[0]).find("outside the range at the end)  not back by 3.0 s (2.0 s after the push)"),
+            std::string::npos)
+      << RecoveryLine(1, p[0]);
 }
 
 TEST_F(Recovery, NeverBackIsNotRecoveredEvenInsideTheRange) {
@@ -89,6 +93,12 @@ TEST_F(Recovery, NeverBackIsNotRecoveredEvenInsideTheRange) {
   EXPECT_FALSE(p[1].recovered);
   EXPECT_TRUE(p[1].in_range_at_end);
   EXPECT_LT(p[1].return_time_s, 0);
+  // The printed line says how long the window ran without the return, not a time of -1.
+  EXPECT_EQ(RecoveryLine(2, p[1]),
+            "push 2 at   3.0 s: NOT recovered (never back to the stabilization condition)  not back by 5.0 s (2.0 s "
+            "after the push)  position error 0.0200 m  attitude error 0.00 deg");
+  EXPECT_EQ(RecoveryLine(1, p[0]).find("push 1 at   1.0 s: recovered  back after 0.0 s  position"), 0u)
+      << RecoveryLine(1, p[0]);
 }
 
 TEST_F(Recovery, APushSeenLateCountsFromWhenItShows) {

@@ -1,9 +1,24 @@
 // zerog train / eval / plot as a user runs them, on a tiny config so that each run takes a second or two.
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <gtest/gtest.h>
 
+#include <cerrno>
+#include <cmath>
+#include <cstdlib>
 #include <filesystem>
+#include <regex>
+#include <set>
+#include <sstream>
 
+#include "common/config.h"
+#include "common/episode.h"
 #include "common/policy.h"
+#include "common/uncertainty.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -18,6 +33,135 @@ using testing::Zerog;
 int Lines(const std::string& path) {
   const std::string t = ReadText(path);
   return static_cast<int>(std::count(t.begin(), t.end(), '\n'));
+}
+
+// A program whose stdout and stderr go to a pipe of one page that the test reads. While the test does not read,
+// the program (and its children) can print at most that page more before they block on their next line: a gate
+// that holds a run at a known point whatever the machine's speed.
+class GatedProcess {
+ public:
+  explicit GatedProcess(const std::vector<std::string>& argv) {
+    int fds[2];
+    if (pipe2(fds, O_CLOEXEC) != 0) return;
+    pipe_bytes_ = fcntl(fds[1], F_SETPIPE_SZ, 4096);
+    pid_ = fork();
+    if (pid_ == 0) {
+      dup2(fds[1], 1);
+      dup2(fds[1], 2);
+      std::vector<char*> args;
+      for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+      args.push_back(nullptr);
+      execv(args[0], args.data());
+      _exit(127);
+    }
+    close(fds[1]);
+    read_ = fds[0];
+  }
+  ~GatedProcess() {
+    if (pid_ > 0 && !reaped_) {
+      kill(pid_, SIGKILL);
+      waitpid(pid_, nullptr, 0);
+    }
+    if (read_ >= 0) close(read_);
+  }
+  int pipe_bytes() const { return pipe_bytes_; }
+  const std::string& output() const { return output_; }
+
+  // Reads one byte at a time (nothing past the line is taken out of the pipe) until the output holds `text` at
+  // the end of a line; false at the end of the output. Each read waits at most `hang_s` (a hang guard).
+  bool ReadLineWith(const std::string& text, double hang_s = 120) {
+    std::size_t line_start = output_.rfind('\n') == std::string::npos ? 0 : output_.rfind('\n') + 1;
+    for (char c; ReadByte(&c, hang_s);) {
+      output_ += c;
+      if (c != '\n') continue;
+      if (output_.find(text, line_start) != std::string::npos) return true;
+      line_start = output_.size();
+    }
+    return false;
+  }
+  // Everything until every writer has closed the pipe, then the exit code (-SIGNAL when killed).
+  int Finish(double hang_s = 120) {
+    for (char c; ReadByte(&c, hang_s);) output_ += c;
+    int status = 0;
+    waitpid(pid_, &status, 0);
+    reaped_ = true;
+    return WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
+  }
+
+ private:
+  bool ReadByte(char* c, double hang_s) {
+    pollfd p{read_, POLLIN, 0};
+    if (poll(&p, 1, static_cast<int>(hang_s * 1000)) <= 0) return false;
+    return read(read_, c, 1) == 1;
+  }
+  pid_t pid_ = -1;
+  int read_ = -1, pipe_bytes_ = -1;
+  bool reaped_ = false;
+  std::string output_;
+};
+
+bool Gone(pid_t pid) { return kill(pid, 0) == -1 && errno == ESRCH; }
+
+// The update numbers of metrics.csv's rows, in order.
+std::vector<int> MetricsUpdates(const std::string& path) {
+  std::istringstream in(ReadText(path));
+  std::string line;
+  std::getline(in, line);  // header
+  std::vector<int> updates;
+  while (std::getline(in, line)) updates.push_back(std::stoi(line.substr(0, line.find(','))));
+  return updates;
+}
+
+TEST(ZerogTrain, KilledLearnerIsNamedAndTheSameCommandResumesToTheSamePolicy) {
+  const std::string dir = TempDir("train_killed"), run = dir + "/run", config = TinyConfig(dir);
+  const int updates = 50;  // batches of 10 episodes
+  const std::vector<std::string> command = {ZEROG_CLI, "train", "--config", config, "--out", run,
+                                            "--episodes", std::to_string(10 * updates), "--workers", "2"};
+  GatedProcess train(command);
+  // A progress line is over 128 bytes: with the test not reading, the run gets at most 32 updates past the line
+  // it waits for, so the kill lands before the end (asserted below: no "done").
+  ASSERT_EQ(train.pipe_bytes(), 4096);
+  ASSERT_TRUE(train.ReadLineWith("zerog train: learner pid")) << train.output();
+  std::smatch m;
+  const std::string started = train.output();
+  ASSERT_TRUE(std::regex_search(started, m, std::regex("learner pid ([0-9]+), workers 1\\.\\.2 pid ([0-9]+) ([0-9]+)")))
+      << started;
+  const pid_t learner = std::stoi(m[1]);
+  const std::vector<pid_t> workers = {std::stoi(m[2]), std::stoi(m[3])};
+  ASSERT_TRUE(train.ReadLineWith("update    2 ")) << train.output();
+  ASSERT_EQ(kill(learner, SIGKILL), 0);
+  const int code = train.Finish();
+  const std::string out = train.output();
+
+  EXPECT_EQ(code, 4) << out;  // kTrainChildDied: not 2 (usage), not 1
+  EXPECT_EQ(out.find("done:"), std::string::npos) << out;
+  EXPECT_NE(out.find("the learner (pid " + std::to_string(learner) + ") was killed by signal 9 (Killed)"),
+            std::string::npos)
+      << out;
+  EXPECT_NE(out.find(run + " keeps the last checkpoint: run the same command again to resume"), std::string::npos)
+      << out;
+  EXPECT_EQ(out.find("ended (exit code 130)"), std::string::npos) << out;  // the workers zerog train stopped itself
+  for (pid_t w : workers) EXPECT_TRUE(Gone(w)) << w;
+  EXPECT_TRUE(Gone(learner));
+  const std::vector<int> before = MetricsUpdates(run + "/metrics.csv");
+  ASSERT_GE(before.size(), 2u);
+  EXPECT_LT(before.size(), static_cast<std::size_t>(updates));
+
+  // The same command again: resumes from the checkpoint and ends like a run that was never interrupted.
+  std::string line;
+  for (std::size_t i = 1; i < command.size(); ++i) line += " " + command[i];
+  const auto resumed = testing::Shell(command[0] + line);
+  ASSERT_EQ(resumed.code, 0) << resumed.out;
+  EXPECT_NE(resumed.out.find("resuming " + run + " at update "), std::string::npos) << resumed.out;
+  const auto straight = Zerog("train --config " + config + " --out " + dir + "/straight --episodes " +
+                              std::to_string(10 * updates) + " --threads 2");
+  ASSERT_EQ(straight.code, 0) << straight.out;
+  const std::string resumed_policy = ReadText(run + "/last_policy.pb");
+  EXPECT_FALSE(resumed_policy.empty());
+  EXPECT_TRUE(resumed_policy == ReadText(dir + "/straight/last_policy.pb"));  // byte for byte
+  std::vector<int> expected(updates);
+  for (int u = 0; u < updates; ++u) expected[u] = u + 1;
+  EXPECT_EQ(MetricsUpdates(run + "/metrics.csv"), expected);  // every update once, in order
 }
 
 TEST(ZerogTrain, WritesTheRunFolderAndPrintsProgress) {
@@ -105,10 +249,44 @@ TEST(ZerogEval, JsonSummaryOfTheScenarioHasEveryPush) {
     EXPECT_TRUE(std::filesystem::exists(dir + "/eval/" + f)) << f;
 }
 
+// The number after "key": in a one-line JSON object; NaN when missing.
+double JsonNumber(const std::string& json, const std::string& key) {
+  const auto at = json.find("\"" + key + "\":");
+  return at == std::string::npos ? std::nan("") : std::atof(json.c_str() + at + key.size() + 3);
+}
+
+// The table `zerog eval --controller mpc --episodes N --seed S` prints is what those episodes did: the same N test
+// episodes (seed stream: eval.cpp's test worker index 2^21) run here through the library.
 TEST(ZerogEval, MpcBaselineTableOnRandomEpisodes) {
-  const auto r = Zerog("eval --controller mpc --config " + testing::PaperConfigPath() + " --episodes 20 --seed 3 --json");
-  ASSERT_EQ(r.code, 0) << r.out;
-  EXPECT_NE(r.out.find("\"episodes\":20,\"success_rate\":"), std::string::npos) << r.out;
+  const std::string dir = TempDir("eval_mpc");
+  struct Case {
+    std::string path;
+    pb::ExperimentConfig config;
+  };
+  const std::vector<Case> cases = {
+      {testing::PaperConfigPath(), testing::PaperConfig()},
+      {WriteText(dir, "nominal.pbtxt", ConfigToText(testing::NominalConfig())), testing::NominalConfig()}};
+  for (const auto& [path, config] : cases) {
+    const auto r = Zerog("eval --controller mpc --config " + path + " --episodes 20 --seed 3 --json");
+    ASSERT_EQ(r.code, 0) << r.out;
+    EXPECT_EQ(JsonNumber(r.out, "episodes"), 20) << r.out;
+    EpisodeRunner runner(config);
+    const Controller mpc = MpcController(config);
+    int ok = 0;
+    double mean_position = 0, nozzle = 0;
+    for (int i = 0; i < 20; ++i) {
+      const EpisodeResult e = runner.Run(SampleConditions(config, EpisodeSeed(3, 1u << 21, i), false), mpc, false);
+      ok += e.success;
+      mean_position += e.final_position_error_m / 20;
+      nozzle += e.nozzle_seconds / 20;
+    }
+    EXPECT_NEAR(JsonNumber(r.out, "success_rate"), ok / 20.0, 1e-4) << path << ": " << r.out;
+    EXPECT_NEAR(JsonNumber(r.out, "mean_final_position_error_m"), mean_position, 1e-4) << r.out;
+    EXPECT_NEAR(JsonNumber(r.out, "mean_nozzle_seconds"), nozzle, 0.01) << r.out;
+    if (path != testing::PaperConfigPath()) {  // with its model right, the MPC stabilizes every test start
+      EXPECT_EQ(JsonNumber(r.out, "success_rate"), 1.0) << r.out;
+    }
+  }
 }
 
 TEST(ZerogEval, CorruptOrMissingPolicyIsAClearError) {

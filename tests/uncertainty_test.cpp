@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <array>
+#include <cmath>
+
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -69,8 +72,26 @@ TEST(Uncertainty, EachSourceCanBeSwitchedOff) {
 
 TEST(Uncertainty, FailedNozzleIsDrawnWithItsProbability) {
   auto config = testing::PaperConfig();
-  config.mutable_uncertainty()->mutable_nozzles()->set_failed_probability(1.0);
-  EXPECT_GE(SampleConditions(config, 1, true).truth.failed_nozzle, 0);
+  auto* nozzles = config.mutable_uncertainty()->mutable_nozzles();
+  // Over 4,000 episodes at p = 0.3: 1,200 failures, binomial sd 29; the seeds are fixed, so the count is too, and
+  // 5 sd only says that the draw is the configured probability, not a fluke of these seeds.
+  nozzles->set_failed_probability(0.3);
+  const int episodes = 4000;
+  int failed = 0;
+  std::array<int, kNozzleCount> per_nozzle{};
+  for (int seed = 0; seed < episodes; ++seed) {
+    const int n = SampleConditions(config, seed, true).truth.failed_nozzle;
+    ASSERT_GE(n, -1);
+    ASSERT_LT(n, kNozzleCount);
+    if (n >= 0) ++failed, ++per_nozzle[n];
+  }
+  const double sd = std::sqrt(episodes * 0.3 * 0.7);
+  EXPECT_NEAR(failed, 0.3 * episodes, 5 * sd);
+  for (int i = 0; i < kNozzleCount; ++i) EXPECT_GT(per_nozzle[i], 0) << "nozzle " << i << " never fails";
+  nozzles->set_failed_probability(1.0);
+  for (int seed = 0; seed < 100; ++seed) EXPECT_GE(SampleConditions(config, seed, true).truth.failed_nozzle, 0);
+  nozzles->set_failed_probability(0.0);
+  for (int seed = 0; seed < 100; ++seed) EXPECT_EQ(SampleConditions(config, seed, true).truth.failed_nozzle, -1);
 }
 
 TEST(Uncertainty, PaperDisturbanceHasFourPushesTheSecondMostlyRotational) {

@@ -39,6 +39,7 @@ std::vector<PushRecovery> Recoveries(const EpisodeResult& r, const EpisodeCondit
 
     PushRecovery p;
     p.time_s = start;
+    p.window_end_s = last_window ? r.duration_s : end;
     const State& final_state = *window.back().second;
     p.position_error_m = final_state.head<2>().norm();
     p.attitude_error_deg = RadToDeg(std::abs(WrapAngle(final_state[kTheta])));
@@ -59,6 +60,22 @@ std::vector<PushRecovery> Recoveries(const EpisodeResult& r, const EpisodeCondit
     out.push_back(p);
   }
   return out;
+}
+
+std::string RecoveryLine(std::size_t number, const PushRecovery& p) {
+  const char* verdict = p.recovered            ? "recovered"
+                        : !p.in_range_at_end ? "NOT recovered (outside the range at the end)"
+                                             : "NOT recovered (never back to the stabilization condition)";
+  char back[96];
+  if (p.return_time_s >= 0)
+    std::snprintf(back, sizeof back, "back after %.1f s", p.return_time_s);
+  else
+    std::snprintf(back, sizeof back, "not back by %.1f s (%.1f s after the push)", p.window_end_s,
+                  p.window_end_s - p.time_s);
+  char line[320];
+  std::snprintf(line, sizeof line, "push %zu at %5.1f s: %s  %s  position error %.4f m  attitude error %.2f deg", number,
+                p.time_s, verdict, back, p.position_error_m, p.attitude_error_deg);
+  return line;
 }
 
 namespace {
@@ -110,7 +127,10 @@ void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const
     const auto& p = recoveries[i];
     js << (i ? "," : "") << "{\"time_s\":" << p.time_s << ",\"recovered\":" << (p.recovered ? "true" : "false")
        << ",\"position_error_m\":" << p.position_error_m << ",\"attitude_error_deg\":" << p.attitude_error_deg
-       << ",\"return_time_s\":" << p.return_time_s << "}";
+       << ",\"return_time_s\":";
+    if (p.return_time_s >= 0) js << p.return_time_s;
+    else js << "null";  // never back in the window
+    js << "}";
   }
   js << "]}";
   WriteFileOrThrow((fs::path(dir) / "summary.json").string(), js.str() + "\n");
@@ -118,14 +138,7 @@ void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const
     std::printf("%s\n", js.str().c_str());
   } else {
     std::printf("%s\n", EpisodeSummaryLine(r).c_str());
-    for (std::size_t i = 0; i < recoveries.size(); ++i) {
-      const auto& p = recoveries[i];
-      const char* verdict = p.recovered            ? "recovered"
-                            : !p.in_range_at_end ? "NOT recovered (outside the range at the end)"
-                                                 : "NOT recovered (never back to the stabilization condition)";
-      std::printf("push %zu at %5.1f s: %s  back after %.1f s  position error %.4f m  attitude error %.2f deg\n",
-                  i + 1, p.time_s, verdict, p.return_time_s, p.position_error_m, p.attitude_error_deg);
-    }
+    for (std::size_t i = 0; i < recoveries.size(); ++i) std::printf("%s\n", RecoveryLine(i + 1, recoveries[i]).c_str());
     std::printf("wrote %s/trajectory.csv, summary.json%s\n", dir.c_str(),
                 plotted ? ", errors.png, nozzles.png" : (" (no plots: " + plot_error + ")").c_str());
   }

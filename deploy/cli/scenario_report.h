@@ -18,6 +18,7 @@ namespace zerog::cli {
 struct PushRecovery {
   double time_s = 0;
   bool recovered = false;
+  double window_end_s = 0;     // the next push, or the end of the episode
   double return_time_s = -1;  // from the push to the return, once in the range for good; -1: never back
   bool in_range_at_end = false;
   double position_error_m = 0, attitude_error_deg = 0;  // at the end of the window, before the next push
@@ -26,6 +27,10 @@ struct PushRecovery {
 // Per push (each window runs to the next push, the last one to the end of the episode).
 std::vector<PushRecovery> Recoveries(const EpisodeResult& r, const EpisodeConditions& cond,
                                      const pb::SuccessCriteria& criteria);
+
+// The line `zerog eval` prints for push `number` (1-based): the verdict, the time to return (or, when never back,
+// how long the window ran without it) and the errors at the window's end.
+std::string RecoveryLine(std::size_t number, const PushRecovery& p);
 
 // Writes DIR/trajectory.csv, summary.json, errors.png, nozzles.png (plots when gnuplot runs) and prints the
 // recoveries (or the summary as JSON).

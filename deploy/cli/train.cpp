@@ -15,6 +15,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cstdio>
@@ -95,12 +96,22 @@ pid_t Spawn(const std::vector<std::string>& argv, const sigset_t& original_mask)
   _exit(127);
 }
 
-// Children still running; each reaped one removed with its status.
+// "was killed by signal 9 (Killed)" or "ended with exit code 1": how a child's wait status reads.
+std::string HowItEnded(int status) {
+  if (WIFSIGNALED(status))
+    return "was killed by signal " + std::to_string(WTERMSIG(status)) + " (" + strsignal(WTERMSIG(status)) + ")";
+  return "ended with exit code " + std::to_string(WEXITSTATUS(status));
+}
+
+// Children still running; each reaped one removed with its status. Until `stopping` (set when zerog train
+// signals them itself), a worker that ends other than on the learner's Shutdown is named on stderr.
 struct Children {
   pid_t learner = -1;
-  std::vector<pid_t> workers;
+  std::vector<std::pair<pid_t, unsigned>> workers;  // pid, worker number (1-based)
   int learner_status = 0;
   int clean_worker_exits = 0;  // workers that ended on the learner's Shutdown
+  int died_workers = 0;        // workers that ended otherwise before `stopping`
+  bool stopping = false;
 
   void Reap() {
     for (;;) {
@@ -110,23 +121,31 @@ struct Children {
       if (pid == learner) {
         learner = -1;
         learner_status = status;
-      } else if (std::erase(workers, pid)) {
-        if (WIFEXITED(status) && WEXITSTATUS(status) == 0) ++clean_worker_exits;
-        else
-          std::fprintf(stderr, "zerog train: worker pid %d ended (%s %d)\n", pid,
-                       WIFSIGNALED(status) ? "signal" : "exit code",
-                       WIFSIGNALED(status) ? WTERMSIG(status) : WEXITSTATUS(status));
+        continue;
+      }
+      const auto it = std::find_if(workers.begin(), workers.end(), [&](const auto& w) { return w.first == pid; });
+      if (it == workers.end()) continue;
+      const unsigned number = it->second;
+      workers.erase(it);
+      if (WIFEXITED(status) && WEXITSTATUS(status) == 0) {
+        ++clean_worker_exits;
+      } else if (!stopping) {
+        ++died_workers;
+        std::fprintf(stderr, "zerog train: worker %u (pid %d) %s; %zu workers left%s\n", number, pid,
+                     HowItEnded(status).c_str(), workers.size(),
+                     workers.empty() ? "" : ", the learner re-runs its episodes on them");
       }
     }
   }
   bool empty() const { return learner < 0 && workers.empty(); }
-  void Signal(int sig) const {
+  void Signal(int sig) {
+    stopping = true;
     if (learner > 0) kill(learner, sig);
-    for (pid_t w : workers) kill(w, sig);
+    for (const auto& w : workers) kill(w.first, sig);
   }
 };
 
-// Waits up to `seconds` for every child to end, reaping them.
+// Waits up to `seconds` for every child to end, reaping them (a guard: the children end on their own).
 void WaitAll(Children& children, double seconds, const sigset_t& waitset) {
   const auto deadline = Clock::now() + std::chrono::duration<double>(seconds);
   children.Reap();
@@ -140,11 +159,28 @@ void WaitAll(Children& children, double seconds, const sigset_t& waitset) {
 // Stops every child: politely (SIGTERM), then for certain (SIGKILL); all reaped on return.
 void StopAll(Children& children, const sigset_t& waitset) {
   children.Signal(SIGTERM);
-  WaitAll(children, 5, waitset);
+  WaitAll(children, 10, waitset);
   if (!children.empty()) {
     children.Signal(SIGKILL);
-    WaitAll(children, 5, waitset);
+    WaitAll(children, 10, waitset);
   }
+}
+
+// Names the learner that ended without finishing, and says how to go on.
+int LearnerDied(pid_t pid, int status, const std::string& out) {
+  std::fprintf(stderr,
+               "zerog train: the learner (pid %d) %s before the run was complete; the workers were stopped.\n"
+               "zerog train: %s keeps the last checkpoint: run the same command again to resume (exit code %d)\n",
+               pid, HowItEnded(status).c_str(), out.c_str(), kTrainChildDied);
+  return kTrainChildDied;
+}
+
+// True when SIGINT or SIGTERM is pending for zerog train (a terminal's Ctrl-C reaches the children at once, so
+// the learner's end may be seen first).
+bool StopPending() {
+  sigset_t pending;
+  sigpending(&pending);
+  return sigismember(&pending, SIGINT) || sigismember(&pending, SIGTERM);
 }
 
 int TrainWithWorkers(const Args& args, unsigned workers) {
@@ -152,6 +188,7 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   const std::string learner_bin = (dir / "zerog-learner").string(), worker_bin = (dir / "zerog-worker").string();
   for (const auto& bin : {learner_bin, worker_bin})
     if (access(bin.c_str(), X_OK) != 0) throw UsageError("--workers: " + bin + " not found (built with zerog)");
+  const std::string out = args.Require("out");
 
   // SIGCHLD, SIGINT and SIGTERM are taken with sigtimedwait; the children get the original mask back.
   sigset_t waitset, original;
@@ -165,7 +202,7 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   if (pipe(ready) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
   fcntl(ready[0], F_SETFD, FD_CLOEXEC);  // only the learner gets the write end
   std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out",
-                                           args.Require("out"), "--bind", "tcp://127.0.0.1:0",
+                                           out, "--bind", "tcp://127.0.0.1:0",
                                            "--ready-fd", std::to_string(ready[1]),
                                            // The first batch starts with every worker (they start in ms).
                                            "--wait-workers", std::to_string(workers),
@@ -186,12 +223,13 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   }
   Children children;
   children.learner = Spawn(learner_argv, original);
+  const pid_t learner_pid = children.learner;
   close(ready[1]);
 
-  // The learner writes its endpoint once bound, or closes the pipe by dying.
+  // The learner writes its endpoint once bound, or closes the pipe by dying (the deadline only guards a hang).
   std::string endpoint;
   pollfd p{ready[0], POLLIN, 0};
-  const auto deadline = Clock::now() + std::chrono::seconds(60);
+  const auto deadline = Clock::now() + std::chrono::seconds(120);
   while (Clock::now() < deadline) {
     if (poll(&p, 1, 200) > 0) {
       char buf[256];
@@ -203,39 +241,54 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   }
   close(ready[0]);
   if (endpoint.find('\n') == std::string::npos) {
-    WaitAll(children, 2, waitset);
+    WaitAll(children, 10, waitset);
     StopAll(children, waitset);
     sigprocmask(SIG_SETMASK, &original, nullptr);
     const int s = children.learner_status;
-    return WIFEXITED(s) && WEXITSTATUS(s) != 0 ? WEXITSTATUS(s) : 1;
+    if (WIFEXITED(s) && WEXITSTATUS(s) != 0) return WEXITSTATUS(s);  // its own message says why (a usage error: 2)
+    std::fprintf(stderr, "zerog train: the learner (pid %d) %s before it was listening\n", learner_pid,
+                 WIFSIGNALED(s) ? HowItEnded(s).c_str() : "did not say where it listens");
+    return kTrainChildDied;
   }
   endpoint.resize(endpoint.find('\n'));
   std::vector<std::string> worker_argv = {worker_bin, "--connect", endpoint};
   worker_argv.insert(worker_argv.end(), worker_curve.begin(), worker_curve.end());
-  for (unsigned i = 0; i < workers; ++i) children.workers.push_back(Spawn(worker_argv, original));
+  std::string pids;
+  for (unsigned i = 0; i < workers; ++i) {
+    children.workers.emplace_back(Spawn(worker_argv, original), i + 1);
+    pids += " " + std::to_string(children.workers.back().first);
+  }
+  std::printf("zerog train: learner pid %d, workers 1..%u pid%s\n", learner_pid, workers, pids.c_str());
+  std::fflush(stdout);
 
   int code = 0;
   for (;;) {
     timespec ts{1, 0};
     const int sig = sigtimedwait(&waitset, nullptr, &ts);
-    if (sig == SIGINT || sig == SIGTERM) {
-      std::fprintf(stderr, "zerog train: %s: stopping the learner and the workers\n", strsignal(sig));
+    if (sig == SIGINT || sig == SIGTERM || StopPending()) {
+      const int stop = sig == SIGINT || sig == SIGTERM ? sig : sigwaitinfo(&waitset, nullptr);
+      std::fprintf(stderr, "zerog train: %s: stopping the learner and the workers (the same command resumes)\n",
+                   strsignal(stop));
       StopAll(children, waitset);
       code = 130;
       break;
     }
     children.Reap();
-    if (children.learner < 0) {  // done (or failed): it told the workers to shut down
-      WaitAll(children, 5, waitset);
-      StopAll(children, waitset);
+    if (children.learner < 0) {  // done, or failed: on its own end it told the workers to shut down
       const int s = children.learner_status;
-      code = WIFEXITED(s) ? WEXITSTATUS(s) : 1;
+      if (StopPending()) continue;  // a Ctrl-C that reached the learner first: handled above
+      WaitAll(children, WIFEXITED(s) && WEXITSTATUS(s) == 0 ? 10 : 0, waitset);
+      StopAll(children, waitset);
+      if (WIFEXITED(s) && (WEXITSTATUS(s) == 0 || WEXITSTATUS(s) == 2)) code = WEXITSTATUS(s);  // 2: it said why
+      else code = LearnerDied(learner_pid, s, out);
       break;
     }
     if (children.workers.empty() && children.clean_worker_exits == 0) {
-      std::fprintf(stderr, "zerog train: every worker has ended; stopping the learner\n");
+      std::fprintf(stderr, "zerog train: every worker has died; stopping the learner\n");
       StopAll(children, waitset);
-      code = 1;
+      std::fprintf(stderr, "zerog train: %s keeps the last checkpoint: run the same command again to resume (exit code %d)\n",
+                   out.c_str(), kTrainChildDied);
+      code = kTrainChildDied;
       break;
     }
   }

@@ -6,6 +6,11 @@
 
 namespace zerog::cli {
 
+// zerog train --workers N: the exit code when the learner, or every worker, died before the run was complete
+// (killed, or failed other than on a usage error). The run folder keeps its last checkpoint and the same command
+// resumes. 0: done; 2: usage, config or resume refused; 130: stopped by SIGINT/SIGTERM.
+inline constexpr int kTrainChildDied = 4;
+
 // zerog train --config FILE --out DIR [--episodes N] [--seed S] [--threads T | --workers N [--curve-dir DIR]]
 //             [--calibration FILE]
 int Train(const std::vector<std::string>& argv);

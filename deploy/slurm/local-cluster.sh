@@ -18,8 +18,12 @@ dir=$(realpath -m "$2")
 # Pid files of the three daemons.
 pids=("$dir/slurmd.pid" "$dir/slurmctld.pid" "$dir/munged.pid")
 
+# True until `pid` is gone altogether (reaped: the daemons' parent is init).
+running() { [[ -d /proc/$1 ]]; }
+
 stop() {
-  # All at once: each takes a second or two to wind down.
+  # All at once: each takes a second or two to wind down. Returns once every one is gone; SIGKILL only for one
+  # still there after 30 s (a hang guard).
   local running=()
   for f in "${pids[@]}"; do
     [[ -s $f ]] || continue
@@ -28,8 +32,11 @@ stop() {
     rm -f "$f"
   done
   for pid in "${running[@]}"; do
-    for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.05; done
-    kill -9 "$pid" 2>/dev/null || true
+    for _ in $(seq 600); do running "$pid" || break; sleep 0.05; done
+    if running "$pid"; then
+      kill -9 "$pid" 2>/dev/null || true
+      for _ in $(seq 600); do running "$pid" || break; sleep 0.05; done
+    fi
   done
 }
 
@@ -91,15 +98,15 @@ CONF
   export SLURM_CONF=$dir/slurm.conf
   slurmctld
   slurmd -N zerog-node
-  # Ready when the node takes jobs.
-  for _ in $(seq 200); do
+  # Ready when the node takes jobs (2 minutes: a hang guard, the node is up in a second when the machine is idle).
+  for _ in $(seq 2400); do
     if sinfo -h -o %t 2>/dev/null | grep -qE '^(idle|mix|alloc)'; then
       echo "export SLURM_CONF=$dir/slurm.conf"
       return 0
     fi
     sleep 0.05
   done
-  echo "$0: the node did not come up within 10 s; logs: $dir/slurmctld.log $dir/slurmd.log" >&2
+  echo "$0: the node did not come up within 2 minutes; logs: $dir/slurmctld.log $dir/slurmd.log" >&2
   tail -5 "$dir/slurmctld.log" "$dir/slurmd.log" >&2 || true
   stop
   exit 1

@@ -5,9 +5,16 @@
 #   sbatch -n 9 deploy/slurm/train.sbatch CONFIG [OUT] [-- LEARNER_OPTION...]     1 learner + 8 workers
 #
 # OUT defaults to runs/<config name>; submitting again with the same OUT resumes from its checkpoint.
-# LEARNER_OPTIONs go to zerog-learner (--episodes N, --seed S, --curve-secret ... --curve-authorized ...). Environment: ZEROG_BIN (the build folder, default build/ under the
-# submit folder), ZEROG_PORT (the learner's TCP port, default 20000 + job id mod 20000), ZEROG_WORKER_ARGS
-# (extra zerog-worker options, e.g. the CURVE key files).
+# LEARNER_OPTIONs go to zerog-learner after the script's own, so they may override them (--episodes N, --seed S,
+# --wait-workers N). Environment: ZEROG_BIN (the build folder, default build/ under the submit folder), ZEROG_PORT
+# (the learner's TCP port, default 20000 + job id mod 20000), ZEROG_WORKER_ARGS (extra zerog-worker options).
+#
+# CURVE by default: the learner listens on every interface, so each job makes its own keys (zerog keygen) in
+# OUT/curve/, a folder of mode 0700 (the secret keys 0600), starts the learner and the workers with them, and
+# removes the folder when it ends; a job killed outright leaves it private, and the next job replaces it. OUT
+# must be on a file system every node reads (it is under the submit folder). ZEROG_CURVE=off opts out (plain
+# TCP: any host that reaches the port can join as a worker or read the config and the policies); passing your
+# own --curve-secret/--curve-authorized (and ZEROG_WORKER_ARGS) uses your keys instead.
 # The learner and the workers are two job steps started with srun --overlap (heterogeneous jobs never start
 # on one node); with more tasks than CPUs (one small machine) submit with --overcommit.
 #SBATCH --job-name=zerog-train
@@ -24,7 +31,7 @@ if [[ $# -ge 1 && $1 != -- ]]; then out=$1; shift; fi
 cd "${SLURM_SUBMIT_DIR:-.}" || fail "cannot enter the submit folder ${SLURM_SUBMIT_DIR:-}"
 [[ -r $config ]] || fail "$config: no such config (paths are relative to the submit folder $PWD)"
 bin=${ZEROG_BIN:-$PWD/build}
-for b in zerog-learner zerog-worker; do [[ -x $bin/$b ]] || fail "$bin/$b not found: run make build first"; done
+for b in zerog zerog-learner zerog-worker; do [[ -x $bin/$b ]] || fail "$bin/$b not found: run make build first"; done
 tasks=${SLURM_NTASKS:-1}
 (( tasks >= 2 )) || fail "$tasks task(s): need at least 2 (1 learner + workers), e.g. sbatch -n 9"
 
@@ -35,13 +42,38 @@ host=${host:-$first}
 port=${ZEROG_PORT:-$((20000 + SLURM_JOB_ID % 20000))}
 echo "train.sbatch: job $SLURM_JOB_ID, learner on $first ($host:$port), $((tasks - 1)) workers, run folder $out"
 
+learner_curve=() worker_curve=()
+own_keys=no
+for a in "$@"; do [[ $a == --curve-secret ]] && own_keys=yes; done
+case ${ZEROG_CURVE:-on} in
+  off) echo "train.sbatch: ZEROG_CURVE=off: plain TCP, any host that reaches port $port can join the learner" ;;
+  on)
+    if [[ $own_keys == yes ]]; then
+      echo "train.sbatch: CURVE with the keys given to the learner (and ZEROG_WORKER_ARGS)"
+    else
+      keys=$out/curve
+      mkdir -p "$out" || fail "cannot create the run folder $out"
+      rm -rf "$keys"
+      # Private from the start (no moment at the umask's mode); fails if someone made it in between.
+      mkdir -m 700 "$keys" || fail "cannot create the keys folder $keys"
+      trap 'rm -rf "$keys"' EXIT
+      "$bin/zerog" keygen --out "$keys" >/dev/null || fail "zerog keygen --out $keys failed"
+      learner_curve=(--curve-secret "$keys/learner.key" --curve-authorized "$keys/worker.pub")
+      worker_curve=(--curve-server-pub "$keys/learner.pub" --curve-secret "$keys/worker.key"
+                    --curve-public "$keys/worker.pub")
+      echo "train.sbatch: CURVE with this job's keys in $keys (mode 0700, removed when the job ends)"
+    fi ;;
+  *) fail "ZEROG_CURVE=${ZEROG_CURVE}: expected on or off" ;;
+esac
+
 srun --overlap --nodes=1 --ntasks=1 --nodelist="$first" --kill-on-bad-exit=0 \
-  "$bin/zerog-learner" --config "$config" --bind "tcp://*:$port" --out "$out" --wait-workers $((tasks - 1)) "$@" &
+  "$bin/zerog-learner" --config "$config" --bind "tcp://*:$port" --out "$out" --wait-workers $((tasks - 1)) \
+  "${learner_curve[@]}" "$@" &
 learner=$!
 # Workers wait for the learner by themselves (they say Hello until it answers), and exit when it says so.
 # shellcheck disable=SC2086
 srun --overlap --ntasks=$((tasks - 1)) --kill-on-bad-exit=0 \
-  "$bin/zerog-worker" --connect "tcp://$host:$port" ${ZEROG_WORKER_ARGS:-} &
+  "$bin/zerog-worker" --connect "tcp://$host:$port" "${worker_curve[@]}" ${ZEROG_WORKER_ARGS:-} &
 workers=$!
 
 # A signal to the job (scancel) reaches both steps through srun; forward it and wait for both.
