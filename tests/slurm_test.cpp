@@ -204,7 +204,10 @@ bool PlainClientIsRefused(const std::string& endpoint, std::string* why) {
   return false;
 }
 
-TEST_F(SlurmCluster, ByDefaultTheJobRunsWithItsOwnCurveKeysAndAPlainWorkerCannotJoin) {
+// By default the job makes its own CURVE keys in a private folder, runs learner and workers with them, and
+// removes them at its end; a peer without keys does not get past the handshake. (Test names stay short: the
+// cluster folder is named after the test, and munge's socket path must fit in 108 bytes.)
+TEST_F(SlurmCluster, CurveByDefaultKeepsAPlainPeerOut) {
   const std::string run = dir_ + "/run", keys = run + "/curve";
   // One worker task, but the learner holds its first batch for two: the job waits for the test's own worker.
   const std::string job = SubmitJob("-n 2", TinyConfig(dir_) + " " + run +
@@ -235,16 +238,29 @@ TEST_F(SlurmCluster, ByDefaultTheJobRunsWithItsOwnCurveKeysAndAPlainWorkerCannot
   EXPECT_FALSE(fs::exists(keys)) << "the job's keys outlive it";
 }
 
+// ZEROG_CURVE=off: plain TCP, and then a plain peer does get through the handshake and a plain worker joins.
 TEST_F(SlurmCluster, CurveOffRunsPlainTcp) {
   setenv("ZEROG_CURVE", "off", 1);
-  const int code = Submit("-n 3", TinyConfig(dir_) + " " + dir_ + "/run -- --episodes 20");
+  const std::string job = SubmitJob("-n 2", TinyConfig(dir_) + " " + dir_ + "/run -- --episodes 20 --wait-workers 2 " +
+                                                "--wait-timeout 600");
   unsetenv("ZEROG_CURVE");
+  ASSERT_TRUE(WaitForLog(" joined (index ")) << ReadText(dir_ + "/job.out");
   const std::string log = ReadText(dir_ + "/job.out");
-  ASSERT_EQ(code, 0) << log;
   EXPECT_NE(log.find("ZEROG_CURVE=off: plain TCP"), std::string::npos) << log;
   EXPECT_EQ(log.find("(CURVE"), std::string::npos) << log;
-  EXPECT_NE(log.find("update    2  episodes     20/20"), std::string::npos) << log;
   EXPECT_FALSE(fs::exists(dir_ + "/run/curve"));
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(log, m, std::regex("learner on zerog-node \\(127\\.0\\.0\\.1:([0-9]+)\\)"))) << log;
+  const std::string endpoint = "tcp://127.0.0.1:" + std::string(m[1]);
+  std::string why;
+  EXPECT_FALSE(PlainClientIsRefused(endpoint, &why)) << why;
+  EXPECT_EQ(why, "the handshake succeeded");
+  testing::ChildProcess worker({ZEROG_WORKER_BIN, "--connect", endpoint}, dir_ + "/worker.log");
+  ASSERT_EQ(WaitJob(job), 0) << ReadText(dir_ + "/job.out") << worker.log();
+  const std::string end = ReadText(dir_ + "/job.out");
+  EXPECT_NE(end.find("learner: 2 of 2 workers joined"), std::string::npos) << end;
+  EXPECT_NE(end.find("update    2  episodes     20/20"), std::string::npos) << end;
+  EXPECT_EQ(worker.Wait(60), 0) << worker.log();
   // Anything else is refused with what is expected.
   setenv("ZEROG_CURVE", "maybe", 1);
   EXPECT_EQ(Submit("-n 2", TinyConfig(dir_) + " " + dir_ + "/run2"), 2);

@@ -131,8 +131,8 @@ struct Children {
         ++clean_worker_exits;
       } else if (!stopping) {
         ++died_workers;
-        std::fprintf(stderr, "zerog train: worker %u (pid %d) %s; %zu workers left%s\n", number, pid,
-                     HowItEnded(status).c_str(), workers.size(),
+        std::fprintf(stderr, "zerog train: worker %u (pid %d) %s; %zu worker%s left%s\n", number, pid,
+                     HowItEnded(status).c_str(), workers.size(), workers.size() == 1 ? "" : "s",
                      workers.empty() ? "" : ", the learner re-runs its episodes on them");
       }
     }

@@ -80,8 +80,8 @@ workers=$!
 trap 'kill -TERM $learner $workers 2>/dev/null' TERM INT
 wait $learner
 status=$?
-# The learner told the workers to shut down; give them a moment, then end the step.
-for _ in $(seq 100); do kill -0 $workers 2>/dev/null || break; sleep 0.1; done
+# The learner told the workers to shut down and they exit on it; the 60 s only guard one that never hears it.
+for _ in $(seq 600); do kill -0 $workers 2>/dev/null || break; sleep 0.1; done
 kill -TERM $workers 2>/dev/null
 wait $workers
 echo "train.sbatch: learner exited with $status"
