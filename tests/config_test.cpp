@@ -5,6 +5,7 @@
 #include <google/protobuf/descriptor.h>
 #include <google/protobuf/message.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -52,8 +53,12 @@ TEST(Config, UnknownFieldIsAnErrorWithItsLine) {
 }
 
 TEST(Config, SyntaxErrorIsReported) {
+  // The file, the line and column of the bad value, the value and what was expected there.
   const std::string e = ParseError("mass_kg: 5.32", "mass_kg: five");
-  EXPECT_NE(e.find("line"), std::string::npos) << e;
+  const std::string text = PaperText();
+  const int line = 1 + static_cast<int>(std::count(text.begin(), text.begin() + text.find("mass_kg: 5.32"), '\n'));
+  EXPECT_NE(e.find("edited.pbtxt: line " + std::to_string(line) + ":"), std::string::npos) << e;
+  EXPECT_NE(e.find("Expected double, got: five"), std::string::npos) << e;
 }
 
 TEST(Config, NonPositiveMassNamesFieldValueAndExpectation) {

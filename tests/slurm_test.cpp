@@ -131,7 +131,8 @@ class SlurmCluster : public ::testing::Test {
 
 TEST_F(SlurmCluster, SbatchRunsTheLearnerAndTheOtherTasksAsWorkers) {
   const std::string config = TinyConfig(dir_);
-  const int code = Submit("-n 3", config + " " + dir_ + "/run -- --episodes 30");
+  // (--wait-timeout: the first batch waits for both workers however slowly a loaded machine starts them.)
+  const int code = Submit("-n 3", config + " " + dir_ + "/run -- --episodes 30 --wait-timeout 600");
   const std::string log = ReadText(dir_ + "/job.out");
   ASSERT_EQ(code, 0) << log;
   EXPECT_NE(log.find("learner on zerog-node (127.0.0.1:"), std::string::npos) << log;
@@ -145,7 +146,8 @@ TEST_F(SlurmCluster, SbatchRunsTheLearnerAndTheOtherTasksAsWorkers) {
   EXPECT_TRUE(fs::exists(dir_ + "/run/policy.pb"));
   EXPECT_TRUE(fs::exists(dir_ + "/run/checkpoint.pb"));
   // Submitted again with a larger budget, the job resumes the run folder.
-  ASSERT_EQ(Submit("-n 3", config + " " + dir_ + "/run -- --episodes 40"), 0) << ReadText(dir_ + "/job.out");
+  ASSERT_EQ(Submit("-n 3", config + " " + dir_ + "/run -- --episodes 40 --wait-timeout 600"), 0)
+      << ReadText(dir_ + "/job.out");
   const std::string again = ReadText(dir_ + "/job.out");
   EXPECT_NE(again.find("resuming " + dir_ + "/run at update 3, episode 30"), std::string::npos) << again;
   EXPECT_NE(again.find("update    4  episodes     40/40"), std::string::npos) << again;
