@@ -110,7 +110,6 @@ struct Children {
   std::vector<std::pair<pid_t, unsigned>> workers;  // pid, worker number (1-based)
   int learner_status = 0;
   int clean_worker_exits = 0;  // workers that ended on the learner's Shutdown
-  int died_workers = 0;        // workers that ended otherwise before `stopping`
   bool stopping = false;
 
   void Reap() {
@@ -130,7 +129,6 @@ struct Children {
       if (WIFEXITED(status) && WEXITSTATUS(status) == 0) {
         ++clean_worker_exits;
       } else if (!stopping) {
-        ++died_workers;
         std::fprintf(stderr, "zerog train: worker %u (pid %d) %s; %zu worker%s left%s\n", number, pid,
                      HowItEnded(status).c_str(), workers.size(), workers.size() == 1 ? "" : "s",
                      workers.empty() ? "" : ", the learner re-runs its episodes on them");
