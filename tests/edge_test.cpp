@@ -1,9 +1,13 @@
 // The edge over real DDS on loopback: zerog-edge, zerog-platform-sim and zerog push as processes, the test as
 // a further DDS peer (ground station, motion capture). Each test has its own domain id, so ctest -j is safe.
+// Tests whose verdict depends on when things happen run in lockstep (zerog-edge --clock sim, with
+// zerog-platform-sim --lockstep or the test as the time master): the agent's commands, ticks and timeouts are
+// then the same however the machine is loaded. One test flies the real-time (wall clock) chain.
 #include <gtest/gtest.h>
 
 #include <cstdlib>
 #include <filesystem>
+#include <future>
 #include <fstream>
 #include <optional>
 #include <regex>
@@ -29,6 +33,24 @@ std::vector<std::string> EdgeArgs(std::uint32_t domain, const std::string& dir, 
   return a;
 }
 
+// The agent on the simulated clock: the test or zerog-platform-sim --lockstep is its time master.
+std::vector<std::string> LockstepEdgeArgs(std::uint32_t domain, const std::string& dir, std::vector<std::string> extra = {}) {
+  extra.insert(extra.begin(), {"--clock", "sim"});
+  return EdgeArgs(domain, dir, extra);
+}
+
+// Waits until the file at `path` holds `text` (a hang guard of `timeout_s`, not a delay).
+bool WaitForText(const std::string& path, const std::string& text, double timeout_s) {
+  const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+  while (ReadText(path).find(text) == std::string::npos) {
+    if (Clock::now() > deadline) return false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return true;
+}
+
+bool AnyOpen(const edge::ValveCommand& c) { return c.open != 0; }
+
 struct StatusAnswer {
   bool accepted = false;
   std::string reason;
@@ -51,7 +73,7 @@ class Ground {
 
   // Publishes bytes as a policy message (with `sha`, or their true SHA-256) and waits for the answer.
   std::optional<StatusAnswer> Push(std::string bytes, std::uint64_t version, std::optional<edge::Sha256Digest> sha = {},
-                                   double timeout_s = 10) {
+                                   double timeout_s = 30) {
     const edge::Sha256Digest digest = sha ? *sha : edge::Sha256(bytes.data(), bytes.size());
     const edge::Entity writer = edge::CreateWriter(participant_, policy_);
     const zerog_dds_Policy m = edge::PolicyMessageOver(bytes, version, digest);
@@ -78,6 +100,16 @@ class Ground {
     return samples_;
   }
   const std::vector<std::string>& safety() const { return safety_; }
+
+  // Waits until `count` telemetry samples have arrived in all (a hang guard of `timeout_s`).
+  bool WaitForTelemetry(std::size_t count, double timeout_s) {
+    const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+    while (Telemetry().size() < count) {
+      if (Clock::now() > deadline) return false;
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    return true;
+  }
 
   // Waits until a telemetry sample arriving from now on reports `reason`.
   bool WaitForSafety(const std::string& reason, double timeout_s) {
@@ -128,7 +160,8 @@ TEST(Edge, LateJoiningAgentGetsThePolicyPushedBeforeItStarted) {
   ASSERT_TRUE(WritePolicy(policy, TestPolicy(7)).ok());
   ChildProcess push({ZEROG_CLI, "push", policy, "--domain", std::to_string(domain), "--timeout", "30"},
                     dir + "/push.log");
-  std::this_thread::sleep_for(std::chrono::seconds(1));  // the push is out before the agent exists
+  // The push is out before the agent exists: zerog push says so once it has written it.
+  ASSERT_TRUE(WaitForText(dir + "/push.log", "waiting for the agent", 20)) << ReadText(dir + "/push.log");
   ASSERT_TRUE(push.running()) << ReadText(dir + "/push.log");
   ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
   EXPECT_EQ(push.Wait(20), 0) << ReadText(dir + "/push.log");
@@ -141,12 +174,18 @@ TEST(Edge, BadPoliciesAreRejectedWithTheReasonAndThePreviousKeepsFlyingWithoutAM
   const std::uint32_t domain = 102;
   const std::string dir = TempDir("edge_bad");
   Ground ground(domain);
-  PoseFeed mocap(ground.participant(), 0.3, -0.2, 0.1);
-  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  ChildProcess agent(LockstepEdgeArgs(domain, dir), dir + "/edge.log");
+  LockstepMocap mocap(ground.participant(), 0.3, -0.2, 0.1);
   const auto good = ground.Push(Serialized(TestPolicy(1)), 1);
   ASSERT_TRUE(good && good->accepted) << ReadText(dir + "/edge.log");
-  ASSERT_TRUE(ground.WaitForValves(AnyOpen, 5)) << "the good policy never opened a valve";
+  mocap.RunUntil(0.5);
+  const auto flying = mocap.commands();
+  ASSERT_TRUE(std::any_of(flying.begin(), flying.end(), [](const auto& c) { return AnyOpen(c); }))
+      << "the good policy never opened a valve";
+  ASSERT_TRUE(ground.WaitForTelemetry(6, 30)) << "ticks at 0, 0.1, ... 0.5 s";
 
+  // The rejections happen while platform time runs (as fast as the agent answers, up to 3.5 s).
+  mocap.RunInBackground(3.5);
   auto shapes = TestPolicy(2);
   shapes.mutable_layers(1)->set_rows(4);  // layer_sizes say 3 outputs
   shapes.set_weights_checksum(PolicyChecksum(shapes));
@@ -177,7 +216,7 @@ TEST(Edge, BadPoliciesAreRejectedWithTheReasonAndThePreviousKeepsFlyingWithoutAM
   }
   // zerog push sends bad bytes too when told (--no-check) and says "rejected" with exit code 1.
   const std::string truncated = WriteText(dir, "truncated.pb", whole.substr(0, 40));
-  const auto cli = Zerog("push " + truncated + " --no-check --domain " + std::to_string(domain) + " --timeout 10");
+  const auto cli = Zerog("push " + truncated + " --no-check --domain " + std::to_string(domain) + " --timeout 30");
   EXPECT_EQ(cli.code, 1) << cli.out;
   EXPECT_NE(cli.out.find("rejected: snapshot of 40 bytes is not a PolicySnapshot"), std::string::npos) << cli.out;
   // Without --no-check it refuses to send a bad file at all.
@@ -185,44 +224,100 @@ TEST(Edge, BadPoliciesAreRejectedWithTheReasonAndThePreviousKeepsFlyingWithoutAM
   EXPECT_EQ(refused.code, 2) << refused.out;
   EXPECT_NE(refused.out.find("not sent"), std::string::npos) << refused.out;
 
-  std::this_thread::sleep_for(std::chrono::seconds(1));
+  const double reached = mocap.StopRunning();
+  // One tick every control period of platform time, each flying version 1: none missed, none lost.
+  const std::size_t ticks = static_cast<std::size_t>(std::floor(reached / 0.1 + 1e-6)) + 1;
+  ASSERT_TRUE(ground.WaitForTelemetry(ticks, 30)) << ground.Telemetry().size() << " of " << ticks << " ticks";
   const auto& telemetry = ground.Telemetry();
-  ASSERT_GT(telemetry.size(), 8u);
-  for (std::size_t i = 1; i < telemetry.size(); ++i)
-    ASSERT_EQ(telemetry[i].tick, telemetry[i - 1].tick + 1) << "telemetry sample lost or tick skipped at " << i;
-  EXPECT_EQ(telemetry.back().missed_ticks, 0u);
-  EXPECT_EQ(telemetry.back().policy_version, 1u);
-  EXPECT_EQ(ground.safety().back(), "ok");
-  EXPECT_TRUE(ground.WaitForValves(AnyOpen, 2)) << "the previous policy no longer flies";
+  ASSERT_EQ(telemetry.size(), ticks);
+  for (std::size_t i = 0; i < telemetry.size(); ++i) {
+    ASSERT_EQ(telemetry[i].tick, i + 1) << "telemetry sample lost or tick skipped at " << i;
+    EXPECT_EQ(telemetry[i].missed_ticks, 0u) << i;
+    EXPECT_EQ(telemetry[i].policy_version, 1u) << i;
+    // The first tick has one pose, too few for a velocity: a stale-pose stop; every later one flies.
+    if (i > 0) EXPECT_EQ(ground.safety()[i], "ok") << i;
+  }
+  const auto later = mocap.commands();
+  EXPECT_TRUE(std::any_of(later.begin() + flying.size(), later.end(), [](const auto& c) { return AnyOpen(c); }))
+      << "the previous policy no longer flies";
 }
 
 TEST(Edge, StalePoseClosesAllValvesWithinTwoControlPeriods) {
   const std::uint32_t domain = 103;
   const std::string dir = TempDir("edge_stale");
   Ground ground(domain);
-  auto mocap = std::make_unique<PoseFeed>(ground.participant(), 0.3, 0.2, 0.0);
-  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  ChildProcess agent(LockstepEdgeArgs(domain, dir), dir + "/edge.log");
+  LockstepMocap mocap(ground.participant(), 0.3, 0.2, 0.0);
   ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
-  ASSERT_TRUE(ground.WaitForValves(AnyOpen, 5)) << ReadText(dir + "/edge.log");
-  const Clock::time_point last_pose = mocap->Stop();
-  const auto closed = ground.WaitForValves([](const zerog_dds_Valves& v) { return v.safe_stop && !AnyOpen(v); }, 2);
-  ASSERT_TRUE(closed) << ReadText(dir + "/edge.log");
-  const double after_s = std::chrono::duration<double>(*closed - last_pose).count();
-  std::printf("valves closed %.1f ms after the last pose (limit: 2 control periods = 200 ms)\n", 1e3 * after_s);
+  mocap.RunUntil(0.5);
+  const std::size_t before = mocap.commands().size();
+  ASSERT_TRUE(std::any_of(mocap.commands().begin(), mocap.commands().end(), [](const auto& c) { return AnyOpen(c); }))
+      << ReadText(dir + "/edge.log");
+  // The motion capture goes quiet while platform time runs on.
+  mocap.StopPoses();
+  const double last_pose = mocap.last_pose_s();
+  mocap.RunUntil(1.0);
+  const auto commands = mocap.commands();
+  const auto closed = std::find_if(commands.begin() + before, commands.end(),
+                                   [](const auto& c) { return c.safe_stop && !AnyOpen(c); });
+  ASSERT_NE(closed, commands.end()) << ReadText(dir + "/edge.log");
+  const double after_s = closed->from_s - last_pose;
+  std::printf("valves closed %.1f ms of platform time after the last pose (limit: 2 control periods = 200 ms)\n",
+              1e3 * after_s);
   EXPECT_LE(after_s, 0.2);
-  std::this_thread::sleep_for(std::chrono::milliseconds(250));
-  ground.Telemetry();
+  EXPECT_GT(after_s, 0.1) << "closed before the pose timeout (one control period) was over";
+  EXPECT_TRUE(std::none_of(closed, commands.end(), [](const auto& c) { return AnyOpen(c); }))
+      << "a valve opened without poses";
+  ASSERT_TRUE(ground.WaitForTelemetry(11, 30));  // ticks at 0, 0.1, ... 1.0 s
   EXPECT_EQ(ground.safety().back(), "stale pose");
-  EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.3)) << "a valve opened without poses";
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: stale pose (all valves closed)"), std::string::npos);
+}
+
+// "Accepted" means flying: a policy that arrives during a stale-pose stop is answered when a tick has swapped it
+// in, however long that takes, and "not accepted" when the agent stops first.
+TEST(Edge, APolicyIsAcceptedOnlyOnceATickHasSwappedItIn) {
+  const std::uint32_t domain = 111;
+  const std::string dir = TempDir("edge_accepted");
+  Ground ground(domain);
+  ChildProcess agent(LockstepEdgeArgs(domain, dir), dir + "/edge.log");
+  LockstepMocap mocap(ground.participant(), 0.3, 0.2, 0.0);
+  ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
+  mocap.RunUntil(0.5);
+  mocap.StopPoses();
+  mocap.RunUntil(0.75);  // stale since 0.6 s; the clock holds between the ticks at 0.7 and 0.8 s
+  auto second = std::async(std::launch::async, [&] { return ground.Push(Serialized(TestPolicy(2)), 2, {}, 60); });
+  ASSERT_TRUE(WaitForText(dir + "/edge.log", "policy version 2 verified", 30)) << ReadText(dir + "/edge.log");
+  // Verified, handed over, and no tick yet: no answer (the agent once said "accepted" after 2 s regardless).
+  EXPECT_EQ(second.wait_for(std::chrono::seconds(3)), std::future_status::timeout) << "answered before any tick";
+  mocap.RunUntil(0.81);  // the tick at 0.8 s (run at 0.805 s, its grace for a pose over)
+  const auto answer = second.get();
+  ASSERT_TRUE(answer);
+  EXPECT_TRUE(answer->accepted) << answer->reason;
+  EXPECT_EQ(answer->active_version, 2u);
+  ASSERT_TRUE(ground.WaitForTelemetry(9, 30));
+  const auto& telemetry = ground.Telemetry();
+  ASSERT_EQ(telemetry.size(), 9u);
+  EXPECT_EQ(telemetry[7].policy_version, 1u) << "the tick at 0.7 s";
+  EXPECT_EQ(telemetry[8].policy_version, 2u) << "the tick at 0.8 s";
+  EXPECT_EQ(ground.safety().back(), "stale pose");
+
+  // A policy waiting for a tick when the agent stops is answered "not accepted", with the reason.
+  auto third = std::async(std::launch::async, [&] { return ground.Push(Serialized(TestPolicy(3)), 3, {}, 60); });
+  ASSERT_TRUE(WaitForText(dir + "/edge.log", "policy version 3 verified", 30)) << ReadText(dir + "/edge.log");
+  EXPECT_EQ(agent.Stop(), 0);
+  const auto refused = third.get();
+  ASSERT_TRUE(refused) << ReadText(dir + "/edge.log");
+  EXPECT_FALSE(refused->accepted);
+  EXPECT_NE(refused->reason.find("the agent stopped before a tick swapped it in"), std::string::npos) << refused->reason;
+  EXPECT_EQ(refused->active_version, 2u);
 }
 
 TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
   const std::uint32_t domain = 108;
   const std::string dir = TempDir("edge_nonfinite");
   Ground ground(domain);
-  PoseFeed mocap(ground.participant(), 0.3, 0.0, 0.0);
-  ChildProcess agent(EdgeArgs(domain, dir), dir + "/edge.log");
+  ChildProcess agent(LockstepEdgeArgs(domain, dir), dir + "/edge.log");
+  LockstepMocap mocap(ground.participant(), 0.3, 0.0, 0.0);
   // Finite weights, so the policy passes every check, but large enough that the output overflows to infinity.
   auto overflow = TestPolicy(9);
   for (int i = 0; i < overflow.layers(0).bias_size(); ++i) overflow.mutable_layers(0)->set_bias(i, 1.0f);
@@ -230,10 +325,13 @@ TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
   overflow.set_weights_checksum(PolicyChecksum(overflow));
   const auto answer = ground.Push(Serialized(overflow), 9);
   ASSERT_TRUE(answer && answer->accepted);
-  ASSERT_TRUE(ground.WaitForSafety("non-finite output", 5)) << ReadText(dir + "/edge.log");
-  EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.3));
-  ground.Telemetry();
-  EXPECT_EQ(ground.safety().back(), "non-finite output");
+  mocap.RunUntil(0.5);
+  ASSERT_TRUE(ground.WaitForTelemetry(6, 30)) << ReadText(dir + "/edge.log");
+  const auto commands = mocap.commands();
+  EXPECT_TRUE(std::none_of(commands.begin(), commands.end(), [](const auto& c) { return AnyOpen(c); }));
+  const std::vector<std::string> expected = {"stale pose", "non-finite output", "non-finite output",
+                                             "non-finite output", "non-finite output", "non-finite output"};
+  EXPECT_EQ(ground.safety(), expected) << "one pose at the first tick is no velocity yet; then every tick";
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: non-finite output (all valves closed)"), std::string::npos);
 }
 
@@ -271,18 +369,23 @@ TEST(Edge, LeavingTheSafeAreaClosesAllValvesAndLatches) {
   const std::uint32_t domain = 106;
   const std::string dir = TempDir("edge_area");
   Ground ground(domain);
-  auto mocap = std::make_unique<PoseFeed>(ground.participant(), 1.2, 0.0, 0.0);
-  ChildProcess agent(EdgeArgs(domain, dir, {"--safe-area", "1.0,1.0"}), dir + "/edge.log");
+  ChildProcess agent(LockstepEdgeArgs(domain, dir, {"--safe-area", "1.0,1.0"}), dir + "/edge.log");
+  LockstepMocap mocap(ground.participant(), 1.2, 0.0, 0.0);
   ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
-  // (Before its first pose the agent also stops safely, for a stale pose: wait for this reason.)
-  ASSERT_TRUE(ground.WaitForSafety("outside safe area", 5)) << ReadText(dir + "/edge.log");
-  ASSERT_TRUE(ground.WaitForValves([](const zerog_dds_Valves& v) { return v.safe_stop && !AnyOpen(v); }, 1));
+  mocap.RunUntil(0.5);
+  ASSERT_TRUE(ground.WaitForTelemetry(6, 30)) << ReadText(dir + "/edge.log");
+  // The first tick sees one pose (no velocity yet: a stale-pose stop), the next one the estimate outside.
+  EXPECT_EQ(ground.safety()[1], "outside safe area") << ReadText(dir + "/edge.log");
   // Back inside: still closed, a person must look at it first.
-  mocap = std::make_unique<PoseFeed>(ground.participant(), 0.2, 0.0, 0.0);
-  EXPECT_FALSE(ground.WaitForValves(AnyOpen, 0.5)) << "a valve opened after leaving the safe area";
-  ground.Telemetry();
-  ASSERT_FALSE(ground.safety().empty());
-  EXPECT_EQ(ground.safety().back(), "outside safe area");
+  mocap.SetPose(0.2, 0.0, 0.0);
+  mocap.RunUntil(1.5);
+  const auto commands = mocap.commands();
+  ASSERT_FALSE(commands.empty());
+  EXPECT_TRUE(std::none_of(commands.begin(), commands.end(), [](const auto& c) { return AnyOpen(c); }))
+      << "a valve opened after leaving the safe area";
+  EXPECT_TRUE(commands.back().safe_stop);
+  ASSERT_TRUE(ground.WaitForTelemetry(16, 30));
+  for (std::size_t i = 1; i < ground.safety().size(); ++i) EXPECT_EQ(ground.safety()[i], "outside safe area") << i;
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: outside safe area (all valves closed)"), std::string::npos);
 }
 
@@ -291,15 +394,17 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   const std::string dir = TempDir("edge_hil");
   const std::string policy = TrainedPolicy();
   ASSERT_TRUE(fs::exists(policy));
-  const char* env_speed = std::getenv("ZEROG_HIL_SPEED");
-  const std::string speed = env_speed ? env_speed : "4";  // 100 s of platform time in 25 s
-  ChildProcess agent(EdgeArgs(domain, dir, {"--speed", speed}), dir + "/edge.log");
-  const auto push = Zerog("push " + policy + " --domain " + std::to_string(domain) + " --timeout 20");
+  ChildProcess agent(LockstepEdgeArgs(domain, dir), dir + "/edge.log");
+  // Before the first clock the policy flies from the first tick: the answer comes at once.
+  const auto push = Zerog("push " + policy + " --domain " + std::to_string(domain) + " --timeout 30");
   ASSERT_EQ(push.code, 0) << push.out;
+  const auto started = Clock::now();
   ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "paper-disturbance",
-                    "--domain", std::to_string(domain), "--speed", speed, "--out", dir + "/truth"},
+                    "--domain", std::to_string(domain), "--lockstep", "--out", dir + "/truth"},
                    dir + "/sim.log");
-  ASSERT_EQ(sim.Wait(100 / std::atof(speed.c_str()) + 60), 0) << ReadText(dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(600), 0) << ReadText(dir + "/sim.log");  // a hang guard: lockstep takes about 10 s here
+  std::printf("100 s of platform time in lockstep in %.1f s\n",
+              std::chrono::duration<double>(Clock::now() - started).count());
   EXPECT_EQ(agent.Stop(), 0);
   std::printf("%s%s", ReadText(dir + "/sim.log").c_str(), ReadText(dir + "/edge.log").c_str());
   // The same report as zerog eval, from what the agent logged.
@@ -329,13 +434,12 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
 TEST(Edge, ExcitationFlightLogFitsTheSimulatedPlatform) {
   const std::uint32_t domain = 110;
   const std::string dir = TempDir("edge_sysid");
-  const std::string speed = "4";  // 60 s of excitation in 15 s
   const std::uint64_t seed = 11;
-  ChildProcess agent(EdgeArgs(domain, dir, {"--speed", speed, "--excitation"}), dir + "/edge.log");
+  ChildProcess agent(LockstepEdgeArgs(domain, dir, {"--excitation"}), dir + "/edge.log");
   ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "sysid", "--seed",
-                    std::to_string(seed), "--domain", std::to_string(domain), "--speed", speed},
+                    std::to_string(seed), "--domain", std::to_string(domain), "--lockstep"},
                    dir + "/sim.log");
-  ASSERT_EQ(sim.Wait(60 / std::atof(speed.c_str()) + 60), 0) << ReadText(dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(600), 0) << ReadText(dir + "/sim.log");  // a hang guard
   EXPECT_EQ(agent.Stop(), 0) << ReadText(dir + "/edge.log");
   const PlatformTruth truth = SysidScenario(PaperConfig(), seed).truth;
   const auto fit = Zerog("sysid " + dir + "/edge.csv --config " + PaperConfigPath() + " --out " + dir +
@@ -352,6 +456,30 @@ TEST(Edge, ExcitationFlightLogFitsTheSimulatedPlatform) {
   for (int i = 0; i < kNozzleCount; ++i)
     EXPECT_NEAR(c.force_scale(i).value() / truth.force_scale[i], 1, 0.03) << "nozzle " << i << "\n" << fit.out;
   std::printf("%s", fit.out.c_str());
+}
+
+// The real-time chain on the wall clock (zerog-edge --speed K, zerog-platform-sim --speed K): it runs and flies
+// the policy. How well it flies depends on scheduling, so this asserts only what load cannot undo.
+TEST(Edge, RealTimeChainFliesThePushedPolicy) {
+  const std::uint32_t domain = 112;
+  const std::string dir = TempDir("edge_realtime");
+  Ground ground(domain);
+  ChildProcess agent(EdgeArgs(domain, dir, {"--speed", "2"}), dir + "/edge.log");
+  const auto answer = ground.Push(Serialized(TestPolicy(3)), 3);
+  ASSERT_TRUE(answer && answer->accepted) << ReadText(dir + "/edge.log");
+  ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "paper-disturbance",
+                    "--domain", std::to_string(domain), "--speed", "2", "--duration", "6"},
+                   dir + "/sim.log");
+  EXPECT_TRUE(ground.WaitForSafety("ok", 60)) << ReadText(dir + "/edge.log");
+  EXPECT_TRUE(ground.WaitForValves([](const zerog_dds_Valves& v) { return AnyOpen(v); }, 60))
+      << ReadText(dir + "/edge.log");
+  ASSERT_EQ(sim.Wait(60), 0) << ReadText(dir + "/sim.log");
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string log = ReadText(dir + "/edge.log");
+  EXPECT_NE(log.find("safety: ok"), std::string::npos) << log;
+  EXPECT_NE(log.find("active version 3"), std::string::npos) << log;
+  EXPECT_GT(std::count_if(ground.Telemetry().begin(), ground.Telemetry().end(),
+                          [](const zerog_dds_Telemetry& t) { return t.policy_version == 3; }), 0);
 }
 
 TEST(Edge, WithSecurityOnlyTheGroundIdentityCanFlyAPolicy) {
@@ -435,6 +563,15 @@ TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
            {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--safe-area", "2"}, "--safe-area '2': expected X,Y"},
            {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--security", dir}, "missing"},
            {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "moon"}, "--scenario"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--clock", "gps"}, "--clock 'gps': expected sim|wall"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--clock", "sim", "--speed", "4"},
+            "--speed is for --clock wall"},
+           {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep", "--speed", "4"},
+            "--speed is for the wall clock"},
+           {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep-clock", "per-step"},
+            "need --lockstep"},
+           {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep", "--lockstep-clock", "often"},
+            "--lockstep-clock 'often': expected per-pose|per-step"},
        }) {
     const std::string log = dir + "/out" + std::to_string(++cases) + ".log";
     ChildProcess p(args, log);

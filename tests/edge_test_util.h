@@ -8,6 +8,8 @@
 
 #include <atomic>
 #include <chrono>
+#include <exception>
+#include <mutex>
 #include <cmath>
 #include <cstring>
 #include <fcntl.h>
@@ -18,6 +20,7 @@
 #include "common/observation.h"
 #include "common/policy.h"
 #include "deploy/edge/dds.h"
+#include "deploy/edge/lockstep.h"
 #include "deploy/edge/policy_message.h"
 #include "tests/child_process.h"
 
@@ -93,6 +96,92 @@ class PoseFeed {
   std::atomic<bool> stop_{false};
   std::chrono::steady_clock::time_point last_{};
   std::thread thread_;
+};
+
+// The motion capture and the clock of a zerog-edge --clock sim, played by the test (deploy/edge/lockstep.h):
+// platform time moves only when the test says, in modulation steps, with a pose at 240 Hz on the step grid
+// while poses are on. Every valve command the agent sends is kept with the platform time it holds from.
+class LockstepMocap {
+ public:
+  // Waits (up to 30 s, then LockstepError) for the agent to be ready.
+  LockstepMocap(const edge::Participant& participant, double x, double y, double theta, double step_s = 1e-3,
+                double pose_rate_hz = 240)
+      : master_(participant), step_s_(step_s), pose_period_s_(1 / pose_rate_hz) {
+    SetPose(x, y, theta);
+    master_.WaitForAgent([] { return false; });
+  }
+  ~LockstepMocap() { StopRunning(); }
+  void SetPose(double x, double y, double theta) {
+    std::lock_guard lock(mutex_);
+    poses_ = true;
+    x_ = x, y_ = y, theta_ = theta;
+  }
+  void StopPoses() {
+    std::lock_guard lock(mutex_);
+    poses_ = false;
+  }
+  // Runs platform time up to t_s (the step at or before it) and returns when the agent has run it too.
+  void RunUntil(double t_s) {
+    std::lock_guard lock(mutex_);
+    const long last = static_cast<long>(std::floor(t_s / step_s_ + 1e-9));
+    while (step_ <= last) {
+      const double t = step_ * step_s_;
+      long until = last;
+      if (poses_) {
+        if (t + 1e-12 >= next_pose_s_) {
+          master_.PublishPose(t, x_, y_, theta_);
+          last_pose_s_ = t;
+          next_pose_s_ += pose_period_s_;
+        }
+        // Up to the step before the next pose: the agent cannot change its mind in between.
+        until = std::min(last, static_cast<long>(std::ceil((next_pose_s_ - 1e-12) / step_s_)) - 1);
+      }
+      until = std::max(until, step_);
+      master_.Advance(t, until * step_s_, [] { return false; });
+      for (auto& c : master_.commands()) commands_.push_back(c);
+      master_.commands().clear();
+      step_ = until + 1;
+    }
+  }
+  // Runs platform time from a thread, as fast as the agent answers, until StopRunning or up to at most
+  // `until_s`. StopRunning returns the time reached, and rethrows what the thread threw.
+  void RunInBackground(double until_s) {
+    running_ = true;
+    thread_ = std::thread([this, until_s] {
+      try {
+        while (running_ && now() < until_s - step_s_ / 2) RunUntil(std::min(until_s, now() + 0.05));
+      } catch (...) {
+        error_ = std::current_exception();
+      }
+    });
+  }
+  double StopRunning() {
+    running_ = false;
+    if (thread_.joinable()) thread_.join();
+    if (error_) std::rethrow_exception(std::exchange(error_, nullptr));
+    return now();
+  }
+  // The platform time the agent has run through (the last step granted).
+  double now() const { return (step_ - 1) * step_s_; }
+  double last_pose_s() const { return last_pose_s_; }
+  // Every command received so far, in order.
+  std::vector<edge::ValveCommand> commands() {
+    std::lock_guard lock(mutex_);
+    return commands_;
+  }
+
+ private:
+  edge::LockstepMaster master_;
+  double step_s_, pose_period_s_;
+  std::mutex mutex_;
+  bool poses_ = true;
+  double x_ = 0, y_ = 0, theta_ = 0;
+  std::atomic<long> step_{0};
+  double next_pose_s_ = 0, last_pose_s_ = -1;
+  std::vector<edge::ValveCommand> commands_;
+  std::atomic<bool> running_{false};
+  std::thread thread_;
+  std::exception_ptr error_;
 };
 
 }  // namespace zerog::testing

@@ -63,6 +63,7 @@ const dds_topic_descriptor_t* Descriptor(TopicKind kind) {
     case TopicKind::kPose: return &zerog_dds_Pose_desc;
     case TopicKind::kValves: return &zerog_dds_Valves_desc;
     case TopicKind::kTelemetry: return &zerog_dds_Telemetry_desc;
+    case TopicKind::kClock: return &zerog_dds_Clock_desc;
   }
   return nullptr;
 }
@@ -74,6 +75,7 @@ const char* Name(TopicKind kind) {
     case TopicKind::kPose: return "zerog_pose";
     case TopicKind::kValves: return "zerog_valves";
     case TopicKind::kTelemetry: return "zerog_telemetry";
+    case TopicKind::kClock: return "zerog_clock";
   }
   return "";
 }
@@ -94,9 +96,15 @@ struct Qos {
         dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 16);
         break;
       case TopicKind::kValves:
-        // Only the newest command matters, but it must arrive (a close must not be lost).
+        // A close must not be lost. An actuator applies the newest, but in lockstep the simulator applies
+        // every command of a batch of steps at its commanded_for_s, so a batch must not overwrite itself.
         dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_MSECS(10));
-        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 1);
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 64);
+        break;
+      case TopicKind::kClock:
+        // Lockstep: every clock is an instant the agent must run through; the master waits for each answer.
+        dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_SECS(1));
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 8);
         break;
       case TopicKind::kTelemetry:
         dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_MSECS(100));
@@ -140,6 +148,18 @@ DataWaiter::DataWaiter(const Participant& participant, std::initializer_list<dds
 bool DataWaiter::WaitUntil(dds_time_t abstime) {
   dds_attach_t triggered[8];
   return Check(dds_waitset_wait_until(waitset_.get(), triggered, 8, abstime), "DDS wait") > 0;
+}
+
+std::uint32_t MatchedWriters(dds_entity_t reader) {
+  dds_subscription_matched_status_t s{};
+  Check(dds_get_subscription_matched_status(reader, &s), "DDS subscription matched status");
+  return s.current_count;
+}
+
+std::uint32_t MatchedReaders(dds_entity_t writer) {
+  dds_publication_matched_status_t s{};
+  Check(dds_get_publication_matched_status(writer, &s), "DDS publication matched status");
+  return s.current_count;
 }
 
 }  // namespace zerog::edge

@@ -72,7 +72,7 @@ class Participant {
   Entity participant_;
 };
 
-enum class TopicKind { kPolicy, kPolicyStatus, kPose, kValves, kTelemetry };
+enum class TopicKind { kPolicy, kPolicyStatus, kPose, kValves, kTelemetry, kClock };
 
 // The topic of `kind` with its QoS (see the .cpp for each one's reasons); readers and writers on it use the
 // same QoS.
@@ -116,5 +116,9 @@ class DataWaiter {
  private:
   Entity waitset_;
 };
+
+// The number of writers a reader has matched, and of readers a writer has matched.
+std::uint32_t MatchedWriters(dds_entity_t reader);
+std::uint32_t MatchedReaders(dds_entity_t writer);
 
 }  // namespace zerog::edge

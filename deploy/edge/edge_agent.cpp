@@ -7,6 +7,8 @@
 #include <condition_variable>
 #include <cstdio>
 #include <cstring>
+#include <deque>
+#include <functional>
 #include <mutex>
 #include <optional>
 #include <thread>
@@ -21,13 +23,139 @@ namespace zerog::edge {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+using TimePoint = Clock::time_point;
+using PoseHandler = std::function<void(const zerog_dds_Pose&)>;
 
-dds_time_t ToDdsTime(Clock::time_point t) {
+dds_time_t ToDdsTime(TimePoint t) {
   // dds_waitset_wait_until takes the wall clock; convert through the offset between the two clocks now.
   const auto steady_now = Clock::now();
   const dds_time_t wall_now = dds_time();
   return wall_now + std::chrono::duration_cast<std::chrono::nanoseconds>(t - steady_now).count();
 }
+
+// Where the control loop's time comes from, and how it waits for its next moment: one loop, two clocks.
+class LoopClock {
+ public:
+  virtual ~LoopClock() = default;
+  // Waits until `next_step` or a pose, passing each new pose to `on_pose`. False when nothing happened for a
+  // while (the loop looks at its stop conditions and calls again).
+  virtual bool Advance(TimePoint next_step, const PoseHandler& on_pose) = 0;
+  virtual TimePoint Now() const = 0;
+  virtual Clock::duration Period(double platform_s) const = 0;
+  virtual double PlatformSeconds(TimePoint t) const = 0;
+};
+
+// --clock wall: the steady clock, `speed` platform seconds per second.
+class WallClock : public LoopClock {
+ public:
+  WallClock(double speed, const Participant& participant, dds_entity_t pose_reader)
+      : speed_(speed), origin_(Clock::now()), pose_reader_(pose_reader), waiter_(participant, {pose_reader}) {}
+  bool Advance(TimePoint next_step, const PoseHandler& on_pose) override {
+    waiter_.WaitUntil(next_step > Clock::now() ? ToDdsTime(next_step) : 0);
+    TakeAll<zerog_dds_Pose>(pose_reader_, [&](const zerog_dds_Pose& p, const dds_sample_info_t&) { on_pose(p); });
+    return true;
+  }
+  TimePoint Now() const override { return Clock::now(); }
+  Clock::duration Period(double platform_s) const override {
+    return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(platform_s / speed_));
+  }
+  double PlatformSeconds(TimePoint t) const override {
+    return speed_ * std::chrono::duration<double>(t - origin_).count();
+  }
+
+ private:
+  double speed_;
+  TimePoint origin_;
+  dds_entity_t pose_reader_;
+  DataWaiter waiter_;
+};
+
+// --clock sim: platform time is what the master's Clock says (in nanoseconds, so that steps land exactly on
+// it). Each Clock's poses arrive at its time_s; then every step up to until_s runs without waiting, and the
+// loop's acknowledgement goes out before the next Clock is read.
+class SimClock : public LoopClock {
+ public:
+  SimClock(const Participant& participant, dds_entity_t pose_reader, dds_entity_t clock_reader,
+           std::function<void(TimePoint)> acknowledge, std::function<void()> ready)
+      : pose_reader_(pose_reader),
+        clock_reader_(clock_reader),
+        pose_waiter_(participant, {pose_reader}),
+        clock_waiter_(participant, {clock_reader}),
+        acknowledge_(std::move(acknowledge)),
+        ready_(std::move(ready)) {}
+
+  bool Advance(TimePoint next_step, const PoseHandler& on_pose) override {
+    if (granted_ && now_ < until_) {
+      now_ = std::clamp(next_step, now_, until_);
+      return true;
+    }
+    if (granted_ && !acknowledged_) {
+      acknowledge_(until_);
+      acknowledged_ = true;
+    }
+    if (clocks_.empty()) {
+      if (!granted_ && MatchedWriters(pose_reader_) > 0 && MatchedWriters(clock_reader_) > 0) ready_();
+      clock_waiter_.WaitUntil(dds_time() + DDS_MSECS(50));
+      TakeAll<zerog_dds_Clock>(clock_reader_, [&](const zerog_dds_Clock& c, const dds_sample_info_t&) {
+        if (Acceptable(c)) clocks_.push_back(c);
+      });
+      if (clocks_.empty()) return false;
+    }
+    const zerog_dds_Clock c = clocks_.front();
+    clocks_.pop_front();
+    now_ = FromSeconds(c.time_s);
+    until_ = FromSeconds(c.until_s);
+    granted_ = true;
+    acknowledged_ = false;
+    // The master published this clock's poses before it: they arrive now.
+    const auto give_up = Clock::now() + std::chrono::seconds(10);
+    for (;;) {
+      TakeAll<zerog_dds_Pose>(pose_reader_, [&](const zerog_dds_Pose& p, const dds_sample_info_t&) {
+        seen_seq_ = std::max(seen_seq_, p.seq);
+        on_pose(p);
+      });
+      if (seen_seq_ >= c.pose_seq) break;
+      if (Clock::now() > give_up) {
+        std::fprintf(stderr, "zerog-edge: clock: pose %llu, announced at %.6g s, has not arrived in 10 s; going on "
+                     "without it\n", static_cast<unsigned long long>(c.pose_seq), c.time_s);
+        seen_seq_ = c.pose_seq;
+        break;
+      }
+      pose_waiter_.WaitUntil(dds_time() + DDS_MSECS(50));
+    }
+    return true;
+  }
+  TimePoint Now() const override { return now_; }
+  Clock::duration Period(double platform_s) const override { return FromSeconds(platform_s).time_since_epoch(); }
+  double PlatformSeconds(TimePoint t) const override { return 1e-9 * static_cast<double>(t.time_since_epoch().count()); }
+
+ private:
+  static TimePoint FromSeconds(double s) {
+    return TimePoint(std::chrono::duration_cast<Clock::duration>(std::chrono::nanoseconds(std::llround(s * 1e9))));
+  }
+  // A clock that is not a time, ends before it starts or goes back is refused, with the reason.
+  bool Acceptable(const zerog_dds_Clock& c) const {
+    const char* why = nullptr;
+    if (!std::isfinite(c.time_s) || !std::isfinite(c.until_s) || c.time_s < 0 || c.time_s > 1e9)
+      why = "expected finite times in 0..1e9 s";
+    else if (c.until_s < c.time_s)
+      why = "until_s is before time_s";
+    else if (granted_ && FromSeconds(c.time_s) < until_)
+      why = "it goes back before the time already run";
+    if (why)
+      std::fprintf(stderr, "zerog-edge: clock: refused time %g s until %g s: %s\n", c.time_s, c.until_s, why);
+    return why == nullptr;
+  }
+
+  dds_entity_t pose_reader_, clock_reader_;
+  DataWaiter pose_waiter_, clock_waiter_;
+  std::function<void(TimePoint)> acknowledge_;
+  std::function<void()> ready_;
+  std::deque<zerog_dds_Clock> clocks_;
+  bool granted_ = false, acknowledged_ = true;
+  TimePoint now_{}, until_{};
+  std::uint64_t seen_seq_ = 0;
+};
 
 // A policy verified off the control thread, waiting to be swapped in at the next tick.
 struct PendingPolicy {
@@ -47,6 +175,12 @@ struct EdgeAgent::Impl {
   PendingPolicy pending;
   EdgeAgentReport report;
 
+  // Ends both loops; a policy waiting to be swapped in is answered "not accepted".
+  void Stop() {
+    stopping = true;
+    std::lock_guard lock(pending.mutex);
+    pending.activated.notify_all();
+  }
   void PolicyLoop(const Participant& participant, const Topic& policy_topic, const Topic& status_topic);
   void ControlLoop(const Participant& participant, const Topic& pose_topic, const std::function<bool()>& stop);
 };
@@ -64,17 +198,17 @@ EdgeAgentReport EdgeAgent::Run(const std::function<bool()>& stop) {
       impl_->PolicyLoop(participant, policy, status);
     } catch (...) {
       policy_error = std::current_exception();
-      impl_->stopping = true;
+      impl_->Stop();
     }
   });
   try {
     impl_->ControlLoop(participant, pose, stop);
   } catch (...) {
-    impl_->stopping = true;
+    impl_->Stop();
     policy_thread.join();
     throw;
   }
-  impl_->stopping = true;
+  impl_->Stop();
   policy_thread.join();
   if (policy_error) std::rethrow_exception(policy_error);
   impl_->report.active_version = impl_->active_version;
@@ -110,11 +244,24 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
         answer(m, false, verdict.message());
         return;
       }
-      // Hand over and wait for the control thread to swap it in, so "accepted" means "flying".
+      // Hand over and wait for the control thread to swap it in at its next tick, so "accepted" means "flying":
+      // no time limit (a stale-pose stop may hold the ticks for long), only the agent stopping ends the wait.
+      std::fprintf(stderr, "zerog-edge: policy version %llu verified; it flies from the next tick\n",
+                   static_cast<unsigned long long>(m.version));
       std::unique_lock lock(pending.mutex);
       pending.policy = std::move(candidate);
       pending.version = m.version;
-      pending.activated.wait_for(lock, std::chrono::seconds(2), [&] { return !pending.policy || stopping; });
+      pending.activated.wait(lock, [&] { return !pending.policy || stopping; });
+      if (pending.policy) {
+        pending.policy.reset();
+        lock.unlock();
+        ++report.policies_rejected;
+        const std::string reason = "the agent stopped before a tick swapped it in";
+        std::fprintf(stderr, "zerog-edge: policy version %llu not accepted: %s\n",
+                     static_cast<unsigned long long>(m.version), reason.c_str());
+        answer(m, false, reason);
+        return;
+      }
       lock.unlock();
       ++report.policies_accepted;
       std::fprintf(stderr, "zerog-edge: policy version %llu active (sha256 %s)\n",
@@ -160,18 +307,9 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   const Entity pose_reader = CreateReader(participant, pose_topic);
   const Entity valves_writer = CreateWriter(participant, valves_topic);
   const Entity telemetry_writer = CreateWriter(participant, telemetry_topic);
-  DataWaiter waiter(participant, {pose_reader.get()});
+  std::optional<Topic> clock_topic;
+  Entity clock_reader;
   TelemetryLog log(options.log_path);
-
-  const double k = options.speed;
-  const auto wall = [k](double platform_s) {
-    return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(platform_s / k));
-  };
-  const auto control_period = wall(config.control_period_s());
-  const auto modulation_period = wall(1.0 / config.pwpf().rate_hz());
-  const auto pose_timeout = wall(options.pose_timeout_s);
-  const Clock::time_point start = Clock::now();
-  const Clock::time_point end = options.duration_s > 0 ? start + wall(options.duration_s) : Clock::time_point::max();
 
   ControlLaw law(config);
   std::optional<Excitation> excitation;
@@ -184,7 +322,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
 
   // The latest pose and what came of it.
   bool have_pose = false;
-  Clock::time_point last_pose_at{};
+  TimePoint last_pose_at{};
   zerog_dds_Pose last_pose{};
   std::array<std::uint32_t, kNozzleCount> open_steps{};  // modulation steps each nozzle was open since last pose
   std::uint32_t steps_since_pose = 0;
@@ -193,18 +331,48 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   std::string safety = "no policy";
   bool latched_outside = false;
   std::uint8_t valves = 0;
-  bool valves_sent = false;
+  bool valves_sent = false, last_safe_stop = true;
+  double published_through_s = -1;
 
-  const auto publish_valves = [&](bool safe_stop) {
+  std::unique_ptr<LoopClock> clock;
+  const auto publish_valves = [&](bool safe_stop, TimePoint at) {
     zerog_dds_Valves v{};
     v.timestamp_s = last_pose.timestamp_s;
     for (int i = 0; i < kNozzleCount; ++i) v.open[i] = (valves >> i) & 1;
     v.pose_seq = last_pose.seq;
     v.safe_stop = safe_stop;
     v.tick = report.ticks;
+    // Published after the step at `at` has run: it holds from that step and acknowledges every step up to it.
+    v.commanded_for_s = v.computed_through_s = clock->PlatformSeconds(at);
     Check(dds_write(valves_writer.get(), &v), "DDS write valves");
     valves_sent = true;
+    last_safe_stop = safe_stop;
+    published_through_s = v.computed_through_s;
   };
+  if (options.sim_clock) {
+    clock_topic.emplace(participant, TopicKind::kClock);
+    clock_reader = CreateReader(participant, *clock_topic);
+    const auto acknowledge = [&](TimePoint through) {
+      if (published_through_s < clock->PlatformSeconds(through)) publish_valves(last_safe_stop, through);
+    };
+    const auto ready = [&] {
+      if (MatchedReaders(valves_writer.get()) == 0) return;
+      zerog_dds_Valves v{};
+      v.safe_stop = true;
+      v.commanded_for_s = v.computed_through_s = -1;  // ready for the first Clock
+      Check(dds_write(valves_writer.get(), &v), "DDS write valves");
+    };
+    clock = std::make_unique<SimClock>(participant, pose_reader.get(), clock_reader.get(), acknowledge, ready);
+  } else {
+    clock = std::make_unique<WallClock>(options.speed, participant, pose_reader.get());
+  }
+  const auto control_period = clock->Period(config.control_period_s());
+  const auto modulation_period = clock->Period(1.0 / config.pwpf().rate_hz());
+  const auto pose_timeout = clock->Period(options.pose_timeout_s);
+  // A tick waits up to this long past its time for a fresh pose, so that it flies the newest measurement
+  // instead of one up to a pose period old.
+  const auto tick_grace = clock->Period(0.005);
+
   const auto write_row = [&]() {
     if (!log.enabled() || !have_pose) return;
     FILE* f = log.file();
@@ -218,42 +386,49 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
                  static_cast<unsigned long long>(version), static_cast<unsigned long long>(report.ticks),
                  static_cast<unsigned long long>(report.missed_ticks), safety.c_str());
   };
+  const PoseHandler on_pose = [&](const zerog_dds_Pose& p) {
+    if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.theta) || !std::isfinite(p.timestamp_s))
+      return;  // a broken sample is no pose: the staleness timer keeps running
+    write_row();
+    open_steps.fill(0);
+    steps_since_pose = 0;
+    last_pose = p;
+    have_pose = true;
+    last_pose_at = clock->Now();
+    filter.Add(p.timestamp_s, p.x, p.y, p.theta);
+    ++report.poses;
+  };
+  // Swap in a verified policy: between ticks, never inside one.
+  const auto swap_in_pending = [&] {
+    std::lock_guard lock(pending.mutex);
+    if (!pending.policy) return;
+    policy = std::move(pending.policy);
+    version = pending.version;
+    active_version = version;
+    pending.activated.notify_all();
+  };
 
-  // A tick waits up to this long past its time for a fresh pose, so that it flies the newest measurement
-  // instead of one up to a pose period old.
-  const auto tick_grace = wall(0.005);
-  Clock::time_point next_step = start, next_tick = start;
+  std::optional<TimePoint> start;  // the first moment the clock gave
+  TimePoint next_step = TimePoint::min(), next_tick{}, end = TimePoint::max();
   while (!stop() && !stopping) {
-    waiter.WaitUntil(ToDdsTime(next_step));
-    TakeAll<zerog_dds_Pose>(pose_reader.get(), [&](const zerog_dds_Pose& p, const dds_sample_info_t&) {
-      if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.theta) || !std::isfinite(p.timestamp_s))
-        return;  // a broken sample is no pose: the staleness timer keeps running
-      write_row();
-      open_steps.fill(0);
-      steps_since_pose = 0;
-      last_pose = p;
-      have_pose = true;
-      last_pose_at = Clock::now();
-      filter.Add(p.timestamp_s, p.x, p.y, p.theta);
-      ++report.poses;
-    });
-    Clock::time_point now = Clock::now();
+    if (!clock->Advance(next_step, on_pose)) {
+      // The simulated clock has not started (or paused): before the first tick a policy flies from it at once.
+      if (report.ticks == 0) swap_in_pending();
+      continue;
+    }
+    const TimePoint now = clock->Now();
+    if (!start) {
+      start = now;
+      next_step = next_tick = now;
+      if (options.duration_s > 0) end = now + clock->Period(options.duration_s);
+    }
     if (now >= end) break;
     // Far behind (the process was not scheduled): skip the lost modulation steps instead of racing through them.
     if (now - next_step > 20 * modulation_period) next_step = now;
     // A control tick: due at next_tick, run on the first pose after it (or without one after tick_grace).
-    if (next_tick <= now && (last_pose_at >= next_tick || now >= next_tick + tick_grace)) {
+    if (next_tick <= now && ((have_pose && last_pose_at >= next_tick) || now >= next_tick + tick_grace)) {
       const bool stale = !have_pose || now - last_pose_at > pose_timeout;
-      // A control tick. Swap in a verified policy first: between ticks, never inside one.
-      {
-        std::unique_lock lock(pending.mutex, std::try_to_lock);
-        if (lock.owns_lock() && pending.policy) {
-          policy = std::move(pending.policy);
-          version = pending.version;
-          active_version = version;
-          pending.activated.notify_all();
-        }
-      }
+      swap_in_pending();
       const bool have_estimate = have_pose && filter.Estimate(&estimate);
       std::string verdict = "ok";
       if (!policy && !excitation) {
@@ -319,14 +494,14 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       ++steps_since_pose;
       if (next != valves || !valves_sent) {
         valves = next;
-        publish_valves(safe_stop);
+        publish_valves(safe_stop, now);
       }
       next_step += modulation_period;
     }
   }
   // Leave the platform with every valve closed.
   valves = 0;
-  publish_valves(true);
+  publish_valves(true, clock->Now());
   write_row();
   log.Flush();
 }

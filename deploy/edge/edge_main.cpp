@@ -1,6 +1,8 @@
 // zerog-edge: the agent on the platform (deploy/edge/edge_agent.h).
 //   zerog-edge --config FILE [--domain D] [--log CSV] [--speed K] [--duration S] [--pose-timeout S]
-//              [--safe-area X,Y] [--security DIR --identity edge] [--excitation]
+//              [--safe-area X,Y] [--security DIR --identity edge] [--excitation] [--clock wall|sim]
+// --clock sim: platform time is the zerog_clock topic of a time master (zerog-platform-sim --lockstep), not the
+// wall clock times --speed; the agent acknowledges each clock on zerog_valves (deploy/edge/lockstep.h).
 // --excitation: fly the system identification's excitation instead of a policy (common/excitation.h); the --log
 // is then a recording for zerog sysid.
 #include <cstdio>
@@ -14,13 +16,17 @@ namespace {
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
-  std::set<std::string> names = {"config", "log", "speed", "duration", "pose-timeout", "safe-area", "velocity-window"};
+  std::set<std::string> names = {"config", "log", "speed", "duration", "pose-timeout", "safe-area", "velocity-window",
+                                 "clock"};
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
   const zerog::cli::Args args(argv, names, {"excitation"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
   zerog::edge::EdgeAgentOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
   o.dds = zerog::edge::DdsFromArgs(args, "edge");
+  o.sim_clock = args.GetChoice("clock", {"wall", "sim"}, "wall") == "sim";
+  if (o.sim_clock && args.Get("speed"))
+    throw UsageError("--speed is for --clock wall: with --clock sim the time master sets the pace");
   o.speed = args.GetNumber("speed", 1, 0.01, 100);
   o.duration_s = args.GetNumber("duration", 0, 0, 1e9);
   o.pose_timeout_s = args.GetNumber("pose-timeout", o.config.control_period_s(), 0.001, 10);

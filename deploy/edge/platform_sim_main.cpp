@@ -1,6 +1,8 @@
 // zerog-platform-sim: the platform and the motion capture on DDS (deploy/edge/platform_simulator.h).
 //   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid] [--seed N] [--domain D] [--speed K]
 //                      [--duration S] [--out DIR] [--security DIR --identity sim]
+//                      [--lockstep [--lockstep-clock per-pose|per-step] [--agent-silence S]]
+// --lockstep: the clock master of a zerog-edge --clock sim (deploy/edge/lockstep.h), instead of the wall clock.
 #include <cstdio>
 #include <filesystem>
 
@@ -15,9 +17,10 @@ namespace {
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
-  std::set<std::string> names = {"config", "scenario", "seed", "speed", "duration", "out", "pose-rate"};
+  std::set<std::string> names = {"config", "scenario", "seed", "speed", "duration", "out", "pose-rate", "lockstep-clock",
+                                 "agent-silence"};
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
-  const zerog::cli::Args args(argv, names, {});
+  const zerog::cli::Args args(argv, names, {"lockstep"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
   zerog::edge::PlatformSimulatorOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
@@ -28,6 +31,12 @@ int Run(const std::vector<std::string>& argv) {
   o.speed = args.GetNumber("speed", 1, 0.01, 100);
   o.duration_s = args.GetNumber("duration", 0, 0, 1e9);
   o.pose_rate_hz = args.GetNumber("pose-rate", 240, 1, 10000);
+  o.lockstep = args.Has("lockstep");
+  if (!o.lockstep && (args.Get("lockstep-clock") || args.Get("agent-silence")))
+    throw UsageError("--lockstep-clock and --agent-silence need --lockstep");
+  if (o.lockstep && args.Get("speed")) throw UsageError("--speed is for the wall clock: --lockstep runs as fast as the agent answers");
+  o.clock_every_step = args.GetChoice("lockstep-clock", {"per-pose", "per-step"}, "per-pose") == "per-step";
+  o.agent_silence_s = args.GetNumber("agent-silence", 30, 0.1, 3600);
   const std::string out = args.GetOr("out", "");
   if (!out.empty()) std::filesystem::create_directories(out);
   zerog::edge::PlatformSimulator simulator(o);

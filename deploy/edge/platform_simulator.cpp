@@ -1,11 +1,14 @@
 #include "deploy/edge/platform_simulator.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <optional>
 #include <random>
 #include <thread>
 
 #include "common/platform.h"
+#include "deploy/edge/lockstep.h"
 
 namespace zerog::edge {
 
@@ -14,9 +17,18 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   const pb::ExperimentConfig& config = options_.config;
   const EpisodeConditions& cond = options_.conditions;
   const Participant participant(options_.dds);
-  const Topic pose_topic(participant, TopicKind::kPose), valves_topic(participant, TopicKind::kValves);
-  const Entity pose_writer = CreateWriter(participant, pose_topic);
-  const Entity valves_reader = CreateReader(participant, valves_topic);
+  std::optional<LockstepMaster> master;
+  std::optional<Topic> pose_topic, valves_topic;  // the wall clock's; the master has its own
+  Entity pose_writer, valves_reader;
+  if (options_.lockstep) {
+    master.emplace(participant, options_.agent_silence_s);
+    if (!master->WaitForAgent(stop)) return EpisodeResult{};
+  } else {
+    pose_topic.emplace(participant, TopicKind::kPose);
+    valves_topic.emplace(participant, TopicKind::kValves);
+    pose_writer = CreateWriter(participant, *pose_topic);
+    valves_reader = CreateReader(participant, *valves_topic);
+  }
 
   PlatformSim sim(config, cond.truth);
   sim.Reset(cond.initial);
@@ -38,15 +50,20 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   double next_pose_s = 0;
   const auto wall_step = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(h / options_.speed));
   const Clock::time_point start = Clock::now();
+  // The first step of the next pose: poses go out on the step grid, at the first step at or after their time.
+  const auto pose_step = [&](double pose_s) { return std::max(0L, static_cast<long>(std::ceil((pose_s - 1e-12) / h))); };
+  long granted_step = -1;  // lockstep: the agent has run through this step
   long k = 0;
   for (; k < total_steps && !stop(); ++k) {
     const double t = k * h;
-    // Time runs on the wall clock: wait for this step's moment (or run late steps at once, catching up).
-    std::this_thread::sleep_until(start + k * wall_step);
-    TakeAll<zerog_dds_Valves>(valves_reader.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
-      valves = 0;
-      for (int i = 0; i < kNozzleCount; ++i) valves |= (v.open[i] ? 1 : 0) << i;
-    });
+    if (!master) {
+      // Time runs on the wall clock: wait for this step's moment (or run late steps at once, catching up).
+      std::this_thread::sleep_until(start + k * wall_step);
+      TakeAll<zerog_dds_Valves>(valves_reader.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
+        valves = 0;
+        for (int i = 0; i < kNozzleCount; ++i) valves |= (v.open[i] ? 1 : 0) << i;
+      });
+    }
     while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s <= t) {
       sim.Kick(cond.pushes[next_push].dv_mps, cond.pushes[next_push].dw_radps);
       step.pushed = true;
@@ -54,14 +71,34 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
     }
     if (t + 1e-12 >= next_pose_s) {
       const State& s = sim.state();
-      zerog_dds_Pose p{};
-      p.timestamp_s = t;
-      p.x = s[kX] + cond.position_noise_m * normal(rng);
-      p.y = s[kY] + cond.position_noise_m * normal(rng);
-      p.theta = WrapAngle(s[kTheta] + cond.attitude_noise_rad * normal(rng));
-      p.seq = ++seq;
-      Check(dds_write(pose_writer.get(), &p), "DDS write pose");
+      const double x = s[kX] + cond.position_noise_m * normal(rng);
+      const double y = s[kY] + cond.position_noise_m * normal(rng);
+      const double theta = WrapAngle(s[kTheta] + cond.attitude_noise_rad * normal(rng));
+      if (master) {
+        master->PublishPose(t, x, y, theta);
+      } else {
+        zerog_dds_Pose p{};
+        p.timestamp_s = t;
+        p.x = x;
+        p.y = y;
+        p.theta = theta;
+        p.seq = ++seq;
+        Check(dds_write(pose_writer.get(), &p), "DDS write pose");
+      }
       next_pose_s += pose_period;
+    }
+    if (master) {
+      if (k > granted_step) {
+        // The agent cannot change its mind before the next pose: let it run up to the step before that one.
+        const long until = options_.clock_every_step ? k : std::min(pose_step(next_pose_s) - 1, total_steps - 1);
+        if (!master->Advance(t, std::max(until, k) * h, stop)) break;
+        granted_step = std::max(until, k);
+      }
+      auto& commands = master->commands();
+      while (!commands.empty() && commands.front().from_s <= t + h / 2) {
+        valves = commands.front().open;
+        commands.pop_front();
+      }
     }
     sim.StepValves(valves);
     for (int i = 0; i < kNozzleCount; ++i) step.nozzle_open[i] += ((valves >> i) & 1) / double(steps_per_control);

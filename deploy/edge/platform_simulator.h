@@ -5,7 +5,13 @@
 //   file --out DIR               the true trajectory and its report (trajectory.csv, summary.json, plots)
 //
 // The platform moves under the scenario's true parameters (floor tilt, scripted pushes) at the modulation
-// rate, in platform time, which runs `speed` times faster than the wall clock.
+// rate, in platform time, which runs `speed` times faster than the wall clock; or, with `lockstep`, as fast as
+// the agent (zerog-edge --clock sim) answers (deploy/edge/lockstep.h):
+//
+//   out  zerog_clock   (Clock)   lockstep: after each pose, "run up to the step before the next pose"
+//   in   zerog_valves  (Valves)  lockstep: every command applies from its commanded_for_s step on
+//
+// so that the flight does not depend on how the two processes are scheduled.
 #pragma once
 
 #include <cstdint>
@@ -27,13 +33,16 @@ struct PlatformSimulatorOptions {
   double duration_s = 0;       // 0: the scenario's time limit
   double pose_rate_hz = 240;
   std::uint64_t seed = 1;      // pose noise
+  bool lockstep = false;       // the clock master of a --clock sim agent; `speed` is then unused
+  bool clock_every_step = false;  // lockstep: a Clock per modulation step instead of per pose (same flight)
+  double agent_silence_s = 30;    // lockstep: give up (LockstepError) after this long without an answer
 };
 
 class PlatformSimulator {
  public:
   explicit PlatformSimulator(PlatformSimulatorOptions options) : options_(std::move(options)) {}
   // Runs until the duration is over or `stop` returns true; the result holds one step per control period of
-  // the true state and the nozzles' open fractions.
+  // the true state and the nozzles' open fractions. Lockstep: throws LockstepError when the agent is silent.
   EpisodeResult Run(const std::function<bool()>& stop);
 
  private:
