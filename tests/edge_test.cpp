@@ -250,15 +250,15 @@ TEST(Edge, StalePoseClosesAllValvesWithinTwoControlPeriods) {
   LockstepMocap mocap(ground.participant(), 0.3, 0.2, 0.0);
   ASSERT_TRUE(ground.Push(Serialized(TestPolicy(1)), 1));
   mocap.RunUntil(0.5);
-  const std::size_t before = mocap.commands().size();
-  ASSERT_TRUE(std::any_of(mocap.commands().begin(), mocap.commands().end(), [](const auto& c) { return AnyOpen(c); }))
+  const auto flying = mocap.commands();
+  ASSERT_TRUE(std::any_of(flying.begin(), flying.end(), [](const auto& c) { return AnyOpen(c); }))
       << ReadText(dir + "/edge.log");
   // The motion capture goes quiet while platform time runs on.
   mocap.StopPoses();
   const double last_pose = mocap.last_pose_s();
   mocap.RunUntil(1.0);
   const auto commands = mocap.commands();
-  const auto closed = std::find_if(commands.begin() + before, commands.end(),
+  const auto closed = std::find_if(commands.begin() + flying.size(), commands.end(),
                                    [](const auto& c) { return c.safe_stop && !AnyOpen(c); });
   ASSERT_NE(closed, commands.end()) << ReadText(dir + "/edge.log");
   const double after_s = closed->from_s - last_pose;
@@ -268,7 +268,7 @@ TEST(Edge, StalePoseClosesAllValvesWithinTwoControlPeriods) {
   EXPECT_GT(after_s, 0.1) << "closed before the pose timeout (one control period) was over";
   EXPECT_TRUE(std::none_of(closed, commands.end(), [](const auto& c) { return AnyOpen(c); }))
       << "a valve opened without poses";
-  ASSERT_TRUE(ground.WaitForTelemetry(11, 30));  // ticks at 0, 0.1, ... 1.0 s
+  ASSERT_TRUE(ground.WaitForTelemetry(10, 30));  // ticks at 0, 0.1, ... 0.9 s (without poses, 5 ms late)
   EXPECT_EQ(ground.safety().back(), "stale pose");
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: stale pose (all valves closed)"), std::string::npos);
 }

@@ -136,7 +136,7 @@ class LockstepMocap {
         // Up to the step before the next pose: the agent cannot change its mind in between.
         until = std::min(last, static_cast<long>(std::ceil((next_pose_s_ - 1e-12) / step_s_)) - 1);
       }
-      until = std::max(until, step_);
+      until = std::max(until, step_.load());
       master_.Advance(t, until * step_s_, [] { return false; });
       for (auto& c : master_.commands()) commands_.push_back(c);
       master_.commands().clear();
