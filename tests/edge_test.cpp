@@ -554,6 +554,32 @@ TEST(Edge, LearnerProcessPublishesItsFinalPolicyToTheAgent) {
   EXPECT_NE(ReadText(dir + "/edge.log").find("policy version 2 active"), std::string::npos) << ReadText(dir + "/edge.log");
 }
 
+// A --clock sim agent refuses a clock that is no time, ends before it starts or goes back, and says why.
+TEST(Edge, SimClockAgentRefusesABadClockWithTheReason) {
+  const std::uint32_t domain = 113;
+  const std::string dir = TempDir("edge_bad_clock");
+  const edge::Participant master(Domain(domain));
+  const edge::Topic clock_topic(master, edge::TopicKind::kClock);
+  const edge::Entity clock_writer = edge::CreateWriter(master, clock_topic);
+  ChildProcess agent(LockstepEdgeArgs(domain, dir), dir + "/edge.log");
+  const auto deadline = Clock::now() + std::chrono::seconds(30);
+  while (edge::MatchedReaders(clock_writer.get()) == 0 && Clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  ASSERT_GT(edge::MatchedReaders(clock_writer.get()), 0u) << "the agent's clock reader never appeared";
+  for (const auto& [time_s, until_s] : std::vector<std::pair<double, double>>{{std::nan(""), 1}, {1, 0.5}, {0.5, 0.5}, {0.2, 0.3}}) {
+    zerog_dds_Clock c{};
+    c.time_s = time_s;
+    c.until_s = until_s;
+    ASSERT_GE(dds_write(clock_writer.get(), &c), 0);
+  }
+  EXPECT_TRUE(WaitForText(dir + "/edge.log", "clock: refused time 0.2 s until 0.3 s: it goes back", 30))
+      << ReadText(dir + "/edge.log");
+  const std::string log = ReadText(dir + "/edge.log");
+  EXPECT_NE(log.find("clock: refused time nan s until 1 s: expected finite times in 0..1e9 s"), std::string::npos) << log;
+  EXPECT_NE(log.find("clock: refused time 1 s until 0.5 s: until_s is before time_s"), std::string::npos) << log;
+  EXPECT_EQ(agent.Stop(), 0);
+}
+
 TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
   const std::string dir = TempDir("edge_options");
   int cases = 0;
@@ -572,6 +598,10 @@ TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
             "need --lockstep"},
            {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep", "--lockstep-clock", "often"},
             "--lockstep-clock 'often': expected per-pose|per-step"},
+           // No agent answers: a clear error after --agent-silence, not a hang.
+           {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep", "--domain", "114", "--agent-silence",
+             "0.5"},
+            "lockstep: no zerog-edge --clock sim agent answered within 0.5 s"},
        }) {
     const std::string log = dir + "/out" + std::to_string(++cases) + ".log";
     ChildProcess p(args, log);

@@ -2,9 +2,14 @@
 // message checks and the telemetry log reader.
 #include <gtest/gtest.h>
 
+#include <atomic>
+#include <functional>
+#include <thread>
+
 #include "common/platform.h"
 #include "common/pwpf.h"
 #include "deploy/edge/dds.h"
+#include "deploy/edge/lockstep.h"
 #include "deploy/edge/policy_message.h"
 #include "deploy/edge/pose_filter.h"
 #include "deploy/edge/telemetry_log.h"
@@ -107,6 +112,50 @@ TEST(DdsConfig, PinsDiscoveryToOneAddressWithoutMulticast) {
   EXPECT_NE(xml.find("<AllowMulticast>false</AllowMulticast>"), std::string::npos);
   EXPECT_NE(xml.find("<Peer address=\"127.0.0.1\"/>"), std::string::npos);
   EXPECT_EQ(xml.find("<Security>"), std::string::npos);
+}
+
+// The time master gives up with a clear error instead of hanging: no agent at all, or one that said it was
+// ready (played here by the test) and then does not answer its clock.
+TEST(LockstepMaster, SaysWhenTheAgentIsMissingOrSilentInsteadOfHanging) {
+  const edge::Participant participant(Domain(130));
+  const auto message = [](const std::function<void()>& f) -> std::string {
+    try {
+      f();
+    } catch (const edge::LockstepError& e) {
+      return e.what();
+    }
+    return "no error";
+  };
+  {
+    edge::LockstepMaster alone(participant, 0.3);
+    EXPECT_EQ(message([&] { alone.WaitForAgent([] { return false; }); }),
+              "lockstep: no zerog-edge --clock sim agent answered within 0.3 s (is one running on this domain, with "
+              "--clock sim?)");
+  }
+  const edge::Participant& agent = participant;  // one domain per process: the agent's side shares it
+  const edge::Topic pose(agent, edge::TopicKind::kPose), clock(agent, edge::TopicKind::kClock),
+      valves(agent, edge::TopicKind::kValves);
+  const edge::Entity pose_reader = edge::CreateReader(agent, pose), clock_reader = edge::CreateReader(agent, clock);
+  const edge::Entity valves_writer = edge::CreateWriter(agent, valves);
+  edge::LockstepMaster master(participant, 0.3);
+  zerog_dds_Valves ready{};
+  ready.computed_through_s = -1;
+  // Says it is ready until the master has seen it (the write may come before the match).
+  std::atomic<bool> found{false};
+  std::thread hello([&] {
+    while (!found) {
+      dds_write(valves_writer.get(), &ready);
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+  });
+  const bool ok = master.WaitForAgent([] { return false; });
+  found = true;
+  hello.join();
+  ASSERT_TRUE(ok);
+  EXPECT_EQ(message([&] { master.Advance(0, 0.004, [] { return false; }); }),
+            "lockstep: the agent did not answer the clock at 0 s (until 0.004 s) within 0.3 s; it last ran through -1 s");
+  EXPECT_EQ(message([&] { master.Advance(0.5, 0.4, [] { return false; }); }),
+            "lockstep: clock until 0.4 s before its time 0.5 s");
 }
 
 }  // namespace

@@ -134,17 +134,20 @@ class SimClock : public LoopClock {
     return TimePoint(std::chrono::duration_cast<Clock::duration>(std::chrono::nanoseconds(std::llround(s * 1e9))));
   }
   // A clock that is not a time, ends before it starts or goes back is refused, with the reason.
-  bool Acceptable(const zerog_dds_Clock& c) const {
+  bool Acceptable(const zerog_dds_Clock& c) {
     const char* why = nullptr;
     if (!std::isfinite(c.time_s) || !std::isfinite(c.until_s) || c.time_s < 0 || c.time_s > 1e9)
       why = "expected finite times in 0..1e9 s";
     else if (c.until_s < c.time_s)
       why = "until_s is before time_s";
-    else if (granted_ && FromSeconds(c.time_s) < until_)
-      why = "it goes back before the time already run";
-    if (why)
+    else if (accepted_until_ && FromSeconds(c.time_s) < *accepted_until_)
+      why = "it goes back before the time already given";
+    if (why) {
       std::fprintf(stderr, "zerog-edge: clock: refused time %g s until %g s: %s\n", c.time_s, c.until_s, why);
-    return why == nullptr;
+      return false;
+    }
+    accepted_until_ = FromSeconds(c.until_s);
+    return true;
   }
 
   dds_entity_t pose_reader_, clock_reader_;
@@ -154,6 +157,7 @@ class SimClock : public LoopClock {
   std::deque<zerog_dds_Clock> clocks_;
   bool granted_ = false, acknowledged_ = true;
   TimePoint now_{}, until_{};
+  std::optional<TimePoint> accepted_until_;  // of the newest clock taken
   std::uint64_t seen_seq_ = 0;
 };
 
