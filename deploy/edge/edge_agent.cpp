@@ -136,7 +136,7 @@ class SimClock : public LoopClock {
   // A clock that is not a time, ends before it starts or goes back is refused, with the reason.
   bool Acceptable(const zerog_dds_Clock& c) {
     const char* why = nullptr;
-    if (!std::isfinite(c.time_s) || !std::isfinite(c.until_s) || c.time_s < 0 || c.time_s > 1e9)
+    if (!std::isfinite(c.time_s) || !std::isfinite(c.until_s) || c.time_s < 0 || c.until_s > 1e9)
       why = "expected finite times in 0..1e9 s";
     else if (c.until_s < c.time_s)
       why = "until_s is before time_s";
