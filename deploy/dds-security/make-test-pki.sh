@@ -110,8 +110,8 @@ make_ca "$dir" zerog-test-ca
 for name in ground edge sim rogue; do make_identity "$dir" $name; done
 write_governance "$dir"
 write_permissions "$dir" ground "zerog_policy" "zerog_policy_status zerog_telemetry zerog_valves"
-write_permissions "$dir" edge "zerog_policy_status zerog_valves zerog_telemetry" "zerog_policy zerog_pose"
-write_permissions "$dir" sim "zerog_pose" "zerog_valves"
+write_permissions "$dir" edge "zerog_policy_status zerog_valves zerog_telemetry" "zerog_policy zerog_pose zerog_clock"
+write_permissions "$dir" sim "zerog_pose zerog_clock" "zerog_valves"
 # rogue may read what the ground reads about the platform, and publish nothing at all.
 write_permissions "$dir" rogue "" "zerog_policy_status zerog_telemetry"
 
