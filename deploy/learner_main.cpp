@@ -4,10 +4,15 @@
 // command it resumes from the folder's checkpoint, and the workers re-join by themselves.
 //
 //   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
-//                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB]
-//                 [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
+//                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB] [--max-workers N]
+//                 [--backup-factor F] [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
 //                 [--wait-workers N [--wait-timeout SECONDS]] [--calibration FILE]
 //                 [--publish-domain D [--publish-every] [--publish-timeout S] [--security DIR --identity NAME]]
+//
+// --max-message-mib: the largest message a worker may send, 1..1024 (default: twice the config's largest
+// valid episode, at least 64 KiB). --max-workers: Hellos beyond this many workers are refused (1024).
+// --backup-factor: a worker that owes episodes and delivers none for F x (the time limit's steps) x (measured
+// time per step) + 0.05 s is late and its episodes are also run elsewhere, first copy wins (default 2; 0: off).
 //
 // --calibration: a zerog sysid calibration applied to the config (common/calibration.h), as zerog train does.
 //
@@ -46,8 +51,9 @@ namespace {
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
-  std::set<std::string> names = {"bind", "out", "worker-timeout", "max-lag", "max-message-mib", "threads", "ready-fd",
-                                 "curve-secret", "curve-authorized", "wait-workers", "wait-timeout"};
+  std::set<std::string> names = {"bind", "out", "worker-timeout", "max-lag", "max-message-mib", "max-workers",
+                                 "backup-factor", "threads", "ready-fd", "curve-secret", "curve-authorized",
+                                 "wait-workers", "wait-timeout"};
   names.insert(zerog::deploy::kRunConfigOptionNames.begin(), zerog::deploy::kRunConfigOptionNames.end());
   names.insert(zerog::cli::kPublishOptionNames.begin(), zerog::cli::kPublishOptionNames.end());
   const zerog::cli::Args args(argv, names, zerog::cli::kPublishSwitchNames);
@@ -61,7 +67,25 @@ int Run(const std::vector<std::string>& argv) {
     options.heartbeat_interval_s = std::min(0.5, options.worker_timeout_s / 4);
   }
   options.max_policy_lag = args.GetUint("max-lag", 0);
-  options.max_message_bytes = args.GetUint("max-message-mib", 64) << 20;
+  if (args.Get("max-message-mib")) {
+    const std::uint64_t mib = args.GetUint("max-message-mib", 0);
+    if (mib < 1 || mib > 1024) throw UsageError("--max-message-mib: " + std::to_string(mib) + ", expected 1..1024");
+    options.max_message_bytes = static_cast<std::size_t>(mib) << 20;
+  }
+  if (args.Get("max-workers")) {
+    const std::uint64_t n = args.GetUint("max-workers", 0);
+    if (n < 1 || n > 65536) throw UsageError("--max-workers: " + std::to_string(n) + ", expected 1..65536");
+    options.max_workers = static_cast<std::size_t>(n);
+  }
+  if (const auto f = args.Get("backup-factor")) {
+    try {
+      std::size_t used = 0;
+      options.backup_factor = std::stod(*f, &used);
+      if (used != f->size()) throw std::invalid_argument(*f);
+    } catch (const std::exception&) {
+      throw UsageError("--backup-factor: '" + *f + "', expected a number: 0 (off) or 1..100");
+    }
+  }
   const auto secret = args.Get("curve-secret"), authorized = args.Get("curve-authorized");
   if (secret.has_value() != authorized.has_value())
     throw UsageError("--curve-secret and --curve-authorized: give both (CURVE) or neither (plain TCP)");

@@ -9,6 +9,8 @@
 #include <atomic>
 #include <cerrno>
 #include <chrono>
+#include <cmath>
+#include <limits>
 #include <cstdio>
 #include <deque>
 #include <map>
@@ -41,6 +43,24 @@ std::string PeerName(const std::string& id) {
   return hex;
 }
 
+// Bounds (protos/distributed.proto, "Bounds").
+constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;
+constexpr std::size_t kMaxNameBytes = 255;
+constexpr std::size_t kMinMessageBytes = 64u << 10;
+constexpr std::size_t kMaxMessageBytes = std::size_t{1024} << 20;
+constexpr std::size_t kQueueBytesPerPeer = 16u << 20;
+constexpr std::size_t kStepSamples = 64;  // deliveries the step time's median is taken over
+
+// Steps of the longest training episode, as EpisodeRunner counts them; 0 when the config has none.
+std::uint64_t TrainingStepLimit(const pb::ExperimentConfig& config) {
+  const double steps = config.success().train_time_limit_s() / config.control_period_s();
+  if (!std::isfinite(steps) || steps < 0.5) return 0;
+  return steps > 1e18 ? std::numeric_limits<std::uint64_t>::max() : static_cast<std::uint64_t>(std::llround(steps));
+}
+
+// A serialized Trajectory of `steps` steps: 12 floats per step in packed fields, and the scalars.
+std::size_t TrajectoryBytesBound(std::uint64_t steps) { return static_cast<std::size_t>(steps) * 48 + 128; }
+
 void Log(const char* fmt, const std::string& a, const std::string& b = "") {
   std::printf("learner: ");
   std::printf(fmt, a.c_str(), b.c_str());
@@ -55,7 +75,13 @@ bool ServerOptions::IsValid(std::string* error) const {
   else if (!(worker_timeout_s > 0)) *error = "worker_timeout_s: expected > 0";
   else if (!(heartbeat_interval_s > 0) || heartbeat_interval_s >= worker_timeout_s)
     *error = "heartbeat_interval_s: expected > 0 and < worker_timeout_s";
-  else if (max_message_bytes < 1024) *error = "max_message_bytes: expected >= 1024";
+  else if (max_message_bytes != 0 && (max_message_bytes < 1024 || max_message_bytes > kMaxMessageBytes))
+    *error = "max_message_bytes: " + std::to_string(max_message_bytes) + ", expected 1024.." +
+             std::to_string(kMaxMessageBytes) + " (1 GiB), or 0 for the config's largest episode";
+  else if (max_workers < 1 || max_workers > 65536) *error = "max_workers: expected 1..65536";
+  else if (!(backup_factor == 0 || (backup_factor >= 1 && backup_factor <= 100)))
+    *error = "backup_factor: expected 0 (no backup tasks) or 1..100";
+  else if (!(backup_slack_s >= 0 && backup_slack_s <= 3600)) *error = "backup_slack_s: expected 0..3600 s";
   else if (!curve_secret_key.empty() && !IsZ85Key(curve_secret_key))
     *error = "curve_secret_key: expected 40 Z85 characters";
   else if (!curve_secret_key.empty() && curve_authorized.empty())
@@ -67,15 +93,17 @@ bool ServerOptions::IsValid(std::string* error) const {
 }
 
 std::string ServerCounters::BriefReport() const {
-  char buf[640];
+  char buf[900];
   std::snprintf(buf, sizeof buf,
                 "malformed %llu, wrong version %llu, oversized %llu, invalid trajectories %llu, unknown peer %llu, "
                 "stale %llu, unexpected %llu, workers joined %llu, workers dropped %llu, episodes reassigned %llu, "
-                "refused handshakes %llu",
+                "refused handshakes %llu, out of bounds %llu, declines %llu, backup episodes %llu, duplicates %llu",
                 (unsigned long long)malformed, (unsigned long long)wrong_version, (unsigned long long)oversized,
                 (unsigned long long)invalid_trajectories, (unsigned long long)unknown_peer, (unsigned long long)stale,
                 (unsigned long long)unexpected, (unsigned long long)joined, (unsigned long long)dropped_workers,
-                (unsigned long long)reassigned_episodes, (unsigned long long)refused_handshakes);
+                (unsigned long long)reassigned_episodes, (unsigned long long)refused_handshakes,
+                (unsigned long long)out_of_bounds, (unsigned long long)declined, (unsigned long long)backup_episodes,
+                (unsigned long long)duplicates);
   return buf;
 }
 
@@ -85,11 +113,25 @@ class LearnerServer::Impl {
       : config_(config), options_(options), socket_(context_, zmq::socket_type::router) {
     std::string error;
     if (!options_.IsValid(&error)) throw std::invalid_argument("learner server: " + error);
+    max_steps_ = TrainingStepLimit(config_);
+    if (max_steps_ < 1 || max_steps_ > kMaxEpisodeSteps)
+      throw std::invalid_argument("learner server: success.train_time_limit_s / control_period_s = " +
+                                  std::to_string(max_steps_) + " steps, expected 1.." +
+                                  std::to_string(kMaxEpisodeSteps));
+    const std::uint64_t batch_samples = max_steps_ * std::max<std::uint64_t>(1, config_.ppo().episodes_per_batch());
+    if (batch_samples > static_cast<std::uint64_t>(std::numeric_limits<std::int32_t>::max()))
+      throw std::invalid_argument("learner server: ppo.episodes_per_batch * steps per episode = " +
+                                  std::to_string(batch_samples) + " samples, expected at most 2^31 - 1");
+    if (options_.max_message_bytes == 0)
+      options_.max_message_bytes = std::min(kMaxMessageBytes, std::max(kMinMessageBytes, 2 * TrajectoryBytesBound(max_steps_)));
     socket_.set(zmq::sockopt::router_handover, 1);
     socket_.set(zmq::sockopt::router_mandatory, 1);
     socket_.set(zmq::sockopt::linger, 0);
     // ZeroMQ itself cuts off peers sending far more than the limit; the learner counts those up to twice it.
     socket_.set(zmq::sockopt::maxmsgsize, static_cast<std::int64_t>(2 * options_.max_message_bytes));
+    // What one connection can queue while the learner is busy: about 16 MiB of the largest messages.
+    socket_.set(zmq::sockopt::rcvhwm, static_cast<int>(std::clamp<std::size_t>(
+                                          kQueueBytesPerPeer / options_.max_message_bytes, 4, 1000)));
     if (!options_.curve_secret_key.empty()) StartCurve();
     try {
       socket_.bind(options_.bind);
@@ -112,15 +154,17 @@ class LearnerServer::Impl {
     return counters_;
   }
   int worker_count() const { return static_cast<int>(peers_.size()); }
+  std::uint64_t max_episode_steps() const { return max_steps_; }
+  std::size_t max_message_bytes() const { return options_.max_message_bytes; }
 
-  bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+  bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, std::uint64_t count,
                     std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop) {
     policy_ = policy;
     first_ = first;
     received_.assign(count, std::nullopt);
     missing_ = count;
     pending_.clear();
-    for (int i = 0; i < count; ++i) pending_.push_back(first + i);
+    for (std::uint64_t i = 0; i < count; ++i) pending_.push_back(first + i);
     pb::Envelope update;
     *update.mutable_policy()->mutable_policy() = policy_;
     const std::string update_bytes = Serialize(update);
@@ -128,6 +172,7 @@ class LearnerServer::Impl {
     for (auto& [id, peer] : peers_) {
       // The socket was not read during the update: nobody's silence counts from before now.
       peer.last_seen = now;
+      peer.owed_since = now;
       peer.outstanding.clear();
       Send(id, update_bytes);
     }
@@ -137,6 +182,7 @@ class LearnerServer::Impl {
       if (should_stop && should_stop()) return false;
       Assign();
       Turn();
+      BackUpLateWorkers();
     }
     batch->clear();
     batch->reserve(count);
@@ -186,6 +232,10 @@ class LearnerServer::Impl {
     std::uint32_t pid = 0;
     Clock::time_point last_seen;
     std::vector<std::uint64_t> outstanding;  // assigned episodes not yet received, ascending
+    Clock::time_point owed_since;            // since when it owes a delivery (its deadline's start)
+    bool late = false;                       // missed a deadline and has not delivered since
+    std::optional<std::uint64_t> declined_version;  // a policy version it refused
+    std::uint64_t assignments_sent = 0;      // since its last Welcome
   };
 
   // The ZAP handler must be bound before the first handshake, so before the ROUTER binds.
@@ -284,23 +334,36 @@ class LearnerServer::Impl {
       const std::size_t shares = 4 * peers_.size();
       return std::max<std::size_t>(1, (pending_.size() + shares - 1) / shares);
     };
-    for (auto& [id, peer] : peers_) {
-      for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() < 2 * c; c = chunk()) {
-        // The longest run of consecutive indices at the front, up to one chunk.
-        const std::uint64_t start = pending_.front();
-        std::uint32_t n = 0;
-        while (!pending_.empty() && n < c && pending_.front() == start + n) {
-          peer.outstanding.push_back(pending_.front());
-          pending_.pop_front();
-          ++n;
+    const std::uint64_t version = policy_.policy_version();
+    const bool someone_on_time = std::any_of(peers_.begin(), peers_.end(), [&](const auto& p) {
+      return !p.second.late && p.second.declined_version != version;
+    });
+    // Workers on time first; a late one gets one episode at a time (a stuck worker costs one backup).
+    for (const bool late_pass : {false, true}) {
+      for (auto& [id, peer] : peers_) {
+        if (peer.late != late_pass || peer.declined_version == version) continue;
+        const bool probation = peer.late && someone_on_time;
+        for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() < (probation ? 1 : 2 * c);
+             c = chunk()) {
+          if (probation) c = 1;
+          if (peer.outstanding.empty()) peer.owed_since = Clock::now();
+          // The longest run of consecutive indices at the front, up to one chunk.
+          const std::uint64_t start = pending_.front();
+          std::uint32_t n = 0;
+          while (!pending_.empty() && n < c && pending_.front() == start + n) {
+            peer.outstanding.push_back(pending_.front());
+            pending_.pop_front();
+            ++n;
+          }
+          pb::Envelope e;
+          auto* a = e.mutable_assignment();
+          a->set_policy_version(version);
+          a->set_first_episode(start);
+          a->set_episode_count(n);
+          a->set_seed_stream(0);
+          Send(id, Serialize(e));
+          ++peer.assignments_sent;
         }
-        pb::Envelope e;
-        auto* a = e.mutable_assignment();
-        a->set_policy_version(policy_.policy_version());
-        a->set_first_episode(start);
-        a->set_episode_count(n);
-        a->set_seed_stream(0);
-        Send(id, Serialize(e));
       }
     }
   }
@@ -353,14 +416,18 @@ class LearnerServer::Impl {
     }
     if (e.has_hello()) return OnHello(id, e.hello());
     auto it = peers_.find(id);
-    if (it == peers_.end() && (e.has_trajectory() || e.has_heartbeat())) {
+    if (it == peers_.end() && (e.has_trajectory() || e.has_heartbeat() || e.has_decline())) {
       ++counters_.unknown_peer;
       SendReject(id, pb::UNKNOWN_PEER, "send Hello first");
       return;
     }
     if (e.has_heartbeat()) {
       it->second.last_seen = Clock::now();
-      return;
+      return OnHeartbeat(id, it->second, e.heartbeat());
+    }
+    if (e.has_decline()) {
+      it->second.last_seen = Clock::now();
+      return OnDecline(id, it->second, e.decline());
     }
     if (e.has_trajectory()) {
       it->second.last_seen = Clock::now();
@@ -368,11 +435,24 @@ class LearnerServer::Impl {
     }
     ++counters_.malformed;
     Log("rejected a message from %s: %s", name, "no body, or a body only the learner sends [malformed]");
-    SendReject(id, pb::MALFORMED, "expected hello, trajectory or heartbeat");
+    SendReject(id, pb::MALFORMED, "expected hello, trajectory, heartbeat or decline");
+  }
+
+  void RejectOutOfBounds(const std::string& id, const std::string& what) {
+    ++counters_.out_of_bounds;
+    Log("rejected a message from %s: %s", PeerName(id), what + " [out of bounds]");
+    SendReject(id, pb::OUT_OF_BOUNDS, what);
   }
 
   void OnHello(const std::string& id, const pb::Hello& hello) {
+    if (hello.worker_id().size() > kMaxNameBytes || hello.host().size() > kMaxNameBytes)
+      return RejectOutOfBounds(id, "Hello.worker_id is " + std::to_string(hello.worker_id().size()) +
+                                       " bytes and Hello.host " + std::to_string(hello.host().size()) +
+                                       ", expected at most " + std::to_string(kMaxNameBytes) + " each");
     auto it = peers_.find(id);
+    if (it == peers_.end() && peers_.size() >= options_.max_workers)
+      return RejectOutOfBounds(id, "already " + std::to_string(peers_.size()) + " workers, expected at most " +
+                                       std::to_string(options_.max_workers) + " (--max-workers)");
     if (it != peers_.end()) {
       Reclaim(it->second);
       Log("worker %s rejoined (%s)", PeerName(id), "index " + std::to_string(it->second.index));
@@ -388,6 +468,8 @@ class LearnerServer::Impl {
     it->second.host = hello.host();
     it->second.pid = hello.pid();
     it->second.last_seen = Clock::now();
+    it->second.assignments_sent = 0;
+    it->second.declined_version.reset();
     pb::Envelope e;
     auto* w = e.mutable_welcome();
     w->set_worker_index(it->second.index);
@@ -410,36 +492,145 @@ class LearnerServer::Impl {
                 " [stale " + std::to_string(counters_.stale) + "]");
       return;
     }
-    const std::uint64_t k = t.episode_index();
-    if (k < first_ || k >= first_ + received_.size() || received_[k - first_]) {
-      ++counters_.unexpected;
-      return;
-    }
+    // Checked before anything else, so that a bad episode is rejected whether or not another copy came first.
     std::string error;
-    if (!ValidateTrajectory(t, config_.ppo(), &error)) {
+    if (static_cast<std::uint64_t>(t.reward_size()) > max_steps_) {
+      error = std::to_string(t.reward_size()) + " steps, more than the time limit allows (" +
+              std::to_string(max_steps_) + " = success.train_time_limit_s / control_period_s)";
+    } else {
+      ValidateTrajectory(t, config_.ppo(), &error);
+    }
+    if (!error.empty()) {
       ++counters_.invalid_trajectories;
       Log("rejected a trajectory from %s: %s", PeerName(id), error + " [invalid trajectory]");
       SendReject(id, pb::INVALID_TRAJECTORY, error);
-      return;  // its episode stays outstanding and is reassigned if the worker dies
+      return;  // its episode stays outstanding and is reassigned if the worker dies or is late
+    }
+    const std::uint64_t k = t.episode_index();
+    if (k >= first_ && k - first_ < received_.size() && received_[k - first_]) {
+      ++counters_.duplicates;  // a late worker's copy of an episode a backup already delivered
+      peer.late = false;
+      peer.owed_since = Clock::now();
+      return;
+    }
+    if (k < first_ || k - first_ >= received_.size()) {
+      ++counters_.unexpected;
+      return;
     }
     trajectory->set_worker(peer.index);
+    trajectory->DiscardUnknownFields();  // what is kept is bounded by the steps
+    const auto now = Clock::now();
+    if (t.reward_size() > 0) {
+      step_times_.push_back(Seconds(now - peer.owed_since) / t.reward_size());
+      if (step_times_.size() > kStepSamples) step_times_.pop_front();
+    }
+    peer.owed_since = now;
+    peer.late = false;
     received_[k - first_] = std::move(*trajectory);
     --missing_;
-    auto& out = peer.outstanding;
-    out.erase(std::remove(out.begin(), out.end(), k), out.end());
-    pending_.erase(std::remove(pending_.begin(), pending_.end(), k), pending_.end());
+    for (auto& [other_id, other] : peers_) {  // every copy of it, wherever it went
+      std::erase(other.outstanding, k);
+    }
+    std::erase(pending_, k);
+  }
+
+  bool Owed(std::uint64_t k) const { return k >= first_ && k - first_ < received_.size() && !received_[k - first_]; }
+
+  // Puts episodes back into the queue (kept sorted and without repeats).
+  void Requeue(const std::vector<std::uint64_t>& episodes, std::uint64_t* counter) {
+    for (std::uint64_t k : episodes) {
+      if (!Owed(k)) continue;
+      pending_.push_back(k);
+      ++*counter;
+    }
+    std::sort(pending_.begin(), pending_.end());
+    pending_.erase(std::unique(pending_.begin(), pending_.end()), pending_.end());
+  }
+
+  void OnDecline(const std::string& id, Peer& peer, const pb::Decline& d) {
+    ++counters_.declined;
+    const std::uint64_t current = policy_.policy_version();
+    std::vector<std::uint64_t> back;
+    if (d.policy_version() == current) {
+      if (d.episode_count() == 0) {
+        peer.declined_version = current;
+        back.swap(peer.outstanding);
+      } else {  // the range, intersected with what it owes: never expanded
+        const std::uint64_t lo = d.first_episode();
+        const std::uint64_t hi = lo + std::min(d.episode_count(), std::numeric_limits<std::uint64_t>::max() - lo);
+        for (std::uint64_t k : peer.outstanding)
+          if (k >= lo && k < hi) back.push_back(k);
+        std::erase_if(peer.outstanding, [&](std::uint64_t k) { return k >= lo && k < hi; });
+      }
+    }
+    Requeue(back, &counters_.reassigned_episodes);
+    if (counters_.declined <= 20 || counters_.declined % 100 == 0) {
+      const std::string what = d.episode_count() == 0
+                                   ? "policy version " + std::to_string(d.policy_version())
+                                   : "episodes " + std::to_string(d.first_episode()) + " +" +
+                                         std::to_string(d.episode_count()) + " of policy version " +
+                                         std::to_string(d.policy_version());
+      Log("worker %s declined %s", PeerName(id),
+          what + ": " + d.reason().substr(0, 300) + "; " + std::to_string(back.size()) +
+              " episodes re-run elsewhere [declines " + std::to_string(counters_.declined) + "]");
+    }
+  }
+
+  // A worker that has received every Assignment and holds no episode of the current version has lost the
+  // ones it owes (it dropped them, e.g. refusing the policy without a Decline).
+  void OnHeartbeat(const std::string& id, Peer& peer, const pb::Heartbeat& h) {
+    if (peer.outstanding.empty() || h.assignments_received() != peer.assignments_sent) return;
+    if (h.queued_episodes() != 0 && h.policy_version() == policy_.policy_version()) return;
+    const std::size_t owed = peer.outstanding.size();
+    std::vector<std::uint64_t> back;
+    back.swap(peer.outstanding);
+    Requeue(back, &counters_.reassigned_episodes);
+    peer.late = true;  // until it delivers again
+    Log("worker %s %s", PeerName(id),
+        "holds " + std::to_string(h.queued_episodes()) + " queued episodes of policy version " +
+            std::to_string(h.policy_version()) + " after all " + std::to_string(peer.assignments_sent) +
+            " assignments, but owes " + std::to_string(owed) + " of version " +
+            std::to_string(policy_.policy_version()) + ": re-running them elsewhere");
+  }
+
+  double StepTime() const {
+    std::vector<double> v(step_times_.begin(), step_times_.end());
+    std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+    return v[v.size() / 2];
+  }
+
+  // Backup tasks: a worker past its deadline has its owed episodes handed out again (the first copy wins).
+  void BackUpLateWorkers() {
+    if (options_.backup_factor == 0 || step_times_.empty() || peers_.size() < 2) return;
+    const double deadline_s =
+        options_.backup_factor * static_cast<double>(max_steps_) * StepTime() + options_.backup_slack_s;
+    const auto now = Clock::now();
+    for (auto& [id, peer] : peers_) {
+      if (peer.outstanding.empty() || Seconds(now - peer.owed_since) <= deadline_s) continue;
+      const std::size_t owed = peer.outstanding.size();
+      // Its copies stay in its queue: if it delivers first, the backups' copies are the duplicates.
+      Requeue(peer.outstanding, &counters_.backup_episodes);
+      peer.outstanding.clear();
+      const bool first_time = !peer.late;
+      peer.late = true;
+      if (first_time || ++late_logs_ % 100 == 0) {
+        char why[200];
+        std::snprintf(why, sizeof why,
+                      "no episode for %.3f s, deadline %.3f s (%g x %llu steps x %.2g s + %g s); %zu owed episodes "
+                      "backed up elsewhere [backup episodes %llu]",
+                      Seconds(now - peer.owed_since), deadline_s, options_.backup_factor,
+                      static_cast<unsigned long long>(max_steps_), StepTime(), options_.backup_slack_s, owed,
+                      static_cast<unsigned long long>(counters_.backup_episodes));
+        Log("worker %s late: %s", PeerName(id), why);
+      }
+      peer.owed_since = now;
+    }
   }
 
   // A worker's unfinished episodes go back to the front of the queue, in order.
   void Reclaim(Peer& peer) {
-    for (std::uint64_t k : peer.outstanding) {
-      if (k < first_ || k >= first_ + received_.size() || received_[k - first_]) continue;
-      pending_.push_back(k);
-      ++counters_.reassigned_episodes;
-    }
+    Requeue(peer.outstanding, &counters_.reassigned_episodes);
     peer.outstanding.clear();
-    std::sort(pending_.begin(), pending_.end());
-    pending_.erase(std::unique(pending_.begin(), pending_.end()), pending_.end());
   }
 
   void DropSilentWorkers() {
@@ -487,7 +678,10 @@ class LearnerServer::Impl {
   pb::PolicySnapshot policy_;
   std::uint64_t first_ = 0;
   std::vector<std::optional<pb::Trajectory>> received_;
-  int missing_ = 0;
+  std::uint64_t missing_ = 0;
+  std::uint64_t max_steps_ = 0;
+  std::deque<double> step_times_;  // seconds per step of the last deliveries, for the deadline
+  std::uint64_t late_logs_ = 0;
   std::deque<std::uint64_t> pending_;  // unassigned episodes, ascending
   Clock::time_point last_heartbeat_;
 };
@@ -498,7 +692,7 @@ LearnerServer::~LearnerServer() = default;
 LearnerServer::LearnerServer(LearnerServer&&) noexcept = default;
 LearnerServer& LearnerServer::operator=(LearnerServer&&) noexcept = default;
 std::string LearnerServer::endpoint() const { return impl_->endpoint(); }
-bool LearnerServer::CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+bool LearnerServer::CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, std::uint64_t count,
                                  std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop) {
   return impl_->CollectBatch(policy, first, count, batch, should_stop);
 }
@@ -509,5 +703,7 @@ int LearnerServer::WaitForWorkers(const pb::PolicySnapshot& policy, int count, d
 void LearnerServer::Shutdown(const std::string& reason) { impl_->Shutdown(reason); }
 int LearnerServer::worker_count() const { return impl_->worker_count(); }
 const ServerCounters& LearnerServer::counters() const { return impl_->counters(); }
+std::uint64_t LearnerServer::max_episode_steps() const { return impl_->max_episode_steps(); }
+std::size_t LearnerServer::max_message_bytes() const { return impl_->max_message_bytes(); }
 
 }  // namespace zerog::learner

@@ -13,8 +13,10 @@
 //            reaches the ROUTER, so it never gets a Welcome).
 //
 // CollectBatch hands the batch's episode indices to the workers in small contiguous chunks, takes a dead
-// worker's unfinished chunks back for the others, and returns the episodes sorted by index, so that the
-// batch does not depend on the workers or the arrival order. Bad input is logged and counted, never fatal.
+// worker's unfinished chunks back for the others, backs up a late worker's episodes on the others (the
+// first copy wins; the deadline rule is in protos/distributed.proto), and returns the episodes sorted by
+// index, so that the batch does not depend on the workers, their speed or the arrival order. Everything a
+// peer sends is bounded (protos/distributed.proto, "Bounds"); bad input is logged and counted, never fatal.
 // Not thread-safe; the socket is only read inside CollectBatch.
 #pragma once
 
@@ -35,7 +37,10 @@ struct ServerOptions {
   double worker_timeout_s = 3;          // a worker silent for longer is dropped
   double heartbeat_interval_s = 0.5;
   std::uint64_t max_policy_lag = 0;     // 0: on-policy
-  std::size_t max_message_bytes = 64u << 20;
+  std::size_t max_message_bytes = 0;    // 0: twice the largest valid Trajectory for the config, >= 64 KiB
+  std::size_t max_workers = 1024;       // a Hello beyond this many workers is refused
+  double backup_factor = 2;             // deadline = factor * max_steps * t_step + slack; 0: no backup tasks
+  double backup_slack_s = 0.05;
   std::string curve_secret_key;                // Z85; empty: no CURVE (plain TCP)
   std::vector<std::string> curve_authorized;   // Z85 public keys of the workers let in
   bool IsValid(std::string* error) const;
@@ -51,14 +56,20 @@ struct ServerCounters {
   std::uint64_t unexpected = 0;         // trajectories outside the current batch or already received
   std::uint64_t joined = 0;
   std::uint64_t dropped_workers = 0;    // silent for longer than the timeout
-  std::uint64_t reassigned_episodes = 0;
+  std::uint64_t reassigned_episodes = 0;   // taken back from dropped, re-joined or declining workers
+  std::uint64_t backup_episodes = 0;       // copies handed out because their worker was late
+  std::uint64_t duplicates = 0;            // second copies of an episode already received (dropped)
+  std::uint64_t declined = 0;              // Declines received
+  std::uint64_t out_of_bounds = 0;         // Hellos beyond a bound (id or host length, worker count)
   std::uint64_t refused_handshakes = 0; // CURVE clients not authorized (a refused peer keeps retrying)
   std::string BriefReport() const;      // "malformed 1, wrong version 1, ..."
 };
 
 class LearnerServer {
  public:
-  // Binds the socket; throws std::runtime_error naming the endpoint when it cannot.
+  // Binds the socket; throws std::runtime_error naming the endpoint when it cannot, std::invalid_argument
+  // for options or a config outside the bounds (an episode of more than 1,000,000 steps, a batch of more
+  // than 2^31 - 1 samples).
   LearnerServer(const pb::ExperimentConfig& config, const ServerOptions& options);
   ~LearnerServer();
   LearnerServer(LearnerServer&&) noexcept;
@@ -69,7 +80,7 @@ class LearnerServer {
 
   // Collects training episodes [first, first + count) acted by `policy` into *batch, sorted by episode index.
   // Returns false without a full batch when should_stop() turns true (checked every 50 ms).
-  bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+  bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, std::uint64_t count,
                     std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop);
 
   // Welcomes workers (with `policy`) until `count` have joined, timeout_s has passed or should_stop() turns
@@ -82,6 +93,9 @@ class LearnerServer {
   void Shutdown(const std::string& reason);
 
   int worker_count() const;
+  // The largest episode a worker may send (the time limit's steps) and the message limit in force.
+  std::uint64_t max_episode_steps() const;
+  std::size_t max_message_bytes() const;
   const ServerCounters& counters() const;
 
  private:

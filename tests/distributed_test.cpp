@@ -10,15 +10,19 @@
 #include <zmq.hpp>
 
 #include <cerrno>
+#include <atomic>
 #include <chrono>
+#include <cmath>
 #include <functional>
 #include <regex>
 #include <set>
 #include <thread>
 
+#include "common/config.h"
 #include "common/curve_keys.h"
 #include "common/policy.h"
 #include "distributed.pb.h"
+#include "learner/ppo_learner.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -294,6 +298,311 @@ TEST(DistributedTraining, ZerogTrainStopsEveryProcessOnSigterm) {
   for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
   const std::string log = train.log();
   EXPECT_NE(log.find("stopped by a signal"), std::string::npos) << log;
+}
+
+// --- Stragglers, refusals and bounds --------------------------------------------------------------------
+
+// tests/peers/zerog_peer.py: a pyzmq peer that speaks the protocol badly on purpose.
+std::unique_ptr<Process> StartPeer(const std::vector<std::string>& args, const std::string& log) {
+  std::vector<std::string> argv = {"/usr/bin/python3", std::string(ZEROG_SOURCE_DIR) + "/tests/peers/zerog_peer.py"};
+  argv.insert(argv.end(), args.begin(), args.end());
+  return std::make_unique<Process>(argv, log);
+}
+
+std::uint64_t CounterValue(const std::string& log, const std::string& name) {
+  std::smatch m;
+  if (!std::regex_search(log, m, std::regex(name + " ([0-9]+)"))) return 0;
+  return std::stoull(m[1]);
+}
+
+// A stuck worker (heartbeats, never a trajectory) and one that silently dropped its episodes, beside one real
+// worker: the learner's deadline and the heartbeat's counts hand their episodes to the real worker, and
+// the policy is the one trained in one process.
+TEST(DistributedStragglers, StuckAndSilentlyIdlePeersBesideARealWorkerLeaveThePolicyAsInProcess) {
+  const std::string dir = TempDir("dist_stuck");
+  const std::string config = TinyConfig(dir);
+  const int episodes = 60;
+  const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
+  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "3"});
+  auto stuck = StartPeer({"silent", c.endpoint, "stuck"}, dir + "/stuck.log");
+  auto idle = StartPeer({"idle", c.endpoint, "idle"}, dir + "/idle.log");
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*stuck, "welcomed") && LogHas(*idle, "welcomed"); }, 20))
+      << stuck->log() << idle->log();
+  c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
+  ExpectCleanEnd(c);
+  for (auto* peer : {stuck.get(), idle.get()}) {
+    EXPECT_EQ(peer->Wait(15), 0) << peer->log();
+    std::smatch m;
+    const std::string out = peer->log();
+    ASSERT_TRUE(std::regex_search(out, m, std::regex("assigned ([0-9]+) episodes"))) << out;
+    EXPECT_GE(std::stoi(m[1]), 1) << out;  // it was given work that it never did
+  }
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("worker stuck late: no episode for"), std::string::npos) << log;
+  EXPECT_NE(log.find("worker idle holds 0 queued episodes"), std::string::npos) << log;
+  EXPECT_GE(CounterValue(log, "backup episodes"), 1u) << log;
+  EXPECT_NE(log.find("episodes     60/60"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+// Sits between a worker and the learner and poisons one PolicyUpdate (a NaN weight): a real worker sees a
+// real learner send a policy it must refuse.
+class PoisoningProxy {
+ public:
+  PoisoningProxy(const std::string& learner, const std::string& worker_id, std::uint64_t poisoned_version)
+      : front_(context_, zmq::socket_type::router), back_(context_, zmq::socket_type::dealer) {
+    front_.set(zmq::sockopt::linger, 0);
+    back_.set(zmq::sockopt::linger, 0);
+    back_.set(zmq::sockopt::routing_id, worker_id);
+    front_.bind("tcp://127.0.0.1:0");
+    back_.connect(learner);
+    endpoint_ = front_.get(zmq::sockopt::last_endpoint);
+    thread_ = std::thread([this, poisoned_version] { Run(poisoned_version); });
+  }
+  ~PoisoningProxy() {
+    stop_ = true;
+    thread_.join();
+  }
+  const std::string& endpoint() const { return endpoint_; }
+  int poisoned() const { return poisoned_; }
+
+ private:
+  void Run(std::uint64_t version) {
+    std::string worker;
+    while (!stop_) {
+      zmq::pollitem_t items[] = {{front_.handle(), 0, ZMQ_POLLIN, 0}, {back_.handle(), 0, ZMQ_POLLIN, 0}};
+      zmq::poll(items, 2, std::chrono::milliseconds(20));
+      zmq::message_t id, m;
+      while (front_.recv(id, zmq::recv_flags::dontwait)) {
+        worker = id.to_string();
+        if (front_.recv(m, zmq::recv_flags::dontwait)) (void)back_.send(m, zmq::send_flags::dontwait);
+      }
+      while (back_.recv(m, zmq::recv_flags::dontwait)) {
+        pb::Envelope e;
+        std::string bytes = m.to_string();
+        if (e.ParseFromString(bytes) && e.has_policy() && e.policy().policy().policy_version() == version) {
+          auto* p = e.mutable_policy()->mutable_policy();
+          p->mutable_layers(0)->set_weight(3, std::nanf(""));
+          p->set_weights_checksum(PolicyChecksum(*p));  // sealed: the NaN is what the worker finds
+          bytes = e.SerializeAsString();
+          ++poisoned_;
+        }
+        if (worker.empty()) continue;
+        (void)front_.send(zmq::buffer(worker), zmq::send_flags::sndmore | zmq::send_flags::dontwait);
+        (void)front_.send(zmq::buffer(bytes), zmq::send_flags::dontwait);
+      }
+    }
+  }
+
+  zmq::context_t context_;
+  zmq::socket_t front_, back_;
+  std::string endpoint_;
+  std::thread thread_;
+  std::atomic<bool> stop_{false};
+  std::atomic<int> poisoned_{0};
+};
+
+TEST(DistributedStragglers, AWorkerThatRefusesAPolicyTellsTheLearnerAndItsEpisodesRunElsewhere) {
+  const std::string dir = TempDir("dist_refuse");
+  const std::string config = TinyConfig(dir);
+  const std::uint64_t reference = InProcessChecksum(dir, config, 30);
+  Cluster c = StartCluster(dir, config, 30, 0, {"--wait-workers", "2"});
+  PoisoningProxy proxy(c.endpoint, "refuser", 2);
+  c.workers.push_back(StartWorker(proxy.endpoint(), dir + "/refuser.log", {"--id", "refuser"}));
+  c.workers.push_back(StartWorker(c.endpoint, dir + "/worker1.log"));
+  ExpectCleanEnd(c);
+  EXPECT_GE(proxy.poisoned(), 1);
+  const std::string refuser = c.workers[0]->log();
+  EXPECT_NE(refuser.find("refused policy version 2: "), std::string::npos) << refuser;
+  EXPECT_NE(refuser.find("is not finite"), std::string::npos) << refuser;
+  EXPECT_NE(refuser.find("(told the learner)"), std::string::npos) << refuser;
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("worker refuser declined policy version 2: "), std::string::npos) << log;
+  EXPECT_NE(log.find("update    3  episodes     30/30"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+// Every bound a worker's message can cross, crossed by a pyzmq peer beside a real worker: each is answered
+// with a Reject naming it, and the run completes with the in-process policy.
+TEST(DistributedBounds, APeerPastEveryBoundIsRejectedAndTheRunGoesOn) {
+  const std::string dir = TempDir("dist_bounds");
+  const std::string config = TinyConfig(dir);
+  const pb::ExperimentConfig loaded = LoadConfig(config);
+  const long steps = std::lround(loaded.success().train_time_limit_s() / loaded.control_period_s());
+  const std::uint64_t reference = InProcessChecksum(dir, config, 30);
+  Cluster c = StartCluster(dir, config, 30, 0, {"--max-message-mib", "1", "--max-workers", "2", "--wait-workers", "2"});
+  c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
+  auto peer = StartPeer({"bounds", c.endpoint, "bad-peer", std::to_string(steps + 1), std::to_string(1536 * 1024)},
+                        dir + "/peer.log");
+  ASSERT_EQ(peer->Wait(60), 0) << peer->log();
+  const std::string out = peer->log();
+  for (const std::string& line :
+       {std::string("long-id OUT_OF_BOUNDS Hello.worker_id is 300 bytes and Hello.host 9, expected at most 255 each"),
+        std::string("long-host OUT_OF_BOUNDS Hello.worker_id is 8 bytes and Hello.host 1000, expected at most 255"),
+        std::string("too-many-workers OUT_OF_BOUNDS already 2 workers, expected at most 2 (--max-workers)"),
+        "too-many-steps INVALID_TRAJECTORY " + std::to_string(steps + 1) + " steps, more than the time limit allows (" +
+            std::to_string(steps) + " = success.train_time_limit_s / control_period_s)",
+        std::string("oversized OVERSIZED message larger than 1048576 bytes"), std::string("after MALFORMED")})
+    EXPECT_NE(out.find(line), std::string::npos) << line << "\n" << out;
+  ExpectCleanEnd(c);
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("worker bad-peer declined episodes 0 +18446744073709551615 of policy version 0"),
+            std::string::npos) << log;
+  EXPECT_EQ(CounterValue(log, "out of bounds"), 3u) << log;
+  EXPECT_NE(log.find("worker bad-peer dropped"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+TEST(DistributedBounds, LearnerOptionsAndConfigsOutsideTheBoundsAreOneLineAndExitCode2) {
+  const std::string dir = TempDir("dist_bound_args");
+  const std::string config = TinyConfig(dir);
+  const std::string long_episodes =
+      TinyConfig(dir, "long.pbtxt", "train_time_limit_s: 5", "train_time_limit_s: 1e9");
+  struct Case {
+    std::vector<std::string> extra;
+    std::string config, expected;
+  };
+  const std::vector<Case> cases = {
+      {{"--max-message-mib", "5000"}, config, "--max-message-mib: 5000, expected 1..1024"},
+      {{"--max-message-mib", "0"}, config, "--max-message-mib: 0, expected 1..1024"},
+      {{"--max-workers", "0"}, config, "--max-workers: 0, expected 1..65536"},
+      {{"--backup-factor", "0.5"}, config, "backup_factor: expected 0 (no backup tasks) or 1..100"},
+      {{"--backup-factor", "fast"}, config, "--backup-factor: 'fast', expected a number"},
+      {{}, long_episodes, "success.train_time_limit_s / control_period_s = 10000000000 steps, expected 1..1000000"},
+  };
+  for (std::size_t i = 0; i < cases.size(); ++i) {
+    std::vector<std::string> argv = {ZEROG_LEARNER_BIN, "--config", cases[i].config, "--out",
+                                     dir + "/run" + std::to_string(i), "--bind", "tcp://127.0.0.1:0"};
+    argv.insert(argv.end(), cases[i].extra.begin(), cases[i].extra.end());
+    Process p(argv, dir + "/case" + std::to_string(i) + ".log");
+    const auto code = p.Wait(20);
+    ASSERT_TRUE(code.has_value()) << i;
+    EXPECT_EQ(*code, 2) << i << ": " << p.log();
+    const std::string out = p.log();
+    EXPECT_NE(out.find(cases[i].expected), std::string::npos) << i << ": " << out;
+    EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << i << ": " << out;
+  }
+}
+
+// A fake learner (a ROUTER in the test) sends a real zerog-worker what a broken or hostile learner could.
+class FakeLearner {
+ public:
+  FakeLearner() : socket_(context_, zmq::socket_type::router) {
+    socket_.set(zmq::sockopt::linger, 0);
+    socket_.bind("tcp://127.0.0.1:0");
+    endpoint_ = socket_.get(zmq::sockopt::last_endpoint);
+  }
+  const std::string& endpoint() const { return endpoint_; }
+  void Send(pb::Envelope e) {
+    e.set_protocol_version(pb::PROTOCOL_V1);
+    (void)socket_.send(zmq::buffer(worker_), zmq::send_flags::sndmore);
+    (void)socket_.send(zmq::buffer(e.SerializeAsString()), zmq::send_flags::none);
+  }
+  // The next message with the wanted body (others are skipped), within `seconds`.
+  std::optional<pb::Envelope> Await(pb::Envelope::BodyCase body, double seconds = 20) {
+    zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
+    for (const auto deadline = Clock::now() + std::chrono::duration<double>(seconds); Clock::now() < deadline;) {
+      zmq::poll(items, 1, std::chrono::milliseconds(50));
+      zmq::message_t id, m;
+      while (socket_.recv(id, zmq::recv_flags::dontwait)) {
+        worker_ = id.to_string();
+        if (!socket_.recv(m, zmq::recv_flags::dontwait)) break;
+        pb::Envelope e;
+        if (e.ParseFromArray(m.data(), static_cast<int>(m.size())) && e.body_case() == body) return e;
+      }
+    }
+    return std::nullopt;
+  }
+
+ private:
+  zmq::context_t context_;
+  zmq::socket_t socket_;
+  std::string endpoint_, worker_;
+};
+
+TEST(DistributedBounds, AWorkerRefusesAbsurdWelcomesAndAssignmentsAndKeepsWorking) {
+  const std::string dir = TempDir("worker_bounds");
+  const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
+  const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
+  FakeLearner fake;
+  auto worker = StartWorker(fake.endpoint(), dir + "/worker.log", {"--id", "w"});
+  ASSERT_TRUE(fake.Await(pb::Envelope::kHello));
+  const auto welcome = [&](const std::function<void(pb::ExperimentConfig*)>& edit) {
+    pb::Envelope e;
+    e.mutable_welcome()->set_worker_index(0);
+    *e.mutable_welcome()->mutable_config() = config;
+    edit(e.mutable_welcome()->mutable_config());
+    *e.mutable_welcome()->mutable_policy() = policy;
+    e.mutable_welcome()->set_heartbeat_interval_s(0.2);
+    fake.Send(e);
+  };
+  welcome([](pb::ExperimentConfig* c) { c->mutable_success()->set_train_time_limit_s(1e12); });
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "success.train_time_limit_s: 1e+12, expected (0, 86400] s"); }, 20))
+      << worker->log();
+  welcome([](pb::ExperimentConfig* c) {  // passes ValidateConfig (one modulation period per step)
+    c->set_control_period_s(1e-9);
+    c->mutable_pwpf()->set_rate_hz(1e9);
+  });
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "control_period_s: 1e-09, expected 1e-4..10 s"); }, 20))
+      << worker->log();
+  welcome([](pb::ExperimentConfig*) {});
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "welcomed as worker 0"); }, 20)) << worker->log();
+
+  const auto assign = [&](std::uint64_t version, std::uint64_t first, std::uint32_t count) {
+    pb::Envelope e;
+    e.mutable_assignment()->set_policy_version(version);
+    e.mutable_assignment()->set_first_episode(first);
+    e.mutable_assignment()->set_episode_count(count);
+    fake.Send(e);
+  };
+  assign(0, 0, 0xffffffffu);  // 2^32 - 1 episodes
+  auto d = fake.Await(pb::Envelope::kDecline);
+  ASSERT_TRUE(d) << worker->log();
+  EXPECT_EQ(d->decline().episode_count(), 0xffffffffu);
+  EXPECT_EQ(d->decline().reason(), "episode_count 4294967295, expected at most 10 (ppo.episodes_per_batch)");
+  assign(0, UINT64_MAX - 2, 5);
+  d = fake.Await(pb::Envelope::kDecline);
+  ASSERT_TRUE(d) << worker->log();
+  EXPECT_NE(d->decline().reason().find("overflows 64 bits"), std::string::npos) << d->decline().reason();
+
+  pb::Envelope update;
+  *update.mutable_policy()->mutable_policy() = policy;
+  auto* poisoned = update.mutable_policy()->mutable_policy();
+  poisoned->set_policy_version(1);
+  poisoned->mutable_layers(1)->set_bias(0, std::nanf(""));
+  poisoned->set_weights_checksum(PolicyChecksum(*poisoned));
+  fake.Send(update);
+  d = fake.Await(pb::Envelope::kDecline);
+  ASSERT_TRUE(d) << worker->log();
+  EXPECT_EQ(d->decline().policy_version(), 1u);
+  EXPECT_EQ(d->decline().episode_count(), 0u);
+  EXPECT_NE(d->decline().reason().find("is not finite"), std::string::npos) << d->decline().reason();
+  assign(1, 0, 2);
+  d = fake.Await(pb::Envelope::kDecline);
+  ASSERT_TRUE(d) << worker->log();
+  EXPECT_EQ(d->decline().first_episode(), 0u);
+  EXPECT_EQ(d->decline().episode_count(), 2u);
+  EXPECT_NE(d->decline().reason().find("policy version 1 refused: "), std::string::npos) << d->decline().reason();
+
+  // Still working with the policy it kept: one episode of version 0, then an honest heartbeat.
+  assign(0, 7, 1);
+  const auto t = fake.Await(pb::Envelope::kTrajectory);
+  ASSERT_TRUE(t) << worker->log();
+  EXPECT_EQ(t->trajectory().episode_index(), 7u);
+  EXPECT_EQ(t->trajectory().policy_version(), 0u);
+  std::string error;
+  EXPECT_TRUE(learner::ValidateTrajectory(t->trajectory(), config.ppo(), &error)) << error;
+  const auto beat = fake.Await(pb::Envelope::kHeartbeat);
+  ASSERT_TRUE(beat) << worker->log();
+  EXPECT_EQ(beat->heartbeat().assignments_received(), 4u);
+  EXPECT_EQ(beat->heartbeat().queued_episodes(), 0u);
+  EXPECT_EQ(beat->heartbeat().policy_version(), 0u);
+
+  pb::Envelope shutdown;
+  shutdown.mutable_shutdown()->set_reason("test over");
+  fake.Send(shutdown);
+  EXPECT_EQ(worker->Wait(15), 0) << worker->log();
+  EXPECT_TRUE(Gone(worker->pid()));
 }
 
 // --- CURVE ------------------------------------------------------------------------------------------------

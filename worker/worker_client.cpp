@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <cstring>
 #include <deque>
+#include <utility>
 #include <optional>
 #include <set>
 
@@ -23,6 +24,37 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+std::string Num(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", v);
+  return buf;
+}
+
+// Physical ranges of a Welcome's config beyond ValidateConfig (protos/distributed.proto, "Bounds"): a
+// learner must not be able to make a worker count steps past what it can hold.
+constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;
+bool CheckWelcomeBounds(const pb::Welcome& w, std::string* error) {
+  const auto& c = w.config();
+  const auto out = [&](const std::string& field, double v, const std::string& expected) {
+    *error = field + ": " + Num(v) + ", expected " + expected;
+    return false;
+  };
+  if (!(c.control_period_s() >= 1e-4 && c.control_period_s() <= 10))
+    return out("control_period_s", c.control_period_s(), "1e-4..10 s");
+  for (const auto& [field, limit] : {std::pair{"success.train_time_limit_s", c.success().train_time_limit_s()},
+                                     std::pair{"success.test_time_limit_s", c.success().test_time_limit_s()}}) {
+    if (!(limit > 0 && limit <= 86400)) return out(field, limit, "(0, 86400] s");
+    const double steps = limit / c.control_period_s();
+    if (!(steps <= kMaxEpisodeSteps))
+      return out(std::string(field) + " / control_period_s", steps, "at most 1000000 steps per episode");
+  }
+  if (c.ppo().episodes_per_batch() > 1'000'000)
+    return out("ppo.episodes_per_batch", c.ppo().episodes_per_batch(), "at most 1000000");
+  if (!(w.heartbeat_interval_s() == 0 || (w.heartbeat_interval_s() >= 0.001 && w.heartbeat_interval_s() <= 60)))
+    return out("heartbeat_interval_s", w.heartbeat_interval_s(), "0.001..60 s (or 0: 0.5 s)");
+  return true;
+}
 
 std::string HostName() {
   char host[256] = {};
@@ -86,18 +118,28 @@ class Client {
       if (welcomed_ && Seconds(Clock::now() - last_tx_) >= heartbeat_interval_s_) {
         pb::Envelope e;
         e.mutable_heartbeat()->set_policy_version(rollout_ ? rollout_->policy_version() : 0);
-        e.mutable_heartbeat()->set_queued_episodes(static_cast<std::uint32_t>(queue_.size()));
+        e.mutable_heartbeat()->set_queued_episodes(
+            static_cast<std::uint32_t>(std::min<std::uint64_t>(QueuedEpisodes(), UINT32_MAX)));
+        e.mutable_heartbeat()->set_assignments_received(assignments_received_);
         Send(e);
       }
     }
   }
 
  private:
-  struct Episode {
+  // An Assignment's episodes [first, first + count), held as a range.
+  struct Episodes {
     std::uint64_t version;
-    std::uint64_t index;
+    std::uint64_t first;
+    std::uint64_t count;
     std::uint32_t seed_stream;
   };
+
+  std::uint64_t QueuedEpisodes() const {
+    std::uint64_t n = 0;
+    for (const Episodes& e : queue_) n += e.count;  // each <= episodes_per_batch: no overflow
+    return n;
+  }
 
   void Log(const char* fmt, double value) {
     std::printf("worker %s: ", id_.c_str());
@@ -193,7 +235,7 @@ class Client {
 
   void OnWelcome(const pb::Welcome& w) {
     std::string error;
-    if (!ValidateConfig(w.config(), &error)) {
+    if (!ValidateConfig(w.config(), &error) || !CheckWelcomeBounds(w, &error)) {
       Log("refused the learner's config: " + error);
       return;
     }
@@ -210,32 +252,79 @@ class Client {
     index_ = w.worker_index();
     if (w.heartbeat_interval_s() > 0) heartbeat_interval_s_ = w.heartbeat_interval_s();
     queue_.clear();
+    assignments_received_ = 0;
+    declined_version_.reset();
     welcomed_ = true;
     ++welcomes_;
     Log("welcomed as worker " + std::to_string(index_) + ", policy version " +
         std::to_string(rollout_->policy_version()));
   }
 
+  void SendDecline(std::uint64_t version, std::uint64_t first, std::uint64_t count, const std::string& reason) {
+    pb::Envelope e;
+    auto* d = e.mutable_decline();
+    d->set_policy_version(version);
+    d->set_first_episode(first);
+    d->set_episode_count(count);
+    d->set_reason(reason);
+    Send(e);
+  }
+
   void OnPolicy(const pb::PolicySnapshot& policy) {
     if (!rollout_) return;
     const Status s = rollout_->SetPolicy(policy);
     if (!s.ok()) {
-      Log("refused policy version " + std::to_string(policy.policy_version()) + ": " + s.message());
+      // Keeps acting with the previous policy; the learner re-runs this version's episodes elsewhere.
+      Log("refused policy version " + std::to_string(policy.policy_version()) + ": " + s.message() +
+          " (told the learner)");
+      declined_version_ = policy.policy_version();
+      declined_reason_ = s.message();
+      SendDecline(policy.policy_version(), 0, 0, s.message());
+      std::erase_if(queue_, [&](const Episodes& e) { return e.version != rollout_->policy_version(); });
       return;
     }
     last_policy_ = policy;
-    std::erase_if(queue_, [&](const Episode& e) { return e.version != rollout_->policy_version(); });
+    std::erase_if(queue_, [&](const Episodes& e) { return e.version != rollout_->policy_version(); });
   }
 
   void OnAssignment(const pb::Assignment& a) {
-    if (!rollout_ || a.policy_version() != rollout_->policy_version()) return;  // outdated: the learner moved on
-    for (std::uint32_t i = 0; i < a.episode_count(); ++i)
-      queue_.push_back({a.policy_version(), a.first_episode() + i, a.seed_stream()});
+    ++assignments_received_;
+    if (!rollout_) return;
+    const std::uint64_t current = rollout_->policy_version();
+    const auto decline = [&](const std::string& why) {
+      Log("declined episodes " + std::to_string(a.first_episode()) + " +" + std::to_string(a.episode_count()) +
+          " of policy version " + std::to_string(a.policy_version()) + ": " + why);
+      SendDecline(a.policy_version(), a.first_episode(), a.episode_count(), why);
+    };
+    if (a.policy_version() < current) return;  // outdated: the learner moved on
+    if (a.policy_version() != current) {
+      return decline(declined_version_ == a.policy_version()
+                         ? "policy version " + std::to_string(a.policy_version()) + " refused: " + declined_reason_
+                         : "policy version " + std::to_string(a.policy_version()) + " not received (have " +
+                               std::to_string(current) + ")");
+    }
+    const std::uint64_t batch = config_.ppo().episodes_per_batch();
+    if (a.episode_count() == 0) return;
+    if (a.episode_count() > batch)
+      return decline("episode_count " + std::to_string(a.episode_count()) + ", expected at most " +
+                     std::to_string(batch) + " (ppo.episodes_per_batch)");
+    if (a.first_episode() > UINT64_MAX - a.episode_count())
+      return decline("first_episode " + std::to_string(a.first_episode()) + " + episode_count " +
+                     std::to_string(a.episode_count()) + " overflows 64 bits");
+    if (QueuedEpisodes() + a.episode_count() > 4 * batch)
+      return decline(std::to_string(QueuedEpisodes()) + " episodes already queued, expected at most " +
+                     std::to_string(4 * batch) + " (4 x ppo.episodes_per_batch)");
+    queue_.push_back({a.policy_version(), a.first_episode(), a.episode_count(), a.seed_stream()});
   }
 
   void RunOneEpisode() {
-    const Episode ep = queue_.front();
-    queue_.pop_front();
+    Episodes& front = queue_.front();
+    const struct {
+      std::uint64_t version, index;
+      std::uint32_t seed_stream;
+    } ep{front.version, front.first, front.seed_stream};
+    ++front.first;
+    if (--front.count == 0) queue_.pop_front();
     if (ep.seed_stream != seed_stream_) {
       RolloutWorker other(config_, ep.seed_stream);
       if (!other.SetPolicy(last_policy_).ok()) return;
@@ -263,7 +352,10 @@ class Client {
   std::optional<RolloutWorker> rollout_;
   pb::PolicySnapshot last_policy_;
   std::uint32_t seed_stream_ = 0, index_ = 0;
-  std::deque<Episode> queue_;
+  std::deque<Episodes> queue_;
+  std::uint64_t assignments_received_ = 0;
+  std::optional<std::uint64_t> declined_version_;
+  std::string declined_reason_;
   std::uint64_t episodes_ = 0, welcomes_ = 0;
 };
 
