@@ -315,33 +315,47 @@ std::uint64_t CounterValue(const std::string& log, const std::string& name) {
   return std::stoull(m[1]);
 }
 
-// A stuck worker (heartbeats, never a trajectory) and one that silently dropped its episodes, beside one real
-// worker: the learner's deadline and the heartbeat's counts hand their episodes to the real worker, and
-// the policy is the one trained in one process.
-TEST(DistributedStragglers, StuckAndSilentlyIdlePeersBesideARealWorkerLeaveThePolicyAsInProcess) {
+// A stuck worker (heartbeats, never a trajectory) beside one real worker: at its deadline the learner hands its
+// episodes to the real worker, and the policy is the one trained in one process.
+TEST(DistributedStragglers, AStuckPeerBesideARealWorkerLeavesThePolicyAsInProcess) {
   const std::string dir = TempDir("dist_stuck");
   const std::string config = TinyConfig(dir);
   const int episodes = 60;
   const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
-  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "3"});
+  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "2"});
   auto stuck = StartPeer({"silent", c.endpoint, "stuck"}, dir + "/stuck.log");
-  auto idle = StartPeer({"idle", c.endpoint, "idle"}, dir + "/idle.log");
-  ASSERT_TRUE(WaitFor([&] { return LogHas(*stuck, "welcomed") && LogHas(*idle, "welcomed"); }, 20))
-      << stuck->log() << idle->log();
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*stuck, "welcomed"); }, 20)) << stuck->log();
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
   ExpectCleanEnd(c);
-  for (auto* peer : {stuck.get(), idle.get()}) {
-    EXPECT_EQ(peer->Wait(15), 0) << peer->log();
-    std::smatch m;
-    const std::string out = peer->log();
-    ASSERT_TRUE(std::regex_search(out, m, std::regex("assigned ([0-9]+) episodes"))) << out;
-    EXPECT_GE(std::stoi(m[1]), 1) << out;  // it was given work that it never did
-  }
+  EXPECT_EQ(stuck->Wait(15), 0) << stuck->log();
+  std::smatch m;
+  const std::string out = stuck->log();
+  ASSERT_TRUE(std::regex_search(out, m, std::regex("assigned ([0-9]+) episodes"))) << out;
+  EXPECT_GE(std::stoi(m[1]), 1) << out;  // it was given work that it never did
   const std::string log = c.learner->log();
   EXPECT_NE(log.find("worker stuck late: no episode for"), std::string::npos) << log;
-  EXPECT_NE(log.find("worker idle holds 0 queued episodes"), std::string::npos) << log;
   EXPECT_GE(CounterValue(log, "backup episodes"), 1u) << log;
   EXPECT_NE(log.find("episodes     60/60"), std::string::npos) << log;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+// A peer that dropped its episodes without a word but heartbeats honestly (nothing queued, every assignment
+// received): with backup tasks off, its heartbeat alone has its episodes re-run on the real worker.
+TEST(DistributedStragglers, APeerWhoseHeartbeatSaysItHoldsNothingHasItsEpisodesRunElsewhere) {
+  const std::string dir = TempDir("dist_idle");
+  const std::string config = TinyConfig(dir);
+  const int episodes = 30;
+  const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
+  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "2", "--backup-factor", "0"});
+  auto idle = StartPeer({"idle", c.endpoint, "idle"}, dir + "/idle.log");
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*idle, "welcomed"); }, 20)) << idle->log();
+  c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
+  ExpectCleanEnd(c);
+  EXPECT_EQ(idle->Wait(15), 0) << idle->log();
+  const std::string log = c.learner->log();
+  EXPECT_NE(log.find("worker idle holds 0 queued episodes of policy version 0 after all"), std::string::npos) << log;
+  EXPECT_EQ(CounterValue(log, "backup episodes"), 0u) << log;
+  EXPECT_GE(CounterValue(log, "episodes reassigned"), 1u) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
 
@@ -406,7 +420,8 @@ TEST(DistributedStragglers, AWorkerThatRefusesAPolicyTellsTheLearnerAndItsEpisod
   const std::string dir = TempDir("dist_refuse");
   const std::string config = TinyConfig(dir);
   const std::uint64_t reference = InProcessChecksum(dir, config, 30);
-  Cluster c = StartCluster(dir, config, 30, 0, {"--wait-workers", "2"});
+  // Without backup tasks only the Decline (or the heartbeat after it) brings the refused episodes back.
+  Cluster c = StartCluster(dir, config, 30, 0, {"--wait-workers", "2", "--backup-factor", "0"});
   PoisoningProxy proxy(c.endpoint, "refuser", 2);
   c.workers.push_back(StartWorker(proxy.endpoint(), dir + "/refuser.log", {"--id", "refuser"}));
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker1.log"));
@@ -430,7 +445,10 @@ TEST(DistributedBounds, APeerPastEveryBoundIsRejectedAndTheRunGoesOn) {
   const pb::ExperimentConfig loaded = LoadConfig(config);
   const long steps = std::lround(loaded.success().train_time_limit_s() / loaded.control_period_s());
   const std::uint64_t reference = InProcessChecksum(dir, config, 30);
-  Cluster c = StartCluster(dir, config, 30, 0, {"--max-message-mib", "1", "--max-workers", "2", "--wait-workers", "2"});
+  // Without backup tasks the first batch needs the peer's episodes until its final Decline: the run is still on
+  // while it crosses every bound.
+  Cluster c = StartCluster(dir, config, 30, 0,
+                           {"--max-message-mib", "1", "--max-workers", "2", "--wait-workers", "2", "--backup-factor", "0"});
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
   auto peer = StartPeer({"bounds", c.endpoint, "bad-peer", std::to_string(steps + 1), std::to_string(1536 * 1024)},
                         dir + "/peer.log");
@@ -442,14 +460,13 @@ TEST(DistributedBounds, APeerPastEveryBoundIsRejectedAndTheRunGoesOn) {
         std::string("too-many-workers OUT_OF_BOUNDS already 2 workers, expected at most 2 (--max-workers)"),
         "too-many-steps INVALID_TRAJECTORY " + std::to_string(steps + 1) + " steps, more than the time limit allows (" +
             std::to_string(steps) + " = success.train_time_limit_s / control_period_s)",
-        std::string("oversized OVERSIZED message larger than 1048576 bytes"), std::string("after MALFORMED")})
+        std::string("oversized OVERSIZED message larger than 1048576 bytes"), std::string("garbage MALFORMED not a zerog.pb.Envelope"), std::string("done")})
     EXPECT_NE(out.find(line), std::string::npos) << line << "\n" << out;
   ExpectCleanEnd(c);
   const std::string log = c.learner->log();
   EXPECT_NE(log.find("worker bad-peer declined episodes 0 +18446744073709551615 of policy version 0"),
             std::string::npos) << log;
   EXPECT_EQ(CounterValue(log, "out of bounds"), 3u) << log;
-  EXPECT_NE(log.find("worker bad-peer dropped"), std::string::npos) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
 

@@ -9,7 +9,13 @@
 // over real ZeroMQ TCP on loopback and answer every Assignment with a recorded 60 s episode at once. Divided
 // by one worker's episode rate, it is the worker count at which the socket, not the workers, limits the
 // collection. One iteration = one batch of 200 episodes; items = episodes.
+//
+// BM_Straggler: the batch's tail when one of 2 real zerog-worker processes stalls: 50 ms into each 200-episode
+// batch it is stopped (SIGSTOP) for stop_ms, then continued (SIGCONT), as a machine that is slow for a while.
+// backup = 0: no backup tasks (the batch waits for it); 2: the default deadline (protos/distributed.proto).
+// stop_ms = 0 is the unslowed run. Each batch acts with a new policy version, as in training.
 #include <benchmark/benchmark.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -21,6 +27,7 @@
 #include <zmq.hpp>
 
 #include "common/config.h"
+#include "common/policy.h"
 #include "distributed.pb.h"
 #include "learner/learner_server.h"
 #include "learner/ppo_learner.h"
@@ -137,6 +144,64 @@ void BM_WorkerScaling(benchmark::State& state) {
   state.counters["workers"] = worker_count;
 }
 BENCHMARK(BM_WorkerScaling)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(3);
+
+void BM_Straggler(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt");
+  PpoLearner learner(OptionsFromConfig(config, "bench"));
+  pb::PolicySnapshot policy = learner.Snapshot();
+  ServerOptions options;
+  options.bind = "tcp://127.0.0.1:0";
+  options.backup_factor = static_cast<double>(state.range(0));
+  const auto stop_for = std::chrono::milliseconds(state.range(1));
+  LearnerServer server(config, options);
+  std::vector<std::unique_ptr<testing::ChildProcess>> workers;
+  for (int i = 0; i < 2; ++i)
+    workers.push_back(std::make_unique<testing::ChildProcess>(
+        std::vector<std::string>{ZEROG_WORKER_BIN, "--connect", server.endpoint()},
+        (std::filesystem::temp_directory_path() / ("zerog_bench_straggler_" + std::to_string(i) + ".log")).string()));
+  if (server.WaitForWorkers(policy, 2, 30, nullptr) < 2) {
+    state.SkipWithError("the workers did not join within 30 s");
+  } else {
+    constexpr int kBatch = 200;
+    std::vector<pb::Trajectory> batch;
+    std::uint64_t first = 0;
+    // One unmeasured batch: the step time is measured from it, as in a run after its first batch.
+    server.CollectBatch(policy, first, kBatch, &batch, nullptr);
+    first += kBatch;
+    for (auto _ : state) {
+      policy.set_policy_version(policy.policy_version() + 1);
+      policy.set_weights_checksum(PolicyChecksum(policy));
+      std::thread staller;
+      if (stop_for.count() > 0) {
+        staller = std::thread([&] {
+          std::this_thread::sleep_for(std::chrono::milliseconds(50));
+          workers[1]->Kill(SIGSTOP);
+          std::this_thread::sleep_for(stop_for);
+          workers[1]->Kill(SIGCONT);
+        });
+      }
+      server.CollectBatch(policy, first, kBatch, &batch, nullptr);
+      first += kBatch;
+      state.PauseTiming();
+      if (staller.joinable()) staller.join();  // the stall is over before the next batch
+      state.ResumeTiming();
+    }
+    state.SetItemsProcessed(state.iterations() * kBatch);
+    state.counters["backup_episodes_per_batch"] =
+        static_cast<double>(server.counters().backup_episodes) / static_cast<double>(state.iterations());
+    state.counters["workers_dropped"] = static_cast<double>(server.counters().dropped_workers);
+  }
+  server.Shutdown("benchmark done");
+  for (auto& w : workers) w->Wait(10);
+}
+BENCHMARK(BM_Straggler)
+    ->ArgNames({"backup", "stop_ms"})
+    ->Args({2, 0})
+    ->Args({0, 1000})
+    ->Args({2, 1000})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->Iterations(5);
 
 }  // namespace
 }  // namespace zerog::learner

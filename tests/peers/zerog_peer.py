@@ -154,7 +154,7 @@ def stay_silent(endpoint, worker_id, honest):
     while True:
         number, fields = receive(s, 0.05)
         if number == 5:
-            version = first(parse(first(fields, 1, b"")), 7)  # PolicySnapshot.policy_version
+            version = first(parse(first(fields, 1, b"")), 12)  # PolicySnapshot.policy_version
         elif number == 6:
             assignments += 1
             assigned += first(fields, 3)
@@ -174,6 +174,8 @@ def bounds(endpoint, worker_id, steps, oversize):
     s = socket(context, endpoint, worker_id)
 
     def answer(case, message):
+        if joined:
+            s.send(heartbeat(version, 0, 0))  # stays known while it misbehaves (it owes its episodes)
         s.send(message)
         number, fields = await_body(s, {9}, 10)
         if number != 9:
@@ -182,6 +184,7 @@ def bounds(endpoint, worker_id, steps, oversize):
             print("%s %s %s" % (case, REJECT_REASONS.get(first(fields, 1), "?"), first(fields, 2, b"").decode()),
                   flush=True)
 
+    joined, version = False, 0
     answer("long-id", hello("x" * 300))
     answer("long-host", hello(worker_id, "h" * 1000))
     s.send(hello(worker_id))
@@ -192,7 +195,7 @@ def bounds(endpoint, worker_id, steps, oversize):
     if number != 6:
         print("no Assignment", flush=True)
         return 1
-    version, episode = first(fields, 1), first(fields, 2)
+    joined, version, episode = True, first(fields, 1), first(fields, 2)
     # One more worker than --max-workers allows.
     extra = socket(context, endpoint, worker_id + "-extra")
     extra.send(hello(worker_id + "-extra"))
@@ -202,12 +205,12 @@ def bounds(endpoint, worker_id, steps, oversize):
     extra.close()
     answer("too-many-steps", trajectory(version, episode, steps))
     answer("oversized", envelope(2, field_bytes(1, b"y" * oversize)))
-    # A Decline of 2^64 - 1 episodes: the learner intersects it with what this peer owes, it never expands it.
+    answer("garbage", b"\xff\xff\xff garbage")
+    # Last, a Decline of 2^64 - 1 episodes: the learner intersects it with what this peer owes (never expands
+    # it) and re-runs those elsewhere; until then the batch needs this peer, so the run is still on.
     s.send(decline(version, 0, 2**64 - 1, "absurd count"))
-    # Still answered afterwards: a heartbeat from a peer it knows gets no Reject, a garbage frame does.
-    answer("after", b"\xff\xff\xff garbage")
     print("done", flush=True)
-    return 0  # leaves without a word: the learner drops it and re-runs what it owed
+    return 0  # leaves without a word: the learner drops it
 
 
 def main(argv):
