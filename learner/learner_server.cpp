@@ -169,9 +169,11 @@ class LearnerServer::Impl {
     *update.mutable_policy()->mutable_policy() = policy_;
     const std::string update_bytes = Serialize(update);
     const auto now = Clock::now();
+    // The socket was not read since the last turn (the update): that time counts as nobody's silence, but the
+    // silence before it does, so a dead worker is dropped however short the batches are.
+    const Clock::duration deaf = last_turn_ ? now - *last_turn_ : Clock::duration::zero();
     for (auto& [id, peer] : peers_) {
-      // The socket was not read during the update: nobody's silence counts from before now.
-      peer.last_seen = now;
+      peer.last_seen += deaf;
       peer.owed_since = now;
       peer.outstanding.clear();
       Send(id, update_bytes);
@@ -214,6 +216,7 @@ class LearnerServer::Impl {
     if (items[0].revents & ZMQ_POLLIN) Drain();
     DropSilentWorkers();
     SendHeartbeats();
+    last_turn_ = Clock::now();
   }
 
   void Shutdown(const std::string& reason) {
@@ -684,6 +687,7 @@ class LearnerServer::Impl {
   std::uint64_t late_logs_ = 0;
   std::deque<std::uint64_t> pending_;  // unassigned episodes, ascending
   Clock::time_point last_heartbeat_;
+  std::optional<Clock::time_point> last_turn_;  // when the socket was last read
 };
 
 LearnerServer::LearnerServer(const pb::ExperimentConfig& config, const ServerOptions& options)

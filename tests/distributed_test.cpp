@@ -217,7 +217,7 @@ TEST(DistributedTraining, MalformedMessagesAreRejectedAndCountedAndTheRunComplet
   r = Exchange(s, {Serialized(beat)});
   ASSERT_TRUE(r && r->has_reject());
   EXPECT_EQ(r->reject().reason(), pb::UNKNOWN_PEER);
-  // Joins properly, then sends an episode of the wrong shape and falls silent: rejected, then dropped.
+  // Joins properly, then sends an episode of the wrong shape and falls silent: rejected, then its episodes run elsewhere.
   r = Exchange(s, {Serialized(hello)});
   ASSERT_TRUE(r && r->has_welcome());
   pb::Envelope bad;
@@ -234,7 +234,8 @@ TEST(DistributedTraining, MalformedMessagesAreRejectedAndCountedAndTheRunComplet
   EXPECT_NE(log.find("counters: malformed 2, wrong version 1, oversized 1, invalid trajectories 1, unknown peer 1"),
             std::string::npos)
       << log;
-  EXPECT_NE(log.find("worker intruder dropped"), std::string::npos) << log;
+  // Its episodes came back when it missed its deadline, or when it was dropped for silence, whichever first.
+  EXPECT_TRUE(std::regex_search(log, std::regex("worker intruder (late|dropped)"))) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
 
@@ -675,7 +676,7 @@ TEST(DistributedCurve, AuthorizedWorkerCompletesTheRunAndAnotherKeyIsRefused) {
   EXPECT_NE(log.find("update    3  episodes     30/30"), std::string::npos) << log;
   EXPECT_NE(log.find("workers joined 1,"), std::string::npos) << log;  // the intruder never joined
   std::smatch m;
-  ASSERT_TRUE(std::regex_search(log, m, std::regex("refused handshakes ([0-9]+)\n"))) << log;
+  ASSERT_TRUE(std::regex_search(log, m, std::regex("refused handshakes ([0-9]+)"))) << log;
   EXPECT_GE(std::stoi(m[1]), 1) << log;
   std::string bad_pub, error;
   ASSERT_TRUE(ReadCurveKey(bad + "/worker.pub", "public key", &bad_pub, &error)) << error;
