@@ -12,7 +12,7 @@
 // --max-message-mib: the largest message a worker may send, 1..1024 (default: twice the config's largest
 // valid episode, at least 64 KiB). --max-workers: Hellos beyond this many workers are refused (1024).
 // --backup-factor: a worker that owes episodes and delivers none for F x (the time limit's steps) x (measured
-// time per step) + 0.05 s is late and its episodes are also run elsewhere, first copy wins (default 2; 0: off).
+// time per step) + 0.25 s is late and its episodes are also run elsewhere, first copy wins (default 2; 0: off).
 //
 // --calibration: a zerog sysid calibration applied to the config (common/calibration.h), as zerog train does.
 //

@@ -169,11 +169,9 @@ class LearnerServer::Impl {
     *update.mutable_policy()->mutable_policy() = policy_;
     const std::string update_bytes = Serialize(update);
     const auto now = Clock::now();
-    // The socket was not read since the last turn (the update): that time counts as nobody's silence, but the
-    // silence before it does, so a dead worker is dropped however short the batches are.
-    const Clock::duration deaf = last_turn_ ? now - *last_turn_ : Clock::duration::zero();
+    // Silence is not reset here: a live worker's heartbeats sent during the update wait in the socket and
+    // count when the first turn reads them, before anyone is dropped; a dead worker stays silent.
     for (auto& [id, peer] : peers_) {
-      peer.last_seen += deaf;
       peer.owed_since = now;
       peer.outstanding.clear();
       Send(id, update_bytes);
@@ -216,7 +214,6 @@ class LearnerServer::Impl {
     if (items[0].revents & ZMQ_POLLIN) Drain();
     DropSilentWorkers();
     SendHeartbeats();
-    last_turn_ = Clock::now();
   }
 
   void Shutdown(const std::string& reason) {
@@ -341,34 +338,44 @@ class LearnerServer::Impl {
     const bool someone_on_time = std::any_of(peers_.begin(), peers_.end(), [&](const auto& p) {
       return !p.second.late && p.second.declined_version != version;
     });
-    // Workers on time first; a late one gets one episode at a time (a stuck worker costs one backup).
+    // Workers on time first. A late one (while others are on time) gets a copy of one queued episode at a
+    // time, which stays queued for the others: a stuck worker costs the batch nothing more, and one that
+    // recovers is back on time with its first delivery.
     for (const bool late_pass : {false, true}) {
       for (auto& [id, peer] : peers_) {
         if (peer.late != late_pass || peer.declined_version == version) continue;
-        const bool probation = peer.late && someone_on_time;
-        for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() < (probation ? 1 : 2 * c);
-             c = chunk()) {
-          if (probation) c = 1;
-          if (peer.outstanding.empty()) peer.owed_since = Clock::now();
+        if (peer.late && someone_on_time) {
+          if (peer.outstanding.empty() && !pending_.empty())
+            SendAssignment(id, peer, pending_.front(), 1, /*replaces_queue=*/true);
+          continue;
+        }
+        for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() < 2 * c; c = chunk()) {
           // The longest run of consecutive indices at the front, up to one chunk.
           const std::uint64_t start = pending_.front();
           std::uint32_t n = 0;
           while (!pending_.empty() && n < c && pending_.front() == start + n) {
-            peer.outstanding.push_back(pending_.front());
             pending_.pop_front();
             ++n;
           }
-          pb::Envelope e;
-          auto* a = e.mutable_assignment();
-          a->set_policy_version(version);
-          a->set_first_episode(start);
-          a->set_episode_count(n);
-          a->set_seed_stream(0);
-          Send(id, Serialize(e));
-          ++peer.assignments_sent;
+          SendAssignment(id, peer, start, n);
         }
       }
     }
+  }
+
+  void SendAssignment(const std::string& id, Peer& peer, std::uint64_t first, std::uint32_t count,
+                      bool replaces_queue = false) {
+    if (peer.outstanding.empty()) peer.owed_since = Clock::now();
+    for (std::uint32_t i = 0; i < count; ++i) peer.outstanding.push_back(first + i);
+    pb::Envelope e;
+    auto* a = e.mutable_assignment();
+    a->set_policy_version(policy_.policy_version());
+    a->set_first_episode(first);
+    a->set_episode_count(count);
+    a->set_seed_stream(0);
+    a->set_replaces_queue(replaces_queue);
+    Send(id, Serialize(e));
+    ++peer.assignments_sent;
   }
 
   void Drain() {
@@ -539,10 +546,16 @@ class LearnerServer::Impl {
 
   bool Owed(std::uint64_t k) const { return k >= first_ && k - first_ < received_.size() && !received_[k - first_]; }
 
-  // Puts episodes back into the queue (kept sorted and without repeats).
+  // Puts episodes back into the queue (kept sorted and without repeats), except those an on-time worker
+  // also holds (a late worker's copies).
   void Requeue(const std::vector<std::uint64_t>& episodes, std::uint64_t* counter) {
     for (std::uint64_t k : episodes) {
       if (!Owed(k)) continue;
+      const bool held = std::any_of(peers_.begin(), peers_.end(), [&](const auto& p) {
+        return !p.second.late && &p.second.outstanding != &episodes &&
+               std::find(p.second.outstanding.begin(), p.second.outstanding.end(), k) != p.second.outstanding.end();
+      });
+      if (held) continue;
       pending_.push_back(k);
       ++*counter;
     }
@@ -609,7 +622,8 @@ class LearnerServer::Impl {
         options_.backup_factor * static_cast<double>(max_steps_) * StepTime() + options_.backup_slack_s;
     const auto now = Clock::now();
     for (auto& [id, peer] : peers_) {
-      if (peer.outstanding.empty() || Seconds(now - peer.owed_since) <= deadline_s) continue;
+      // A late worker holds only copies of episodes queued or held elsewhere.
+      if (peer.late || peer.outstanding.empty() || Seconds(now - peer.owed_since) <= deadline_s) continue;
       const std::size_t owed = peer.outstanding.size();
       // Its copies stay in its queue: if it delivers first, the backups' copies are the duplicates.
       Requeue(peer.outstanding, &counters_.backup_episodes);
@@ -687,7 +701,6 @@ class LearnerServer::Impl {
   std::uint64_t late_logs_ = 0;
   std::deque<std::uint64_t> pending_;  // unassigned episodes, ascending
   Clock::time_point last_heartbeat_;
-  std::optional<Clock::time_point> last_turn_;  // when the socket was last read
 };
 
 LearnerServer::LearnerServer(const pb::ExperimentConfig& config, const ServerOptions& options)

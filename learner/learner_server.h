@@ -40,7 +40,7 @@ struct ServerOptions {
   std::size_t max_message_bytes = 0;    // 0: twice the largest valid Trajectory for the config, >= 64 KiB
   std::size_t max_workers = 1024;       // a Hello beyond this many workers is refused
   double backup_factor = 2;             // deadline = factor * max_steps * t_step + slack; 0: no backup tasks
-  double backup_slack_s = 0.05;
+  double backup_slack_s = 0.25;        // absorbs scheduling noise (a busy machine stalls a process ~0.1 s)
   std::string curve_secret_key;                // Z85; empty: no CURVE (plain TCP)
   std::vector<std::string> curve_authorized;   // Z85 public keys of the workers let in
   bool IsValid(std::string* error) const;

@@ -150,7 +150,8 @@ TEST(DistributedTraining, KilledWorkerIsDroppedAndTheRunCompletesWithTheSamePoli
   const std::string config = TinyConfig(dir);
   const int episodes = 300;
   const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
-  Cluster c = StartCluster(dir, config, episodes, 2);
+  // Without backup tasks the dead worker's episodes come back only when it is dropped for its silence.
+  Cluster c = StartCluster(dir, config, episodes, 2, {"--backup-factor", "0"});
   ASSERT_TRUE(WaitFor([&] { return LogHas(*c.learner, "update    2 "); }, 60)) << c.learner->log();
   c.workers[1]->Kill(SIGKILL);
   EXPECT_EQ(c.workers[1]->Wait(10), -SIGKILL);

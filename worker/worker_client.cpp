@@ -311,6 +311,7 @@ class Client {
     if (a.first_episode() > UINT64_MAX - a.episode_count())
       return decline("first_episode " + std::to_string(a.first_episode()) + " + episode_count " +
                      std::to_string(a.episode_count()) + " overflows 64 bits");
+    if (a.replaces_queue()) queue_.clear();  // the learner had them run elsewhere while this worker was late
     if (QueuedEpisodes() + a.episode_count() > 4 * batch)
       return decline(std::to_string(QueuedEpisodes()) + " episodes already queued, expected at most " +
                      std::to_string(4 * batch) + " (4 x ppo.episodes_per_batch)");

@@ -13,7 +13,7 @@
 // BM_Straggler: the batch's tail when one of 2 real zerog-worker processes stalls: 50 ms into each 200-episode
 // batch it is stopped (SIGSTOP) for stop_ms, then continued (SIGCONT), as a machine that is slow for a while.
 // backup = 0: no backup tasks (the batch waits for it); 2: the default deadline (protos/distributed.proto).
-// stop_ms = 0 is the unslowed run. Each batch acts with a new policy version, as in training.
+// stop_ms = 0 is the unslowed run; 2000 ms is longer than the batch and shorter than the worker timeout (3 s). Each batch acts with a new policy version, as in training.
 #include <benchmark/benchmark.h>
 #include <signal.h>
 #include <unistd.h>
@@ -197,8 +197,9 @@ void BM_Straggler(benchmark::State& state) {
 BENCHMARK(BM_Straggler)
     ->ArgNames({"backup", "stop_ms"})
     ->Args({2, 0})
-    ->Args({0, 1000})
-    ->Args({2, 1000})
+    ->Args({0, 0})
+    ->Args({0, 2000})
+    ->Args({2, 2000})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()
     ->Iterations(5);
