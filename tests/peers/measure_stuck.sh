@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # What a stuck worker costs a run: zerog-learner --episodes N with one real zerog-worker, alone and beside a
 # peer that says Hello, heartbeats and never returns a trajectory (tests/peers/zerog_peer.py silent). Prints
-# each run's wall time and whether both last_policy.pb are byte-identical. Timing only: no verdict.
+# each run's wall time, its collection time (the learner's closing line) and whether both last_policy.pb are byte-identical. Timing only: no verdict.
 #
 #   tests/peers/measure_stuck.sh [BUILD_DIR] [CONFIG] [EPISODES] [LEARNER_OPTION...]
 set -euo pipefail
@@ -35,7 +35,8 @@ run() {  # run NAME WAIT_WORKERS WITH_PEER
   pids+=($!)
   wait "$learner"
   local end=$(date +%s.%N)
-  printf '%-22s %6.2f s   %s\n' "$name" "$(echo "$end - $start" | bc)" \
+  printf '%-20s wall %6.2f s   %s   %s\n' "$name" "$(echo "$end - $start" | bc)" \
+    "$(grep -o 'collecting [0-9.]* s' "$out/$name.log" | tail -1)" \
     "$(grep -o 'backup episodes [0-9]*' "$out/$name.log" | tail -1)"
 }
 
