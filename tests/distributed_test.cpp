@@ -324,7 +324,8 @@ TEST(DistributedStragglers, AStuckPeerBesideARealWorkerLeavesThePolicyAsInProces
   const std::string config = TinyConfig(dir);
   const int episodes = 60;
   const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
-  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "2"});
+  // A long worker timeout: only the deadline can hand the stuck peer's episodes over.
+  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "2", "--worker-timeout", "10"});
   auto stuck = StartPeer({"silent", c.endpoint, "stuck"}, dir + "/stuck.log");
   ASSERT_TRUE(WaitFor([&] { return LogHas(*stuck, "welcomed"); }, 20)) << stuck->log();
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
@@ -337,6 +338,7 @@ TEST(DistributedStragglers, AStuckPeerBesideARealWorkerLeavesThePolicyAsInProces
   const std::string log = c.learner->log();
   EXPECT_NE(log.find("worker stuck late: no episode for"), std::string::npos) << log;
   EXPECT_GE(CounterValue(log, "backup episodes"), 1u) << log;
+  EXPECT_EQ(CounterValue(log, "workers dropped"), 0u) << log;  // it was never silent
   EXPECT_NE(log.find("episodes     60/60"), std::string::npos) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
@@ -348,7 +350,7 @@ TEST(DistributedStragglers, APeerWhoseHeartbeatSaysItHoldsNothingHasItsEpisodesR
   const std::string config = TinyConfig(dir);
   const int episodes = 30;
   const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
-  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "2", "--backup-factor", "0"});
+  Cluster c = StartCluster(dir, config, episodes, 0, {"--wait-workers", "2", "--backup-factor", "0", "--worker-timeout", "10"});
   auto idle = StartPeer({"idle", c.endpoint, "idle"}, dir + "/idle.log");
   ASSERT_TRUE(WaitFor([&] { return LogHas(*idle, "welcomed"); }, 20)) << idle->log();
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
@@ -447,10 +449,11 @@ TEST(DistributedBounds, APeerPastEveryBoundIsRejectedAndTheRunGoesOn) {
   const pb::ExperimentConfig loaded = LoadConfig(config);
   const long steps = std::lround(loaded.success().train_time_limit_s() / loaded.control_period_s());
   const std::uint64_t reference = InProcessChecksum(dir, config, 30);
-  // Without backup tasks the first batch needs the peer's episodes until its final Decline: the run is still on
-  // while it crosses every bound.
+  // Without backup tasks (and with a long worker timeout) the first batch needs the peer's episodes until its
+  // final Decline: the run is still on while it crosses every bound. It then heartbeats that it holds nothing.
   Cluster c = StartCluster(dir, config, 30, 0,
-                           {"--max-message-mib", "1", "--max-workers", "2", "--wait-workers", "2", "--backup-factor", "0"});
+                           {"--max-message-mib", "1", "--max-workers", "2", "--wait-workers", "2", "--backup-factor", "0",
+                            "--worker-timeout", "10"});
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
   auto peer = StartPeer({"bounds", c.endpoint, "bad-peer", std::to_string(steps + 1), std::to_string(1536 * 1024)},
                         dir + "/peer.log");

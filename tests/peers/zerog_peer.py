@@ -8,9 +8,9 @@ messages it needs are hand-encoded, so it depends on nothing of zerog's.
                                         (a worker that dropped its episodes without telling)
   zerog_peer.py bounds ENDPOINT ID STEPS OVERSIZE_BYTES
                                         sends one message past each bound, prints what the learner answered
-                                        ("CASE REASON DETAIL"), then leaves without a word
+                                        ("CASE REASON DETAIL"), then behaves like idle
 
-Both silent modes run until the learner's Shutdown and then print "assigned N episodes".
+Every mode runs until the learner's Shutdown and then prints "assigned N episodes".
 """
 import struct
 import sys
@@ -125,17 +125,34 @@ def socket(context, endpoint, worker_id):
     return s
 
 
-def receive(s, timeout_s):
+class Seen:
+    """What the learner has sent this peer since its Welcome (for honest heartbeats)."""
+    version = 0
+    assignments = 0
+    episodes = 0
+
+
+def receive(s, timeout_s, seen=None):
     """The next (body number, fields), or (None, {}) after timeout_s."""
-    if s.poll(int(timeout_s * 1000)):
-        return body_of(s.recv())
-    return None, {}
+    if not s.poll(int(timeout_s * 1000)):
+        return None, {}
+    number, fields = body_of(s.recv())
+    if seen is not None:
+        if number == 3:
+            seen.version = first(parse(first(fields, 3, b"")), 12)  # Welcome.policy.policy_version
+            seen.assignments = seen.episodes = 0
+        elif number == 5:
+            seen.version = first(parse(first(fields, 1, b"")), 12)  # PolicyUpdate.policy.policy_version
+        elif number == 6:
+            seen.assignments += 1
+            seen.episodes += first(fields, 3)
+    return number, fields
 
 
-def await_body(s, wanted, timeout_s=20):
+def await_body(s, wanted, timeout_s=20, seen=None):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        number, fields = receive(s, deadline - time.monotonic())
+        number, fields = receive(s, deadline - time.monotonic(), seen)
         if number in wanted:
             return number, fields
     return None, {}
@@ -144,28 +161,28 @@ def await_body(s, wanted, timeout_s=20):
 def stay_silent(endpoint, worker_id, honest):
     context = zmq.Context()
     s = socket(context, endpoint, worker_id)
+    seen = Seen()
     s.send(hello(worker_id))
-    if await_body(s, {3})[0] != 3:
+    if await_body(s, {3}, seen=seen)[0] != 3:
         print("no Welcome", flush=True)
         return 1
     print("welcomed", flush=True)
-    version, assigned, assignments = 0, 0, 0
+    return serve(s, seen, honest)
+
+
+def serve(s, seen, honest):
+    """Heartbeats until the learner's Shutdown, never a Trajectory."""
     last_beat = 0.0
     while True:
-        number, fields = receive(s, 0.05)
-        if number == 5:
-            version = first(parse(first(fields, 1, b"")), 12)  # PolicySnapshot.policy_version
-        elif number == 6:
-            assignments += 1
-            assigned += first(fields, 3)
-        elif number == 8:
-            print("assigned %d episodes in %d assignments" % (assigned, assignments), flush=True)
+        number, fields = receive(s, 0.05, seen)
+        if number == 8:
+            print("assigned %d episodes in %d assignments" % (seen.episodes, seen.assignments), flush=True)
             return 0
         if time.monotonic() - last_beat >= 0.2:
             if honest:
-                s.send(heartbeat(version, 0, assignments))
+                s.send(heartbeat(seen.version, 0, seen.assignments))
             else:
-                s.send(heartbeat(version, assigned, 0))
+                s.send(heartbeat(seen.version, seen.episodes, 0))
             last_beat = time.monotonic()
 
 
@@ -173,29 +190,28 @@ def bounds(endpoint, worker_id, steps, oversize):
     context = zmq.Context()
     s = socket(context, endpoint, worker_id)
 
+    seen = Seen()
+
     def answer(case, message):
-        if joined:
-            s.send(heartbeat(version, 0, 0))  # stays known while it misbehaves (it owes its episodes)
         s.send(message)
-        number, fields = await_body(s, {9}, 10)
+        number, fields = await_body(s, {9}, 10, seen)
         if number != 9:
             print("%s NO_REJECT" % case, flush=True)
         else:
             print("%s %s %s" % (case, REJECT_REASONS.get(first(fields, 1), "?"), first(fields, 2, b"").decode()),
                   flush=True)
 
-    joined, version = False, 0
     answer("long-id", hello("x" * 300))
     answer("long-host", hello(worker_id, "h" * 1000))
     s.send(hello(worker_id))
-    if await_body(s, {3})[0] != 3:
+    if await_body(s, {3}, seen=seen)[0] != 3:
         print("no Welcome", flush=True)
         return 1
-    number, fields = await_body(s, {6})
+    number, fields = await_body(s, {6}, seen=seen)
     if number != 6:
         print("no Assignment", flush=True)
         return 1
-    joined, version, episode = True, first(fields, 1), first(fields, 2)
+    version, episode = first(fields, 1), first(fields, 2)
     # One more worker than --max-workers allows.
     extra = socket(context, endpoint, worker_id + "-extra")
     extra.send(hello(worker_id + "-extra"))
@@ -210,7 +226,7 @@ def bounds(endpoint, worker_id, steps, oversize):
     # it) and re-runs those elsewhere; until then the batch needs this peer, so the run is still on.
     s.send(decline(version, 0, 2**64 - 1, "absurd count"))
     print("done", flush=True)
-    return 0  # leaves without a word: the learner drops it
+    return serve(s, seen, honest=True)  # then an idle peer that says so: its later episodes run elsewhere
 
 
 def main(argv):
