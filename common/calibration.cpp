@@ -54,6 +54,19 @@ bool ValidateCalibration(const pb::Calibration& c, std::string* error) {
   for (int i = 0; i < kNozzleCount; ++i)
     // 0 is a failed nozzle, measured as such.
     if (!Check("force_scale[" + std::to_string(i) + "]", c.force_scale(i), Sign::kNonNegative, error)) return false;
+  if (c.has_valve_open_delay_s() != c.has_valve_close_delay_s()) {
+    *error = "valve_open_delay_s, valve_close_delay_s: expected both or neither";
+    return false;
+  }
+  for (const auto& [name, e] : {std::pair{"valve_open_delay_s", &c.valve_open_delay_s()},
+                                std::pair{"valve_close_delay_s", &c.valve_close_delay_s()}}) {
+    if (!Check(name, *e, Sign::kAny, error)) return false;
+    if (std::abs(e->value()) > kMaxValveDelayS) {
+      *error = std::string(name) + ": " + Num(e->value()) + ": expected a value in [-" + Num(kMaxValveDelayS) +
+               ", " + Num(kMaxValveDelayS) + "] s";
+      return false;
+    }
+  }
   return true;
 }
 
@@ -102,6 +115,22 @@ bool ApplyCalibration(const pb::Calibration& c, pb::ExperimentConfig* config, st
   frac = std::min(frac, 0.9);
   n->set_min_force_scale(1 - frac);
   n->set_max_force_scale(1 + frac);
+  if (c.has_valve_open_delay_s()) {  // every nozzle's delays drawn around the measured pair (never below 0)
+    auto* v = u->mutable_valve_timing();
+    v->set_enabled(true);
+    const auto range = [](const pb::Estimate& e, double* lo, double* hi) {
+      const double half = std::max(kMinValveDelayS, kCalibrationSigmas * e.std_dev());
+      *lo = 1e3 * std::max(0.0, e.value() - half);
+      *hi = 1e3 * std::max(0.0, e.value() + half);
+    };
+    double lo, hi;
+    range(c.valve_open_delay_s(), &lo, &hi);
+    v->set_min_open_delay_ms(lo);
+    v->set_max_open_delay_ms(hi);
+    range(c.valve_close_delay_s(), &lo, &hi);
+    v->set_min_close_delay_ms(lo);
+    v->set_max_close_delay_ms(hi);
+  }
   return true;
 }
 
@@ -112,6 +141,10 @@ PlatformTruth TruthFromCalibration(const pb::Calibration& c) {
   t.tilt_accel_mps2 = kGravityMps2 * Eigen::Vector2d(std::sin(DegToRad(c.tilt_x_deg().value())),
                                                  std::sin(DegToRad(c.tilt_y_deg().value())));
   for (int i = 0; i < kNozzleCount && i < c.force_scale_size(); ++i) t.force_scale[i] = c.force_scale(i).value();
+  if (c.has_valve_open_delay_s()) {
+    t.open_delay_s.fill(std::max(0.0, c.valve_open_delay_s().value()));
+    t.close_delay_s.fill(std::max(0.0, c.valve_close_delay_s().value()));
+  }
   return t;
 }
 

@@ -15,6 +15,8 @@ namespace zerog {
 // mass in a run; 0.01 deg is as fine as the fit resolves the tilt).
 constexpr double kCalibrationSigmas = 3;
 constexpr double kMinMassFrac = 0.01, kMinInertiaFrac = 0.02, kMinTiltDeg = 0.01, kMinForceScaleFrac = 0.02;
+// Valve delays: the randomization's half-width floor (nozzles differ by about this), and the largest accepted.
+constexpr double kMinValveDelayS = 0.0005, kMaxValveDelayS = 0.05;
 
 // Every estimate finite, mass and inertia > 0, 8 nozzle scales >= 0 (0: failed), std devs >= 0; else
 // "field: value: expected".
@@ -23,10 +25,12 @@ bool ValidateCalibration(const pb::Calibration& calibration, std::string* error)
 bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error);
 
 // platform.mass_kg and inertia_kgm2 := the estimates (the MPC's model); model_error, tilt and nozzle ranges
-// centred on the estimates with half-widths max(3 sigma, floor). Misalignment and failure odds stay as they were.
+// centred on the estimates with half-widths max(3 sigma, floor); measured valve delays turn on
+// uncertainty.valve_timing around them. Misalignment and failure odds stay as they were.
 bool ApplyCalibration(const pb::Calibration& calibration, pb::ExperimentConfig* config, std::string* error);
 
-// The platform the calibration describes, taken as the truth (no misalignment, no failed nozzle).
+// The platform the calibration describes, taken as the truth (no misalignment, no failed nozzle; the valve
+// delays, when measured, on every nozzle, negative ones as 0).
 PlatformTruth TruthFromCalibration(const pb::Calibration& calibration);
 
 }  // namespace zerog

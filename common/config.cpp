@@ -111,6 +111,17 @@ void CheckUncertainty(const pb::Uncertainty& u, Checker& c) {
     c.NonNegative("uncertainty.sensing.position_noise_m", u.sensing().position_noise_m());
     c.NonNegative("uncertainty.sensing.attitude_noise_deg", u.sensing().attitude_noise_deg());
   }
+  if (u.valve_timing().enabled()) {
+    const auto& v = u.valve_timing();
+    c.InRange("uncertainty.valve_timing.min_open_delay_ms", v.min_open_delay_ms(), 0, 100);
+    if (!(v.max_open_delay_ms() >= v.min_open_delay_ms() && v.max_open_delay_ms() <= 100))
+      c.Fail("uncertainty.valve_timing.max_open_delay_ms", Num(v.max_open_delay_ms()),
+             "a value in [min_open_delay_ms (" + Num(v.min_open_delay_ms()) + "), 100]");
+    c.InRange("uncertainty.valve_timing.min_close_delay_ms", v.min_close_delay_ms(), 0, 100);
+    if (!(v.max_close_delay_ms() >= v.min_close_delay_ms() && v.max_close_delay_ms() <= 100))
+      c.Fail("uncertainty.valve_timing.max_close_delay_ms", Num(v.max_close_delay_ms()),
+             "a value in [min_close_delay_ms (" + Num(v.min_close_delay_ms()) + "), 100]");
+  }
 }
 
 void CheckMpc(const pb::ExperimentConfig& config, Checker& c) {

@@ -10,9 +10,11 @@
 namespace zerog {
 namespace {
 
-// One doublet every 16 periods: leader on [0, 2), coast, partner on [7, 9), guard slots [9, 16).
+// One doublet every 16 periods: leader on [0, 2), coast, partner on [7, 9), guard slots [9, 16); in odd rounds
+// (of 8 doublets, one per nozzle) the pulses are one period long.
 constexpr int kCyclePeriods = 16;
 constexpr int kPulsePeriods = 2;
+constexpr int kShortPulsePeriods = 1;
 constexpr int kPartnerStart = 7;
 constexpr int kGuardStart = 9;
 // Guard: damp spin above this rate, push back when the position predicted this far ahead leaves the box.
@@ -43,8 +45,9 @@ std::uint8_t Excitation::Script(double t_s) const {
   const long doublet = p / kCyclePeriods, slot = p % kCyclePeriods;
   const int leader = static_cast<int>(doublet % kNozzleCount);
   const int partner = leader ^ 1;  // the other nozzle of the same anchor: the opposite wrench
-  if (slot < kPulsePeriods) return static_cast<std::uint8_t>(1 << leader);
-  if (slot >= kPartnerStart && slot < kPartnerStart + kPulsePeriods) return static_cast<std::uint8_t>(1 << partner);
+  const int width = (doublet / kNozzleCount) % 2 == 0 ? kPulsePeriods : kShortPulsePeriods;
+  if (slot < width) return static_cast<std::uint8_t>(1 << leader);
+  if (slot >= kPartnerStart && slot < kPartnerStart + width) return static_cast<std::uint8_t>(1 << partner);
   return 0;
 }
 
@@ -80,7 +83,7 @@ EpisodeConditions SysidScenario(const pb::ExperimentConfig& config, std::uint64_
 }
 
 std::vector<PoseSample> RecordExcitation(const pb::ExperimentConfig& config, const EpisodeConditions& cond,
-                                         double pose_rate_hz) {
+                                         double pose_rate_hz, std::vector<ValveEvent>* events) {
   const double per_period = pose_rate_hz * kExcitationPeriodS;
   const long rows = std::lround(per_period);
   if (!(rows >= 1 && std::abs(per_period - rows) < 1e-6 && rows <= 10000))
@@ -105,8 +108,16 @@ std::vector<PoseSample> RecordExcitation(const pb::ExperimentConfig& config, con
   const double dt = 1.0 / pose_rate_hz;
   std::vector<PoseSample> out;
   out.reserve(periods * rows + 1);
+  if (events) events->clear();
+  std::uint8_t previous = 0;
+  const auto command = [&](std::uint8_t valves, double t) {
+    for (int i = 0; events && i < kNozzleCount; ++i)
+      if (((valves ^ previous) >> i) & 1) events->push_back({t, i, static_cast<bool>((valves >> i) & 1)});
+    previous = valves;
+  };
   for (long p = 0; p < periods; ++p) {
     const std::uint8_t valves = excitation.Valves(p * kExcitationPeriodS, sim.state());
+    command(valves, static_cast<double>(p * rows) / pose_rate_hz);
     NozzleDuty open;
     for (int i = 0; i < kNozzleCount; ++i) open[i] = (valves >> i) & 1;
     for (long r = 0; r < rows; ++r) {
@@ -114,7 +125,27 @@ std::vector<PoseSample> RecordExcitation(const pb::ExperimentConfig& config, con
       sim.HoldValves(valves, dt);
     }
   }
+  command(0, static_cast<double>(periods * rows) / pose_rate_hz);
   out.push_back(sample(static_cast<double>(periods * rows) / pose_rate_hz, NozzleDuty::Zero()));
+  return out;
+}
+
+std::string ValveEventsPath(const std::string& pose_log_path) {
+  const std::string ext = ".csv";
+  const std::size_t slash = pose_log_path.find_last_of('/');
+  const std::size_t name = slash == std::string::npos ? 0 : slash + 1;
+  if (pose_log_path.size() > name + ext.size() && pose_log_path.ends_with(ext))
+    return pose_log_path.substr(0, pose_log_path.size() - ext.size()) + ".valves.csv";
+  return pose_log_path + ".valves.csv";
+}
+
+std::string ValveEventsCsv(const std::vector<ValveEvent>& events) {
+  std::string out = "time_s,nozzle,open\n";
+  char buf[64];
+  for (const ValveEvent& e : events) {
+    const int n = std::snprintf(buf, sizeof buf, "%.9f,%d,%d\n", e.time_s, e.nozzle, e.open ? 1 : 0);
+    out.append(buf, n);
+  }
   return out;
 }
 

@@ -15,13 +15,26 @@ PlatformTruth PlatformTruth::Nominal(const pb::ExperimentConfig& config) {
   return t;
 }
 
+bool PlatformTruth::HasValveDelays() const {
+  for (int i = 0; i < kNozzleCount; ++i)
+    if (open_delay_s[i] != 0 || close_delay_s[i] != 0) return true;
+  return false;
+}
+
 PlatformSim::PlatformSim(const pb::ExperimentConfig& config, const PlatformTruth& truth)
     : pwpf_(config.pwpf()),
       tilt_(truth.tilt_accel_mps2),
       inv_mass_(1.0 / truth.mass_kg),
       inv_inertia_(1.0 / truth.inertia_kgm2),
       h_(1.0 / config.pwpf().rate_hz()),
-      substeps_(static_cast<int>(std::lround(config.control_period_s() * config.pwpf().rate_hz()))) {
+      substeps_(static_cast<int>(std::lround(config.control_period_s() * config.pwpf().rate_hz()))),
+      delayed_(truth.HasValveDelays()),
+      open_delay_s_(truth.open_delay_s),
+      close_delay_s_(truth.close_delay_s) {
+  for (int i = 0; i < kNozzleCount; ++i)
+    if (!(open_delay_s_[i] >= 0 && open_delay_s_[i] <= 1 && close_delay_s_[i] >= 0 && close_delay_s_[i] <= 1))
+      throw std::invalid_argument("nozzle " + std::to_string(i) + " valve delays " + std::to_string(open_delay_s_[i]) +
+                                  ", " + std::to_string(close_delay_s_[i]) + " s: expected 0..1 s");
   if (substeps_ < 1 || substeps_ > 255)
     throw std::invalid_argument("pwpf.rate_hz * control_period_s = " + std::to_string(substeps_) +
                                 ": expected 1..255 modulation periods per control step");
@@ -49,6 +62,9 @@ void PlatformSim::Reset(const State& s) {
   state_[kTheta] = WrapAngle(s[kTheta]);
   pwpf_.Reset();
   nozzle_seconds_ = 0;
+  time_s_ = 0;
+  commanded_ = thrusting_ = 0;
+  pending_.clear();
 }
 
 void PlatformSim::Kick(const Eigen::Vector2d& dv_mps, double dw_radps) {
@@ -86,7 +102,15 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
   double turned = 0;  // theta - theta0
   std::uint64_t open_count = 0;  // 8 byte counters, <= 255 sub-steps per step (checked at construction)
   const double h = h_;
-  for (int k = 0; k < substeps_; ++k) {
+  if (delayed_) {
+    for (int k = 0; k < substeps_; ++k) {
+      const std::uint8_t valves = pwpf_.Step(duty);
+      open_count += kSpread[valves];
+      Command(valves);
+      AdvanceDelayed(h, c0, s0, x, y, vx, vy, turned, w);
+    }
+  }
+  for (int k = 0; k < substeps_ && !delayed_; ++k) {
     const std::uint8_t valves = pwpf_.Step(duty);
     open_count += kSpread[valves];
     const Wrench& u = wrench_of_valves_[valves];
@@ -110,13 +134,27 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
     open[i] = static_cast<double>(n) / substeps_;
     total += n;
   }
-  nozzle_seconds_ += total * h;
+  if (!delayed_) {  // with delays the thrust's time was counted as it went
+    nozzle_seconds_ += total * h;
+    time_s_ += substeps_ * h;
+  }
   return open;
 }
 
 void PlatformSim::HoldValves(std::uint8_t valves, double duration_s) {
   const int n = std::max(1, static_cast<int>(std::ceil(duration_s / h_ - 1e-9)));
   const double h = duration_s / n;
+  if (delayed_) {
+    Command(valves);
+    for (int k = 0; k < n; ++k) {
+      double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega], turned = 0;
+      const double theta = state_[kTheta];
+      AdvanceDelayed(h, std::cos(theta), std::sin(theta), x, y, vx, vy, turned, w);
+      state_ << x, y, vx, vy, WrapAngle(theta + turned), w;
+    }
+    return;
+  }
+  time_s_ += duration_s;
   const Wrench& u = wrench_of_valves_[valves];
   const double alpha = u[2] * inv_inertia_;
   double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
@@ -130,6 +168,60 @@ void PlatformSim::HoldValves(std::uint8_t valves, double duration_s) {
   }
   state_ << x, y, vx, vy, WrapAngle(theta), w;
   nozzle_seconds_ += std::popcount(valves) * duration_s;
+}
+
+void PlatformSim::Command(std::uint8_t valves) {
+  std::uint8_t changed = valves ^ commanded_;
+  commanded_ = valves;
+  while (changed) {
+    const int i = std::countr_zero(changed);
+    changed &= changed - 1;
+    const bool open = (valves >> i) & 1;
+    const double at = time_s_ + (open ? open_delay_s_[i] : close_delay_s_[i]);
+    // A command that overtakes the valve's pending change cancels it: a pulse too short to open the valve, or a
+    // gap too short to close it.
+    auto last = std::find_if(pending_.rbegin(), pending_.rend(), [&](const Transition& p) { return p.bit == i; });
+    if (last != pending_.rend() && last->time_s >= at) {
+      pending_.erase(std::next(last).base());
+      continue;
+    }
+    const auto pos = std::upper_bound(pending_.begin(), pending_.end(), at,
+                                      [](double t, const Transition& p) { return t < p.time_s; });
+    pending_.insert(pos, Transition{at, static_cast<std::uint8_t>(i), open});
+  }
+}
+
+void PlatformSim::AdvanceDelayed(double h, double c0, double s0, double& x, double& y, double& vx, double& vy,
+                                 double& turned, double& w) {
+  const double end = time_s_ + h;
+  double t = time_s_;
+  std::size_t applied = 0;
+  for (;;) {
+    for (; applied < pending_.size() && pending_[applied].time_s <= t; ++applied) {
+      const std::uint8_t bit = static_cast<std::uint8_t>(1u << pending_[applied].bit);
+      thrusting_ = pending_[applied].open ? (thrusting_ | bit) : (thrusting_ & ~bit);
+    }
+    const double until = applied < pending_.size() ? std::min(end, pending_[applied].time_s) : end;
+    const double dt = until - t;
+    if (dt > 0) {
+      const Wrench& u = wrench_of_valves_[thrusting_];
+      const double alpha = u[2] * inv_inertia_;
+      double ax = tilt_.x(), ay = tilt_.y();
+      if (thrusting_ != 0) {
+        double cd, sd;
+        CosSinSmall(turned + 0.5 * w * dt + 0.125 * alpha * dt * dt, cd, sd);
+        const double cm = c0 * cd - s0 * sd, sm = s0 * cd + c0 * sd;
+        ax += (cm * u[0] - sm * u[1]) * inv_mass_;
+        ay += (sm * u[0] + cm * u[1]) * inv_mass_;
+        nozzle_seconds_ += std::popcount(thrusting_) * dt;
+      }
+      AdvanceSubstep(ax, ay, alpha, dt, x, y, vx, vy, turned, w);
+    }
+    t = until;
+    if (until >= end) break;
+  }
+  pending_.erase(pending_.begin(), pending_.begin() + static_cast<std::ptrdiff_t>(applied));
+  time_s_ = end;
 }
 
 }  // namespace zerog

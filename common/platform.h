@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cstdint>
+#include <vector>
 
 #include "common/pwpf.h"
 #include "common/state.h"
@@ -20,6 +21,12 @@ struct PlatformTruth {
   std::array<double, kNozzleCount> force_scale{1, 1, 1, 1, 1, 1, 1, 1};
   std::array<double, kNozzleCount> misalignment_rad{};  // thrust direction rotated about the nozzle
   int failed_nozzle = -1;                               // never opens; -1 = none
+  // Solenoid valve timing: thrust starts open_delay_s after the command to open and stops close_delay_s after
+  // the command to close. A pulse commanded shorter than open - close delay never opens the valve.
+  std::array<double, kNozzleCount> open_delay_s{};
+  std::array<double, kNozzleCount> close_delay_s{};
+
+  bool HasValveDelays() const;
 
   static PlatformTruth Nominal(const pb::ExperimentConfig& config);
 };
@@ -48,6 +55,8 @@ class PlatformSim {
   // and the open nozzles' wrench drives the platform (exact for constant orientation; the rotation of the
   // thrust is taken at each sub-step's midpoint). Returns the fraction of the period each nozzle was open.
   NozzleDuty Step(const NozzleDuty& duty);
+  // Valve patterns are commands: with the truth's valve delays the thrust follows each change late (the
+  // returned fractions are the commanded ones; nozzle_seconds counts the thrust).
   // Holds the valve pattern (bit i = nozzle i open) for duration_s, bypassing the PWPF: how the system
   // identification excitation (common/excitation.h) plays whole periods. Same sub-step physics as Step.
   void HoldValves(std::uint8_t valves, double duration_s);
@@ -61,8 +70,21 @@ class PlatformSim {
   const State& state() const { return state_; }
   double nozzle_seconds() const { return nozzle_seconds_; }  // total open time of all nozzles
   int substeps() const { return substeps_; }
+  double time_s() const { return time_s_; }  // since Reset
 
  private:
+  // A valve's thrust switching on or off at time_s, the command's time plus its delay.
+  struct Transition {
+    double time_s;
+    std::uint8_t bit;
+    bool open;
+  };
+  // The valves with delays: schedules the thrust changes of a new command, then advances h seconds through
+  // the thrust pattern, split where a change falls inside. Orientation relative to (c0, s0), as in Step.
+  void Command(std::uint8_t valves);
+  void AdvanceDelayed(double h, double c0, double s0, double& x, double& y, double& vx, double& vy, double& turned,
+                      double& w);
+
   std::array<Wrench, 256> wrench_of_valves_;  // body-frame wrench of every valve pattern, true nozzles
   PwpfModulator pwpf_;
   State state_ = State::Zero();
@@ -70,6 +92,11 @@ class PlatformSim {
   double inv_mass_, inv_inertia_, h_;
   int substeps_;
   double nozzle_seconds_ = 0;
+  double time_s_ = 0;
+  bool delayed_ = false;
+  std::array<double, kNozzleCount> open_delay_s_{}, close_delay_s_{};
+  std::uint8_t commanded_ = 0, thrusting_ = 0;  // the last command; the valves producing thrust now
+  std::vector<Transition> pending_;             // sorted by time
 };
 
 }  // namespace zerog

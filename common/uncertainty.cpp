@@ -98,6 +98,14 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
   }
   ApplySensing(config, c);
   c.noise_seed = draw.Bits();
+  // Drawn last, so that a config without valve timing draws every other quantity as before.
+  if (u.valve_timing().enabled()) {
+    const auto& v = u.valve_timing();
+    for (int k = 0; k < kNozzleCount; ++k) {
+      c.truth.open_delay_s[k] = 1e-3 * draw.Uniform(v.min_open_delay_ms(), v.max_open_delay_ms());
+      c.truth.close_delay_s[k] = 1e-3 * draw.Uniform(v.min_close_delay_ms(), v.max_close_delay_ms());
+    }
+  }
   return c;
 }
 

@@ -10,6 +10,13 @@
 // the same factor leaves the motion unchanged. One anchor tells them apart: a weighed mass, or (default) the
 // convention that the nozzles' mean thrust is nominal; then mass and inertia are the effective values that the
 // MPC, which plans with nominal thrust, needs.
+//
+// Valve timing: with a recording's valve events (the commands and their times, common/excitation.h's ValveEvent)
+// each nozzle's thrust is integrated from its commanded opening + open delay to its commanded closing + close
+// delay, and the two delays (one pair for all nozzles) are estimated with the rest. Their sum shifts every
+// pulse in time, their difference shortens it; the second is told from the thrust only by pulses of different
+// lengths. Without events a recording's n0..n7 fractions are spread over their rows, as before, and say nothing
+// about the delays.
 #pragma once
 
 #include <string>
@@ -24,12 +31,21 @@ namespace zerog::learner {
 struct Recording {
   std::string source;               // file name, for messages
   std::vector<PoseSample> samples;  // strictly increasing time; theta wrapped or not
+  // The commanded valve switches on the samples' time base, in time order; when present they, not the samples'
+  // n0..n7, say when each nozzle was commanded open.
+  std::vector<ValveEvent> events;
+  std::string events_source;        // empty: no events
 };
 
 // Reads a recording CSV by header name: time_s, x, y, theta (SI, radians) and n0..n7 (fraction of the interval to
 // the next row each nozzle was open, 0..1); other columns are ignored, so `zerog simulate`'s trajectory.csv and the
 // edge agent's telemetry log both qualify. False with "FILE:LINE: column 'x': 'nan': expected ..." in *error.
 bool ParseRecording(const std::string& text, const std::string& source, Recording* out, std::string* error);
+// Reads a valve events CSV by header name: time_s (finite, never decreasing), nozzle (0..7), open (0 or 1).
+// False with "FILE:LINE: column 'nozzle': '9': expected a nozzle 0..7" and the like in *error.
+bool ParseValveEvents(const std::string& text, const std::string& source, std::vector<ValveEvent>* out,
+                      std::string* error);
+// The pose log, and its events file (ValveEventsPath) when one exists.
 bool ReadRecording(const std::string& path, Recording* out, std::string* error);
 
 struct FitOptions {
@@ -42,6 +58,9 @@ struct FitOptions {
   double min_nozzle_open_s = 0.3;               // a nozzle open less than this is reported unobservable
   double max_relative_std = 0.2;                // mass, inertia, nozzle scales: std / value above this = unobservable
   double max_tilt_std_deg = 0.05;
+  bool fit_valve_delays = true;                 // with valve events; false: thrust exactly as commanded
+  double max_delay_std_s = 0.001;               // a valve delay's std dev above this = unobservable
+  double min_pulse_length_spread_s = 0.02;      // the delays need one nozzle's pulses this much apart in length
   int max_iterations = 50;
   int threads = 1;
 

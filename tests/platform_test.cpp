@@ -140,5 +140,101 @@ TEST(PlatformSim, AttitudeStaysWrapped) {
   EXPECT_NEAR(sim.state()[kTheta], WrapAngle(30.0), 1e-9);
 }
 
+// --- valve timing ---------------------------------------------------------------------------------------------
+
+// A torque-free pair from the layout: its thrust never turns the platform, so the motion is closed form.
+std::pair<int, int> PureForcePair(const ThrusterLayout& layout) {
+  for (int i = 0; i < kNozzleCount; ++i)
+    for (int j = i + 1; j < kNozzleCount; ++j) {
+      const Wrench w = layout.NozzleWrench(i) + layout.NozzleWrench(j);
+      if (std::abs(w[2]) < 1e-12 && w.head<2>().norm() > 1.0) return {i, j};
+    }
+  return {-1, -1};
+}
+
+// Commanded open at 0 for 0.1 s: the thrust runs from open_delay to 0.1 + close_delay, exactly as an ideal
+// valve commanded over that window.
+TEST(PlatformSimValves, DelaysShiftTheThrustAndChangeThePulseWidth) {
+  const auto config = testing::PaperConfig();
+  PlatformTruth delayed = PlatformTruth::Nominal(config);
+  delayed.open_delay_s.fill(0.004);
+  delayed.close_delay_s.fill(0.0015);
+  PlatformSim sim(config, delayed), ideal(config, PlatformTruth::Nominal(config));
+  State s0 = State::Zero();
+  s0[kOmega] = 0.1;
+  sim.Reset(s0);
+  ideal.Reset(s0);
+  sim.HoldValves(0b1, 0.1);
+  sim.HoldValves(0, 0.3);
+  ideal.HoldValves(0, 0.004);
+  ideal.HoldValves(0b1, 0.0975);
+  ideal.HoldValves(0, 0.2985);
+  for (int k = 0; k < 6; ++k) EXPECT_NEAR(sim.state()[k], ideal.state()[k], 1e-9) << "state " << k;
+  EXPECT_GT(std::abs(sim.state()[kOmega] - s0[kOmega]), 0.01);  // the nozzle did fire
+  EXPECT_NEAR(sim.nozzle_seconds(), 0.0975, 1e-12);
+  EXPECT_NEAR(sim.time_s(), 0.4, 1e-12);
+}
+
+// Through the PWPF at the modulation rate (Step): a pair held open fires open_delay late, and the fractions
+// returned are the commanded ones.
+TEST(PlatformSimValves, StepDelaysTheModulatedThrust) {
+  const auto config = testing::PaperConfig();
+  const ThrusterLayout layout(config.thrusters());
+  const auto [a, b] = PureForcePair(layout);
+  ASSERT_GE(a, 0);
+  PlatformTruth delayed = PlatformTruth::Nominal(config);
+  delayed.open_delay_s.fill(0.0035);
+  delayed.close_delay_s.fill(0.002);
+  PlatformSim sim(config, delayed), ideal(config, PlatformTruth::Nominal(config));
+  sim.Reset(State::Zero());
+  ideal.Reset(State::Zero());
+  NozzleDuty commanded = NozzleDuty::Zero(), ideal_open = NozzleDuty::Zero();
+  for (int k = 0; k < 10; ++k) commanded += sim.Step(Open({a, b})), ideal_open += ideal.Step(Open({a, b}));
+  EXPECT_EQ(commanded, ideal_open);  // the same modulator, the same commands
+  // Still open at the end: each nozzle thrusts 3.5 ms less than it was commanded open.
+  EXPECT_NEAR(sim.nozzle_seconds(), ideal.nozzle_seconds() - 2 * 0.0035, 1e-12);
+  const double m = config.platform().mass_kg();
+  const double f = (layout.NozzleWrench(a) + layout.NozzleWrench(b)).head<2>().norm();
+  EXPECT_NEAR(ideal.state().segment<2>(kVx).norm() - sim.state().segment<2>(kVx).norm(), f / m * 0.0035, 1e-9);
+  EXPECT_NEAR(sim.state()[kTheta], 0, 1e-12);
+  for (int k = 0; k < 5; ++k) sim.Step(NozzleDuty::Zero()), ideal.Step(NozzleDuty::Zero());
+  // Closed: the pulse was 1.5 ms shorter than commanded (3.5 ms later on, 2 ms later off).
+  EXPECT_NEAR(sim.nozzle_seconds(), ideal.nozzle_seconds() - 2 * 0.0015, 1e-9);
+}
+
+// A pulse shorter than the delays' difference never opens the valve; a gap shorter than it never closes it.
+TEST(PlatformSimValves, TooShortPulsesAndGapsAreSwallowed) {
+  const auto config = testing::PaperConfig();
+  PlatformTruth slow_open = PlatformTruth::Nominal(config);
+  slow_open.open_delay_s.fill(0.004);
+  slow_open.close_delay_s.fill(0.001);
+  PlatformSim sim(config, slow_open);
+  sim.Reset(State::Zero());
+  sim.HoldValves(0b1, 0.002);
+  sim.HoldValves(0, 0.1);
+  EXPECT_EQ(sim.state(), State::Zero());
+  EXPECT_EQ(sim.nozzle_seconds(), 0.0);
+
+  PlatformTruth slow_close = PlatformTruth::Nominal(config);
+  slow_close.open_delay_s.fill(0.001);
+  slow_close.close_delay_s.fill(0.004);
+  PlatformSim gap(config, slow_close);
+  gap.Reset(State::Zero());
+  gap.HoldValves(0b1, 0.05);
+  gap.HoldValves(0, 0.002);  // closing commanded, reopened before it took effect
+  gap.HoldValves(0b1, 0.05);
+  gap.HoldValves(0, 0.1);
+  EXPECT_NEAR(gap.nozzle_seconds(), 0.102 - 0.001 + 0.004, 1e-12);  // one pulse, from 1 ms to 106 ms
+}
+
+TEST(PlatformSimValves, ImpossibleDelaysAreRefused) {
+  const auto config = testing::PaperConfig();
+  PlatformTruth t = PlatformTruth::Nominal(config);
+  t.close_delay_s[6] = -0.001;
+  EXPECT_THROW(PlatformSim(config, t), std::invalid_argument);
+  t.close_delay_s[6] = std::nan("");
+  EXPECT_THROW(PlatformSim(config, t), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace zerog

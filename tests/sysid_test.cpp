@@ -16,6 +16,12 @@
 namespace zerog {
 namespace {
 
+// Delay tolerance: 0.5 ms, an eighth of a 240 Hz pose interval and about 5 of the fit's standard deviations
+// (0.05-0.1 ms on this excitation, printed by the test).
+constexpr double kDelayToleranceS = 0.0005;
+// A slow-opening, fast-closing valve within the literature's range: each pulse 5 ms short.
+constexpr double kSlowOpenS = 0.006, kFastCloseS = 0.001;
+
 // A platform unlike the nominal one: mass and inertia -20..+25 %, tilt up to 0.2 deg in any direction, nozzles at
 // 80..105 % of their thrust.
 PlatformTruth RandomTruth(const pb::ExperimentConfig& config, std::mt19937_64& rng) {
@@ -38,11 +44,14 @@ EpisodeConditions Recorded(const PlatformTruth& truth, std::uint64_t seed) {
   return c;
 }
 
+// The excitation recorded with its valve commands (as zerog simulate --scenario sysid writes them), or, with
+// timed = false, only the poses' n0..n7 (an old-style log).
 learner::Recording Record(const pb::ExperimentConfig& config, const PlatformTruth& truth, std::uint64_t seed,
-                          double rate_hz = 240) {
+                          double rate_hz = 240, bool timed = true) {
   learner::Recording r;
   r.source = "sim" + std::to_string(seed);
-  r.samples = RecordExcitation(config, Recorded(truth, seed), rate_hz);
+  r.samples = RecordExcitation(config, Recorded(truth, seed), rate_hz, timed ? &r.events : nullptr);
+  if (timed) r.events_source = r.source + ".valves.csv";
   return r;
 }
 
@@ -165,6 +174,97 @@ TEST(SystemId, TwoRecordingsFitTogether) {
   EXPECT_EQ(fit.calibration.source_logs_size(), 2);
 }
 
+// --- valve timing ----------------------------------------------------------------------------------------------
+
+PlatformTruth WithDelays(PlatformTruth t, double open_s, double close_s) {
+  t.open_delay_s.fill(open_s);
+  t.close_delay_s.fill(close_s);
+  return t;
+}
+
+// Valves that open 4 ms and close 2 ms after the command (small solenoid valves): the fit recovers both delays
+// and keeps every other tolerance.
+TEST(SystemIdValves, RecoversKnownDelaysAndTheThrust) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(404);
+  double worst_open = 0, worst_close = 0, worst_scale = 0, worst_sigmas = 0;
+  for (int k = 0; k < 4; ++k) {
+    const PlatformTruth truth = WithDelays(RandomTruth(config, rng), 0.004, 0.002);
+    learner::FitOptions options = learner::FitOptionsFromConfig(config);
+    options.weighed_mass_kg = truth.mass_kg;
+    const auto fit = learner::Fit({Record(config, truth, 500 + k)}, config, options);
+    ASSERT_TRUE(fit.ok) << "platform " << k << ": " << fit.message;
+    const auto& c = fit.calibration;
+    ASSERT_TRUE(c.has_valve_open_delay_s());
+    const double open_err = std::abs(c.valve_open_delay_s().value() - 0.004);
+    const double close_err = std::abs(c.valve_close_delay_s().value() - 0.002);
+    EXPECT_LE(open_err, kDelayToleranceS) << "platform " << k;
+    EXPECT_LE(close_err, kDelayToleranceS) << "platform " << k;
+    EXPECT_NEAR(c.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02) << "platform " << k;
+    for (int i = 0; i < kNozzleCount; ++i) {
+      const double e = std::abs(c.force_scale(i).value() / truth.force_scale[i] - 1);
+      EXPECT_LE(e, 0.03) << "platform " << k << " nozzle " << i;
+      worst_scale = std::max(worst_scale, e);
+    }
+    worst_open = std::max(worst_open, open_err);
+    worst_close = std::max(worst_close, close_err);
+    worst_sigmas = std::max({worst_sigmas, open_err / c.valve_open_delay_s().std_dev(),
+                             close_err / c.valve_close_delay_s().std_dev()});
+    std::printf("platform %d: open %.3f +- %.3f ms, close %.3f +- %.3f ms, fit %.2f s\n", k,
+                1e3 * c.valve_open_delay_s().value(), 1e3 * c.valve_open_delay_s().std_dev(),
+                1e3 * c.valve_close_delay_s().value(), 1e3 * c.valve_close_delay_s().std_dev(), fit.fit_seconds);
+  }
+  std::printf("worst errors over 4 platforms with 4 / 2 ms valves: open %.3f ms, close %.3f ms (%.1f sigma), "
+              "nozzle scale %.3f %%\n", 1e3 * worst_open, 1e3 * worst_close, worst_sigmas, 100 * worst_scale);
+}
+
+// The same platform fitted as if the valves switched when commanded: the thrust comes out short by the pulses'
+// shortening, so the delay matters.
+TEST(SystemIdValves, IgnoringTheDelaysMisfitsTheThrust) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(405);
+  const PlatformTruth truth = WithDelays(RandomTruth(config, rng), kSlowOpenS, kFastCloseS);
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.weighed_mass_kg = truth.mass_kg;
+  const learner::Recording recording = Record(config, truth, 600);
+  const auto with = learner::Fit({recording}, config, options);
+  options.fit_valve_delays = false;
+  const auto without = learner::Fit({recording}, config, options);
+  ASSERT_TRUE(with.ok) << with.message;
+  double worst_with = 0, worst_without = 0;
+  if (without.ok) {
+    for (int i = 0; i < kNozzleCount; ++i) {
+      worst_with = std::max(worst_with, std::abs(with.calibration.force_scale(i).value() / truth.force_scale[i] - 1));
+      worst_without =
+          std::max(worst_without, std::abs(without.calibration.force_scale(i).value() / truth.force_scale[i] - 1));
+    }
+    std::printf("valves %.0f / %.0f ms: worst nozzle scale error %.2f %% with the delays fitted, %.2f %% without; "
+                "attitude residual %.4f / %.4f deg\n", 1e3 * kSlowOpenS, 1e3 * kFastCloseS, 100 * worst_with,
+                100 * worst_without, with.calibration.residual_attitude_deg(),
+                without.calibration.residual_attitude_deg());
+    EXPECT_LE(worst_with, 0.03);
+    EXPECT_GT(worst_without, 0.03);
+    EXPECT_GT(without.calibration.residual_attitude_deg(), with.calibration.residual_attitude_deg());
+    EXPECT_NE(without.calibration.valve_timing().find("not fitted"), std::string::npos);
+  } else {
+    std::printf("without the delays: %s\n", without.message.c_str());
+  }
+}
+
+// An old log with only n0..n7: the fit runs as before and says that it did not fit the delays.
+TEST(SystemIdValves, WithoutValveEventsTheDelaysAreNotFitted) {
+  const auto config = testing::PaperConfig();
+  std::mt19937_64 rng(406);
+  const PlatformTruth truth = RandomTruth(config, rng);
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.weighed_mass_kg = truth.mass_kg;
+  const auto fit = learner::Fit({Record(config, truth, 700, 240, /*timed=*/false)}, config, options);
+  ASSERT_TRUE(fit.ok) << fit.message;
+  EXPECT_FALSE(fit.calibration.has_valve_open_delay_s());
+  EXPECT_NE(fit.calibration.valve_timing().find("not fitted: no valve events"), std::string::npos);
+  EXPECT_NEAR(fit.calibration.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02);
+}
+
 // --- bad input ---------------------------------------------------------------------------------------------
 
 std::string ParseError(const std::string& text) {
@@ -222,11 +322,41 @@ TEST(SystemIdRecording, ExtraColumnsAndAnyOrderAreAccepted) {
   EXPECT_EQ(r.samples[4].open[0], 1);
 }
 
+std::string EventsError(const std::string& text) {
+  std::vector<ValveEvent> events;
+  std::string error;
+  EXPECT_FALSE(learner::ParseValveEvents(text, "log.valves.csv", &events, &error));
+  return error;
+}
+
+TEST(SystemIdRecording, BadValveEventsNameFileLineAndWhatWasExpected) {
+  const std::string head = "time_s,nozzle,open\n0.1,0,1\n0.2,0,0\n";
+  EXPECT_EQ(EventsError(head + "0.15,1,1\n"),
+            "log.valves.csv:4: column 'time_s': '0.15': expected events in time order (the event before is at 0.2 s)");
+  EXPECT_EQ(EventsError(head + "0.3,8,1\n"), "log.valves.csv:4: column 'nozzle': '8': expected a nozzle 0..7");
+  EXPECT_EQ(EventsError(head + "0.3,-1,1\n"), "log.valves.csv:4: column 'nozzle': '-1': expected a nozzle 0..7");
+  EXPECT_EQ(EventsError(head + "0.3,2.5,1\n"), "log.valves.csv:4: column 'nozzle': '2.5': expected a nozzle 0..7");
+  EXPECT_EQ(EventsError(head + "nan,1,1\n"), "log.valves.csv:4: column 'time_s': 'nan': expected a finite number");
+  EXPECT_EQ(EventsError(head + "inf,1,1\n"), "log.valves.csv:4: column 'time_s': 'inf': expected a finite number");
+  EXPECT_EQ(EventsError(head + "0.3,1,2\n"), "log.valves.csv:4: column 'open': '2': expected 0 (closed) or 1 (open)");
+  EXPECT_EQ(EventsError("time_s,open\n"),
+            "log.valves.csv:1: header has no column 'nozzle': expected a header row naming time_s, nozzle, open (by "
+            "name, any order)");
+  // Switches at the same time are one command: accepted.
+  std::vector<ValveEvent> events;
+  std::string error;
+  ASSERT_TRUE(learner::ParseValveEvents(head + "0.2,1,1\n0.2,2,1\n", "ok.csv", &events, &error)) << error;
+  ASSERT_EQ(events.size(), 4u);
+  EXPECT_EQ(events[3].nozzle, 2);
+  EXPECT_TRUE(events[3].open);
+}
+
 // --- observability -------------------------------------------------------------------------------------------
 
-// Plays `valves_at(period)` on the nominal platform at 240 Hz with motion-capture noise.
+// Plays `valves_at(period)` on the nominal platform at 240 Hz with motion-capture noise; timed: with the valve
+// events.
 template <typename F>
-learner::Recording Play(const pb::ExperimentConfig& config, F valves_at) {
+learner::Recording Play(const pb::ExperimentConfig& config, F valves_at, bool timed = false) {
   PlatformTruth truth = PlatformTruth::Nominal(config);
   truth.tilt_accel_mps2 = {0.01, -0.005};
   PlatformSim sim(config, truth);
@@ -235,8 +365,12 @@ learner::Recording Play(const pb::ExperimentConfig& config, F valves_at) {
   std::normal_distribution<double> n(0, 1);
   learner::Recording r;
   r.source = "played";
+  std::uint8_t before = 0;
   for (int p = 0; p < 300; ++p) {
     const std::uint8_t v = valves_at(p);
+    for (int i = 0; timed && i < kNozzleCount; ++i)
+      if (((v ^ before) >> i) & 1) r.events.push_back({p * 0.1, i, static_cast<bool>((v >> i) & 1)});
+    before = v;
     for (int k = 0; k < 24; ++k) {
       PoseSample s;
       s.time_s = (p * 24 + k) / 240.0;
@@ -248,6 +382,7 @@ learner::Recording Play(const pb::ExperimentConfig& config, F valves_at) {
       sim.HoldValves(v, 1.0 / 240);
     }
   }
+  if (timed) r.events_source = "played.valves.csv";
   return r;
 }
 
@@ -269,6 +404,29 @@ TEST(SystemIdObservability, NozzleNeverFiredIsNamed) {
   EXPECT_FALSE(fit.ok);
   EXPECT_NE(fit.message.find("parameter force_scale[5] is not observable: nozzle 5 was open 0.00 s"), std::string::npos)
       << fit.message;
+}
+
+// Every pulse 0.2 s long: a valve that shortens each pulse looks exactly like a weaker nozzle.
+TEST(SystemIdObservability, DelaysNeedPulsesOfTwoLengths) {
+  const auto config = testing::PaperConfig();
+  const auto one_length = [](int p) -> std::uint8_t {
+    const int leader = (p / 16) % kNozzleCount, slot = p % 16;
+    if (slot < 2) return 1 << leader;
+    if (slot >= 7 && slot < 9) return 1 << (leader ^ 1);
+    return 0;
+  };
+  const auto fit = learner::Fit({Play(config, one_length, /*timed=*/true)}, config,
+                                learner::FitOptionsFromConfig(config));
+  EXPECT_FALSE(fit.ok);
+  EXPECT_NE(fit.message.find("parameters valve_open_delay_s, valve_close_delay_s are not observable: each nozzle's "
+                             "commanded pulses differ in length by at most 0.000 s"),
+            std::string::npos)
+      << fit.message;
+  // Without the delays the same recording fits.
+  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  options.fit_valve_delays = false;
+  const auto plain = learner::Fit({Play(config, one_length, /*timed=*/true)}, config, options);
+  EXPECT_TRUE(plain.ok) << plain.message;
 }
 
 // Nozzles fired only in fixed torque-free pairs: each pair's total is seen, never how it splits between the two.
@@ -342,10 +500,16 @@ TEST(SystemIdCli, SimulateFitTrainEndToEnd) {
                        "/calibration.pbtxt");
   ASSERT_EQ(run.code, 0) << run.out;
   EXPECT_NE(run.out.find("inertia_kgm2"), std::string::npos) << run.out;
+  EXPECT_NE(run.out.find("valve commands from " + dir + "/pose_log.valves.csv"), std::string::npos) << run.out;
+  EXPECT_NE(run.out.find("open_delay"), std::string::npos) << run.out;
   pb::Calibration c;
   ASSERT_TRUE(google::protobuf::TextFormat::ParseFromString(testing::ReadText(dir + "/calibration.pbtxt"), &c));
   EXPECT_EQ(c.force_scale_size(), kNozzleCount);
   EXPECT_GT(c.inertia_kgm2().std_dev(), 0);
+  // The paper config's valves are ideal: the fitted delays are zero within a few deviations.
+  ASSERT_TRUE(c.has_valve_open_delay_s());
+  EXPECT_LE(std::abs(c.valve_open_delay_s().value()), std::max(kDelayToleranceS, 5 * c.valve_open_delay_s().std_dev()));
+  EXPECT_LE(std::abs(c.valve_close_delay_s().value()), std::max(kDelayToleranceS, 5 * c.valve_close_delay_s().std_dev()));
 
   // Training with it: the run folder's config is the calibrated one, and resuming with it still matches.
   const std::string tiny = testing::TinyConfig(dir);
@@ -386,6 +550,16 @@ TEST(SystemIdCli, BadRecordingsExitTwoWithOneLine) {
   learner::Recording r;
   std::string error;
   EXPECT_TRUE(learner::ReadRecording(dir + "/trajectory.csv", &r, &error)) << error;
+  // A log's events file beside it is read, and its errors name it and the line.
+  std::string log = kHeader;
+  for (int k = 0; k < 20; ++k) log += std::to_string(k * 0.1) + ",0,0,0,0,0,0,0,0,0,0,0\n";
+  const std::string flight = testing::WriteText(dir, "flight.csv", log);
+  testing::WriteText(dir, "flight.valves.csv", "time_s,nozzle,open\n0.5,3,1\n0.4,3,0\n");
+  run = testing::Zerog("sysid " + flight + " --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
+  EXPECT_EQ(run.code, 2);
+  EXPECT_NE(run.out.find(dir + "/flight.valves.csv:3: column 'time_s': '0.4': expected events in time order"),
+            std::string::npos)
+      << run.out;
   run = testing::Zerog("sysid --config " + testing::PaperConfigPath() + " --out " + dir + "/c.pbtxt");
   EXPECT_EQ(run.code, 2);
   EXPECT_NE(run.out.find("expected one or more recordings"), std::string::npos) << run.out;

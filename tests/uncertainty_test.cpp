@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include "common/config.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -89,6 +90,44 @@ TEST(Uncertainty, PaperDisturbanceHasFourPushesTheSecondMostlyRotational) {
 TEST(Uncertainty, UnknownScenarioIsAnError) {
   const auto config = testing::PaperConfig();
   EXPECT_THROW(ScenarioByName("moon-landing", config, 1), std::invalid_argument);
+}
+
+// The paper's configs fly ideal valves; with valve_timing on, each nozzle draws its own delays in the range, and
+// every other quantity of the episode is drawn exactly as without (the delays come last).
+TEST(Uncertainty, ValveDelaysAreOffByDefaultAndDrawnPerNozzleInTheirRange) {
+  const auto paper = testing::PaperConfig();
+  auto timed = paper;
+  auto* v = timed.mutable_uncertainty()->mutable_valve_timing();
+  v->set_enabled(true);
+  v->set_min_open_delay_ms(2);
+  v->set_max_open_delay_ms(6);
+  v->set_min_close_delay_ms(1);
+  v->set_max_close_delay_ms(4);
+  std::string error;
+  ASSERT_TRUE(ValidateConfig(timed, &error)) << error;
+  for (std::uint64_t seed = 0; seed < 30; ++seed) {
+    const auto a = SampleConditions(paper, seed, true), b = SampleConditions(timed, seed, true);
+    EXPECT_FALSE(a.truth.HasValveDelays());
+    EXPECT_EQ(a.initial, b.initial);
+    EXPECT_EQ(a.truth.mass_kg, b.truth.mass_kg);
+    EXPECT_EQ(a.truth.tilt_accel_mps2, b.truth.tilt_accel_mps2);
+    EXPECT_EQ(a.truth.force_scale, b.truth.force_scale);
+    EXPECT_EQ(a.noise_seed, b.noise_seed);
+    for (int i = 0; i < kNozzleCount; ++i) {
+      EXPECT_GE(b.truth.open_delay_s[i], 0.002);
+      EXPECT_LE(b.truth.open_delay_s[i], 0.006);
+      EXPECT_GE(b.truth.close_delay_s[i], 0.001);
+      EXPECT_LE(b.truth.close_delay_s[i], 0.004);
+    }
+    EXPECT_NE(b.truth.open_delay_s[0], b.truth.open_delay_s[1]);
+  }
+  v->set_max_close_delay_ms(0.5);
+  EXPECT_FALSE(ValidateConfig(timed, &error));
+  EXPECT_EQ(error, "uncertainty.valve_timing.max_close_delay_ms: 0.5: expected a value in [min_close_delay_ms (1), 100]");
+  v->set_max_close_delay_ms(4);
+  v->set_min_open_delay_ms(-1);
+  EXPECT_FALSE(ValidateConfig(timed, &error));
+  EXPECT_NE(error.find("uncertainty.valve_timing.min_open_delay_ms: -1"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -34,7 +34,8 @@ constexpr const char* kUsage =
     "            [--truth CALIBRATION] --out DIR     one closed-loop episode through the nozzle chain\n"
     "  simulate  --config FILE --scenario sysid [--pose-rate HZ] [--seed N] [--truth CALIBRATION] --out DIR\n"
     "                                                the system identification excitation: DIR/pose_log.csv\n"
-    "  sysid     LOG... --config FILE --out CALIBRATION.pbtxt [--mass-kg M]\n"
+    "                                                and its valve commands, DIR/pose_log.valves.csv\n"
+    "  sysid     LOG... --config FILE --out CALIBRATION.pbtxt [--mass-kg M] [--no-valve-delays]\n"
     "                                                fit mass, inertia, floor tilt, nozzle thrust (Ceres)\n"
     "  train     --config FILE --out DIR [--episodes N] [--seed S] [--threads T | --workers N [--curve-dir DIR]]\n"
     "            [--calibration FILE]                PPO training; resumes from DIR's checkpoint; --workers:\n"
@@ -130,13 +131,16 @@ int Simulate(const std::vector<std::string>& argv) {
   if (scenario == "sysid") {
     if (args.Get("controller")) throw UsageError("--controller: the sysid scenario is open loop (its own guard)");
     const double rate = static_cast<double>(args.GetUint("pose-rate", 240));
-    const auto samples = RecordExcitation(config, conditions, rate);
+    std::vector<ValveEvent> events;
+    const auto samples = RecordExcitation(config, conditions, rate, &events);
     const std::string path = (std::filesystem::path(out) / "pose_log.csv").string();
     WriteFileOrThrow(path, PoseLogCsv(samples));
+    WriteFileOrThrow(ValveEventsPath(path), ValveEventsCsv(events));
     const PoseSample& last = samples.back();
     std::printf("scenario=sysid rows=%zu pose_rate_hz=%g duration_s=%g final_position_m=%.3f,%.3f seed=%llu "
-                "pose_log=%s\n",
-                samples.size(), rate, last.time_s, last.x, last.y, static_cast<unsigned long long>(seed), path.c_str());
+                "pose_log=%s valve_events=%s (%zu)\n",
+                samples.size(), rate, last.time_s, last.x, last.y, static_cast<unsigned long long>(seed), path.c_str(),
+                ValveEventsPath(path).c_str(), events.size());
     return 0;
   }
   if (args.Get("pose-rate")) throw UsageError("--pose-rate: only with --scenario sysid");

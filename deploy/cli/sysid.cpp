@@ -3,6 +3,8 @@
 // or the edge agent's telemetry log) and writes the calibration (protos/calibration.proto) that
 // `zerog train --calibration` takes. --mass-kg: the weighed mass, which tells mass and thrust apart; without it the
 // nozzles' mean thrust is taken as nominal. An unexcited parameter is an error ("parameter X is not observable").
+// A log's valve events (LOG.valves.csv beside LOG.csv, read when it exists) give the commands' times, and the
+// valves' open and close delays are fitted with the rest; --no-valve-delays takes the thrust as commanded.
 #include "deploy/cli/sysid.h"
 
 #include <glog/logging.h>
@@ -18,7 +20,7 @@
 namespace zerog::cli {
 
 int Sysid(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "out", "mass-kg", "mass-std-kg", "segment-s", "threads"}, {});
+  const Args args(argv, {"config", "out", "mass-kg", "mass-std-kg", "segment-s", "threads"}, {"no-valve-delays"});
   FLAGS_minloglevel = google::GLOG_ERROR;  // Ceres' solver warnings (a rejected step) are not the user's business
   if (args.positional().empty()) throw UsageError("expected one or more recordings (LOG.csv ...) before the options");
   const auto config = LoadConfig(args.Require("config"));
@@ -29,17 +31,25 @@ int Sysid(const std::vector<std::string>& argv) {
   options.segment_s = args.GetPositive("segment-s", options.segment_s, "seconds (> 0)");
   options.threads = static_cast<int>(args.GetUint("threads", 1));
   if (options.threads < 1 || options.threads > 256) throw UsageError("--threads: expected 1..256");
+  options.fit_valve_delays = !args.Has("no-valve-delays");
 
   std::vector<learner::Recording> recordings(args.positional().size());
   std::string error;
   for (std::size_t i = 0; i < recordings.size(); ++i)
     if (!learner::ReadRecording(args.positional()[i], &recordings[i], &error)) throw UsageError(error);
+  std::string sources;
+  for (const auto& r : recordings)
+    sources += r.source + ": " + std::to_string(r.samples.size()) + " poses, valve commands " +
+               (r.events_source.empty() ? std::string("from its n0..n7 (no valve events file)")
+                                        : "from " + r.events_source + " (" + std::to_string(r.events.size()) +
+                                              " switches)") +
+               "\n";
   const learner::FitSummary fit = learner::Fit(recordings, config, options);
   if (!fit.ok) throw std::runtime_error(fit.message);
   std::string text;
   google::protobuf::TextFormat::PrintToString(fit.calibration, &text);
   WriteFileOrThrow(out, "# zerog sysid calibration (protos/calibration.proto)\n" + text);
-  std::printf("%s\nwrote %s\n", fit.BriefReport().c_str(), out.c_str());
+  std::printf("%s%s\nwrote %s\n", sources.c_str(), fit.BriefReport().c_str(), out.c_str());
   return 0;
 }
 

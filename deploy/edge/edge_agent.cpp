@@ -127,28 +127,46 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
 
 namespace {
 
-// The telemetry log: one row per pose, written when the next pose shows how long the row's interval was.
+// The telemetry log: one row per pose, written when the next pose shows how long the row's interval was; and
+// beside it (ValveEventsPath) every commanded valve switch with the platform time it was commanded at.
 class TelemetryLog {
  public:
   explicit TelemetryLog(const std::string& path) {
     if (path.empty()) return;
-    file_ = std::fopen(path.c_str(), "w");
-    if (!file_) throw DdsError("--log " + path + ": cannot open for writing: " + std::strerror(errno));
+    file_ = Open(path);
+    events_ = Open(ValveEventsPath(path));
     std::fputs("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,est_x,est_y,est_vx,est_vy,est_theta,est_omega,"
                "a_fx,a_fy,a_m,policy_version,tick,missed_ticks,safety\n",
                file_);
+    std::fputs("time_s,nozzle,open\n", events_);
   }
   ~TelemetryLog() {
     if (file_) std::fclose(file_);
+    if (events_) std::fclose(events_);
   }
+  TelemetryLog(const TelemetryLog&) = delete;
+  TelemetryLog& operator=(const TelemetryLog&) = delete;
   bool enabled() const { return file_ != nullptr; }
   FILE* file() const { return file_; }
+  // The valves commanded from `from` to `to` at platform time t_s: one row per nozzle that changes.
+  void Switched(double t_s, std::uint8_t from, std::uint8_t to) {
+    if (!events_) return;
+    for (int i = 0; i < kNozzleCount; ++i)
+      if (((from ^ to) >> i) & 1) std::fprintf(events_, "%.6f,%d,%d\n", t_s, i, (to >> i) & 1);
+  }
   void Flush() {
     if (file_) std::fflush(file_);
+    if (events_) std::fflush(events_);
   }
 
  private:
+  static FILE* Open(const std::string& path) {
+    FILE* f = std::fopen(path.c_str(), "w");
+    if (!f) throw DdsError("--log " + path + ": cannot open for writing: " + std::strerror(errno));
+    return f;
+  }
   FILE* file_ = nullptr;
+  FILE* events_ = nullptr;
 };
 
 }  // namespace
@@ -204,6 +222,12 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     v.tick = report.ticks;
     Check(dds_write(valves_writer.get(), &v), "DDS write valves");
     valves_sent = true;
+  };
+  // A valve command's platform time: the newest pose's timestamp plus the agent's time since that pose arrived
+  // (the pose's transport latency is not known here; it adds to the valve delays that zerog sysid fits).
+  const auto log_switch = [&](Clock::time_point at, std::uint8_t from, std::uint8_t to) {
+    if (!have_pose || from == to) return;  // before the first pose every valve is closed
+    log.Switched(last_pose.timestamp_s + k * std::chrono::duration<double>(at - last_pose_at).count(), from, to);
   };
   const auto write_row = [&]() {
     if (!log.enabled() || !have_pose) return;
@@ -318,6 +342,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       for (int i = 0; i < kNozzleCount; ++i) open_steps[i] += (next >> i) & 1;
       ++steps_since_pose;
       if (next != valves || !valves_sent) {
+        log_switch(now, valves, next);
         valves = next;
         publish_valves(safe_stop);
       }
@@ -325,6 +350,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     }
   }
   // Leave the platform with every valve closed.
+  log_switch(Clock::now(), valves, 0);
   valves = 0;
   publish_valves(true);
   write_row();
