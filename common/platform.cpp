@@ -96,21 +96,14 @@ constexpr std::array<std::uint64_t, 256> kSpread = MakeSpread();
 }  // namespace
 
 NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
+  if (delayed_) return StepDelayed(duty);
   double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
   const double theta0 = state_[kTheta];
   const double c0 = std::cos(theta0), s0 = std::sin(theta0);
   double turned = 0;  // theta - theta0
   std::uint64_t open_count = 0;  // 8 byte counters, <= 255 sub-steps per step (checked at construction)
   const double h = h_;
-  if (delayed_) {
-    for (int k = 0; k < substeps_; ++k) {
-      const std::uint8_t valves = pwpf_.Step(duty);
-      open_count += kSpread[valves];
-      Command(valves);
-      AdvanceDelayed(h, c0, s0, x, y, vx, vy, turned, w);
-    }
-  }
-  for (int k = 0; k < substeps_ && !delayed_; ++k) {
+  for (int k = 0; k < substeps_; ++k) {
     const std::uint8_t valves = pwpf_.Step(duty);
     open_count += kSpread[valves];
     const Wrench& u = wrench_of_valves_[valves];
@@ -134,10 +127,29 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
     open[i] = static_cast<double>(n) / substeps_;
     total += n;
   }
-  if (!delayed_) {  // with delays the thrust's time was counted as it went
-    nozzle_seconds_ += total * h;
-    time_s_ += substeps_ * h;
+  nozzle_seconds_ += total * h;
+  time_s_ += substeps_ * h;
+  return open;
+}
+
+// Step with valve delays: the same modulators, the thrust switched by Command/AdvanceDelayed (which count the
+// thrust's time themselves). Kept apart so that the ideal valves' loop above stays as tight as it was.
+NozzleDuty PlatformSim::StepDelayed(const NozzleDuty& duty) {
+  double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
+  const double theta0 = state_[kTheta];
+  const double c0 = std::cos(theta0), s0 = std::sin(theta0);
+  double turned = 0;
+  std::uint64_t open_count = 0;
+  for (int k = 0; k < substeps_; ++k) {
+    const std::uint8_t valves = pwpf_.Step(duty);
+    open_count += kSpread[valves];
+    Command(valves);
+    AdvanceDelayed(h_, c0, s0, x, y, vx, vy, turned, w);
   }
+  state_ << x, y, vx, vy, WrapAngle(theta0 + turned), w;
+  NozzleDuty open;
+  for (int i = 0; i < kNozzleCount; ++i)
+    open[i] = static_cast<double>((open_count >> (8 * i)) & 0xff) / substeps_;
   return open;
 }
 

@@ -82,6 +82,7 @@ class PlatformSim {
   // The valves with delays: schedules the thrust changes of a new command, then advances h seconds through
   // the thrust pattern, split where a change falls inside. Orientation relative to (c0, s0), as in Step.
   void Command(std::uint8_t valves);
+  NozzleDuty StepDelayed(const NozzleDuty& duty);
   void AdvanceDelayed(double h, double c0, double s0, double& x, double& y, double& vx, double& vy, double& turned,
                       double& w);
 

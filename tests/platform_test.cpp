@@ -4,6 +4,7 @@
 
 #include <Eigen/Geometry>
 
+#include "common/pwpf.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -175,31 +176,51 @@ TEST(PlatformSimValves, DelaysShiftTheThrustAndChangeThePulseWidth) {
   EXPECT_NEAR(sim.time_s(), 0.4, 1e-12);
 }
 
-// Through the PWPF at the modulation rate (Step): a pair held open fires open_delay late, and the fractions
-// returned are the commanded ones.
+// Through the PWPF at the modulation rate (Step, the training path): the same as the modulator's commands played
+// one modulation step at a time (StepValves), and every pulse 0.8 ms shorter than commanded
+// (the modulator's shortest pulses are 1 ms: a larger difference would swallow them).
 TEST(PlatformSimValves, StepDelaysTheModulatedThrust) {
   const auto config = testing::PaperConfig();
   const ThrusterLayout layout(config.thrusters());
-  const auto [a, b] = PureForcePair(layout);
-  ASSERT_GE(a, 0);
   PlatformTruth delayed = PlatformTruth::Nominal(config);
   delayed.open_delay_s.fill(0.0035);
-  delayed.close_delay_s.fill(0.002);
-  PlatformSim sim(config, delayed), ideal(config, PlatformTruth::Nominal(config));
-  sim.Reset(State::Zero());
-  ideal.Reset(State::Zero());
-  NozzleDuty commanded = NozzleDuty::Zero(), ideal_open = NozzleDuty::Zero();
-  for (int k = 0; k < 10; ++k) commanded += sim.Step(Open({a, b})), ideal_open += ideal.Step(Open({a, b}));
-  EXPECT_EQ(commanded, ideal_open);  // the same modulator, the same commands
-  // Still open at the end: each nozzle thrusts 3.5 ms less than it was commanded open.
-  EXPECT_NEAR(sim.nozzle_seconds(), ideal.nozzle_seconds() - 2 * 0.0035, 1e-12);
-  const double m = config.platform().mass_kg();
-  const double f = (layout.NozzleWrench(a) + layout.NozzleWrench(b)).head<2>().norm();
-  EXPECT_NEAR(ideal.state().segment<2>(kVx).norm() - sim.state().segment<2>(kVx).norm(), f / m * 0.0035, 1e-9);
-  EXPECT_NEAR(sim.state()[kTheta], 0, 1e-12);
-  for (int k = 0; k < 5; ++k) sim.Step(NozzleDuty::Zero()), ideal.Step(NozzleDuty::Zero());
-  // Closed: the pulse was 1.5 ms shorter than commanded (3.5 ms later on, 2 ms later off).
-  EXPECT_NEAR(sim.nozzle_seconds(), ideal.nozzle_seconds() - 2 * 0.0015, 1e-9);
+  delayed.close_delay_s.fill(0.0027);
+  PlatformSim stepped(config, delayed), played(config, delayed);
+  stepped.Reset(State::Zero());
+  played.Reset(State::Zero());
+  PwpfModulator pwpf(config.pwpf());
+  const NozzleDuty duty = layout.Allocate(Wrench(0.4, -0.2, 0.05));
+  const double h = stepped.modulation_period_s();
+  std::uint8_t before = 0;
+  std::array<int, kNozzleCount> run{};  // modulation steps since the nozzle's last switch
+  int pulses = 0, shortest = 1 << 30;
+  double commanded_s = 0;
+  for (int k = 0; k < 30; ++k) {
+    const NozzleDuty d = k < 20 ? duty : NozzleDuty::Zero();
+    stepped.Step(d);
+    for (int j = 0; j < stepped.substeps(); ++j) {
+      const std::uint8_t v = pwpf.Step(d);
+      played.StepValves(v);
+      for (int i = 0; i < kNozzleCount; ++i) {
+        const bool on = (v >> i) & 1, was = (before >> i) & 1;
+        if (on != was) {
+          if (k > 0 || j > 0) shortest = std::min(shortest, run[i]);
+          run[i] = 0;
+          pulses += on;
+        }
+        ++run[i];
+        commanded_s += on * h;
+      }
+      before = v;
+    }
+  }
+  ASSERT_EQ(before, 0);  // every pulse closed
+  ASSERT_GT(pulses, 8);
+  ASSERT_GT(shortest * h, 0.0008);  // no pulse or gap short enough to be swallowed
+  for (int k = 0; k < 6; ++k) EXPECT_NEAR(stepped.state()[k], played.state()[k], 1e-9) << "state " << k;
+  EXPECT_NEAR(stepped.nozzle_seconds(), played.nozzle_seconds(), 1e-12);
+  EXPECT_NEAR(stepped.nozzle_seconds(), commanded_s - pulses * 0.0008, 1e-9);
+  EXPECT_GT(stepped.state().head<2>().norm(), 1e-3);
 }
 
 // A pulse shorter than the delays' difference never opens the valve; a gap shorter than it never closes it.

@@ -16,9 +16,9 @@
 namespace zerog {
 namespace {
 
-// Delay tolerance: 0.5 ms, an eighth of a 240 Hz pose interval and about 5 of the fit's standard deviations
-// (0.05-0.1 ms on this excitation, printed by the test).
-constexpr double kDelayToleranceS = 0.0005;
+// Delay tolerance: 1 ms, 5 of the fit's standard deviations on this excitation (0.2 ms each, printed by the
+// tests; the sum of the two delays is known better than their difference) and a quarter of a 240 Hz pose interval.
+constexpr double kDelayToleranceS = 0.001;
 // A slow-opening, fast-closing valve within the literature's range: each pulse 5 ms short.
 constexpr double kSlowOpenS = 0.006, kFastCloseS = 0.001;
 
