@@ -1,5 +1,6 @@
 // BM_SysidFit: system identification of a 60 s recording at 240 Hz (14,401 poses, the excitation of
-// common/excitation.h with motion-capture noise) on one thread: solve, observability check and covariance.
+// common/excitation.h with motion-capture noise and its valve events) on one thread: solve with the valve delays,
+// observability check and covariance.
 // Target: <= 1 s per fit.
 #include <benchmark/benchmark.h>
 
@@ -13,7 +14,9 @@ namespace {
 void BM_SysidFit(benchmark::State& state) {
   const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/paper.pbtxt");
   EpisodeConditions cond = SysidScenario(config, 3);
-  learner::Recording recording{"bench", RecordExcitation(config, cond, 240)};
+  // With its valve events, as zerog simulate --scenario sysid writes them: the open and close delays are fitted.
+  learner::Recording recording{"bench", {}, {}, "bench.valves.csv"};
+  recording.samples = RecordExcitation(config, cond, 240, &recording.events);
   const learner::FitOptions options = learner::FitOptionsFromConfig(config);
   int iterations = 0;
   for (auto _ : state) {
