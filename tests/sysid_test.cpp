@@ -489,6 +489,39 @@ TEST(Calibration, CentresTheConfigOnTheEstimates) {
   EXPECT_EQ(error, "mass_kg: -1: expected a finite value > 0");
 }
 
+// Measured valve delays: training draws every nozzle's delays around them, and as a truth every nozzle has them.
+TEST(Calibration, MeasuredValveDelaysCentreTheValveTiming) {
+  auto config = testing::PaperConfig();
+  pb::Calibration c;
+  c.mutable_mass_kg()->set_value(5.3);
+  c.mutable_inertia_kgm2()->set_value(0.25);
+  for (int i = 0; i < kNozzleCount; ++i) c.add_force_scale()->set_value(1.0);
+  c.mutable_valve_open_delay_s()->set_value(0.004);
+  c.mutable_valve_open_delay_s()->set_std_dev(0.0003);
+  c.mutable_valve_close_delay_s()->set_value(0.0002);
+  c.mutable_valve_close_delay_s()->set_std_dev(0.0001);
+  std::string error;
+  ASSERT_TRUE(ApplyCalibration(c, &config, &error)) << error;
+  ASSERT_TRUE(ValidateConfig(config, &error)) << error;
+  const auto& v = config.uncertainty().valve_timing();
+  EXPECT_TRUE(v.enabled());
+  EXPECT_NEAR(v.min_open_delay_ms(), 3.1, 1e-9);  // 3 sigma = 0.9 ms
+  EXPECT_NEAR(v.max_open_delay_ms(), 4.9, 1e-9);
+  EXPECT_NEAR(v.min_close_delay_ms(), 0, 1e-12);   // the 0.5 ms floor, clipped at 0
+  EXPECT_NEAR(v.max_close_delay_ms(), 0.7, 1e-9);
+  const EpisodeConditions e = SampleConditions(config, 3, true);
+  for (int i = 0; i < kNozzleCount; ++i) EXPECT_NEAR(e.truth.open_delay_s[i], 0.004, 0.0009 + 1e-12);
+  const PlatformTruth truth = TruthFromCalibration(c);
+  EXPECT_EQ(truth.open_delay_s[7], 0.004);
+  EXPECT_EQ(truth.close_delay_s[0], 0.0002);
+  c.mutable_valve_close_delay_s()->set_value(0.2);
+  EXPECT_FALSE(ValidateCalibration(c, &error));
+  EXPECT_EQ(error, "valve_close_delay_s: 0.2: expected a value in [-0.05, 0.05] s");
+  c.clear_valve_close_delay_s();
+  EXPECT_FALSE(ValidateCalibration(c, &error));
+  EXPECT_EQ(error, "valve_open_delay_s, valve_close_delay_s: expected both or neither");
+}
+
 // --- the command line ------------------------------------------------------------------------------------------
 
 TEST(SystemIdCli, SimulateFitTrainEndToEnd) {
