@@ -7,6 +7,8 @@
 #include <condition_variable>
 #include <cstdio>
 #include <cstring>
+#include <limits>
+#include <memory>
 #include <mutex>
 #include <optional>
 #include <thread>
@@ -137,36 +139,36 @@ class TelemetryLog {
     events_ = Open(ValveEventsPath(path));
     std::fputs("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,est_x,est_y,est_vx,est_vy,est_theta,est_omega,"
                "a_fx,a_fy,a_m,policy_version,tick,missed_ticks,safety\n",
-               file_);
-    std::fputs("time_s,nozzle,open\n", events_);
+               file_.get());
+    std::fputs("time_s,nozzle,open\n", events_.get());
   }
-  ~TelemetryLog() {
-    if (file_) std::fclose(file_);
-    if (events_) std::fclose(events_);
-  }
-  TelemetryLog(const TelemetryLog&) = delete;
-  TelemetryLog& operator=(const TelemetryLog&) = delete;
   bool enabled() const { return file_ != nullptr; }
-  FILE* file() const { return file_; }
-  // The valves commanded from `from` to `to` at platform time t_s: one row per nozzle that changes.
+  FILE* file() const { return file_.get(); }
+  // The valves commanded from `from` to `to` at platform time t_s: one row per nozzle that changes. Never
+  // earlier than the switch before: a later pose that arrived with more latency maps the clock a little back.
   void Switched(double t_s, std::uint8_t from, std::uint8_t to) {
     if (!events_) return;
+    last_switch_s_ = std::max(t_s, last_switch_s_);
     for (int i = 0; i < kNozzleCount; ++i)
-      if (((from ^ to) >> i) & 1) std::fprintf(events_, "%.6f,%d,%d\n", t_s, i, (to >> i) & 1);
+      if (((from ^ to) >> i) & 1) std::fprintf(events_.get(), "%.6f,%d,%d\n", last_switch_s_, i, (to >> i) & 1);
   }
   void Flush() {
-    if (file_) std::fflush(file_);
-    if (events_) std::fflush(events_);
+    if (file_) std::fflush(file_.get());
+    if (events_) std::fflush(events_.get());
   }
 
  private:
-  static FILE* Open(const std::string& path) {
-    FILE* f = std::fopen(path.c_str(), "w");
+  struct Close {
+    void operator()(FILE* f) const { std::fclose(f); }
+  };
+  using File = std::unique_ptr<FILE, Close>;
+  static File Open(const std::string& path) {
+    File f(std::fopen(path.c_str(), "w"));
     if (!f) throw DdsError("--log " + path + ": cannot open for writing: " + std::strerror(errno));
     return f;
   }
-  FILE* file_ = nullptr;
-  FILE* events_ = nullptr;
+  File file_, events_;
+  double last_switch_s_ = -std::numeric_limits<double>::infinity();
 };
 
 }  // namespace
