@@ -9,6 +9,8 @@
 #include <cstring>
 #include <deque>
 #include <functional>
+#include <limits>
+#include <memory>
 #include <mutex>
 #include <optional>
 #include <thread>
@@ -279,28 +281,46 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
 
 namespace {
 
-// The telemetry log: one row per pose, written when the next pose shows how long the row's interval was.
+// The telemetry log: one row per pose, written when the next pose shows how long the row's interval was; and
+// beside it (ValveEventsPath) every commanded valve switch with the platform time it was commanded at.
 class TelemetryLog {
  public:
   explicit TelemetryLog(const std::string& path) {
     if (path.empty()) return;
-    file_ = std::fopen(path.c_str(), "w");
-    if (!file_) throw DdsError("--log " + path + ": cannot open for writing: " + std::strerror(errno));
+    file_ = Open(path);
+    events_ = Open(ValveEventsPath(path));
     std::fputs("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,est_x,est_y,est_vx,est_vy,est_theta,est_omega,"
                "a_fx,a_fy,a_m,policy_version,tick,missed_ticks,safety\n",
-               file_);
-  }
-  ~TelemetryLog() {
-    if (file_) std::fclose(file_);
+               file_.get());
+    std::fputs("time_s,nozzle,open\n", events_.get());
   }
   bool enabled() const { return file_ != nullptr; }
-  FILE* file() const { return file_; }
+  FILE* file() const { return file_.get(); }
+  // The valves commanded from `from` to `to` at platform time t_s: one row per nozzle that changes. Never
+  // earlier than the switch before: a later pose that arrived with more latency maps the clock a little back.
+  void Switched(double t_s, std::uint8_t from, std::uint8_t to) {
+    if (!events_) return;
+    last_switch_s_ = std::max(t_s, last_switch_s_);
+    for (int i = 0; i < kNozzleCount; ++i)
+      if (((from ^ to) >> i) & 1) std::fprintf(events_.get(), "%.6f,%d,%d\n", last_switch_s_, i, (to >> i) & 1);
+  }
   void Flush() {
-    if (file_) std::fflush(file_);
+    if (file_) std::fflush(file_.get());
+    if (events_) std::fflush(events_.get());
   }
 
  private:
-  FILE* file_ = nullptr;
+  struct Close {
+    void operator()(FILE* f) const { std::fclose(f); }
+  };
+  using File = std::unique_ptr<FILE, Close>;
+  static File Open(const std::string& path) {
+    File f(std::fopen(path.c_str(), "w"));
+    if (!f) throw DdsError("--log " + path + ": cannot open for writing: " + std::strerror(errno));
+    return f;
+  }
+  File file_, events_;
+  double last_switch_s_ = -std::numeric_limits<double>::infinity();
 };
 
 }  // namespace
@@ -378,6 +398,13 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   // instead of one up to a pose period old.
   const auto tick_grace = clock->Period(0.005);
 
+  // A valve command's time on the motion capture's clock: the newest pose's timestamp plus the agent's platform
+  // time since that pose arrived (on the wall clock the pose's transport latency is not known here; it adds to the
+  // valve delays that zerog sysid fits; in lockstep a pose arrives at its own timestamp, so this is exact).
+  const auto log_switch = [&](TimePoint at, std::uint8_t from, std::uint8_t to) {
+    if (!have_pose || from == to) return;  // before the first pose every valve is closed
+    log.Switched(last_pose.timestamp_s + clock->PlatformSeconds(at) - clock->PlatformSeconds(last_pose_at), from, to);
+  };
   const auto write_row = [&]() {
     if (!log.enabled() || !have_pose) return;
     FILE* f = log.file();
@@ -498,6 +525,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       for (int i = 0; i < kNozzleCount; ++i) open_steps[i] += (next >> i) & 1;
       ++steps_since_pose;
       if (next != valves || !valves_sent) {
+        log_switch(now, valves, next);
         valves = next;
         publish_valves(safe_stop, now);
       }
@@ -505,6 +533,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     }
   }
   // Leave the platform with every valve closed.
+  log_switch(clock->Now(), valves, 0);
   valves = 0;
   publish_valves(true, clock->Now());
   write_row();
