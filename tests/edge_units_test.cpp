@@ -113,8 +113,14 @@ TEST(PolicyMessage, RefusesAPolicyTrainedForAnotherPlatformNamingTheFields) {
   old.set_config_hash("0123");
   EXPECT_NE(edge::CheckFlightCompatibility(old, agent).message().find("config_hash '0123' differs from this agent's"),
             std::string::npos);
-  old.set_config_hash(ConfigHash(agent));
+  // The learner's hash, of its config less the episode budget.
+  pb::ExperimentConfig identity = agent;
+  identity.mutable_ppo()->clear_total_episodes();
+  old.set_config_hash(ConfigHash(identity));
   EXPECT_TRUE(edge::CheckFlightCompatibility(old, agent).ok());
+  pb::ExperimentConfig longer = identity;
+  longer.mutable_ppo()->set_total_episodes(agent.ppo().total_episodes() * 2);
+  EXPECT_TRUE(edge::CheckFlightCompatibility(old, longer).ok()) << "the episode budget is no flight field";
 }
 
 TEST(TelemetryLog, ReadsStepsAndNamesAMissingColumn) {

@@ -97,7 +97,10 @@ Status CheckFlightCompatibility(const pb::PolicySnapshot& s, const pb::Experimen
   if (!Same(s.action_scale(0), force) || !Same(s.action_scale(2), torque))
     return Status::Error(scale + " differs from this agent's wrench limits " + limits +
                          " (limits.force_n, limits.torque_nm): the policy was trained for other limits");
-  const std::string agent_hash = ConfigHash(agent);
+  // The learner hashes its config less the episode budget (a resumed run may raise it): so does the agent.
+  pb::ExperimentConfig identity = agent;
+  identity.mutable_ppo()->clear_total_episodes();
+  const std::string agent_hash = ConfigHash(identity);
   if (!s.has_training_config()) {
     if (s.config_hash() == agent_hash) return Status::Ok();
     return Status::Error("config_hash '" + s.config_hash() + "' differs from this agent's '" + agent_hash +
