@@ -150,9 +150,17 @@ TEST(DistributedTraining, KilledWorkerIsDroppedAndTheRunCompletesWithTheSamePoli
   const std::string config = TinyConfig(dir);
   const int episodes = 300;
   const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
-  // Without backup tasks the dead worker's episodes come back only when it is dropped for its silence.
-  Cluster c = StartCluster(dir, config, episodes, 2, {"--backup-factor", "0"});
-  ASSERT_TRUE(WaitFor([&] { return LogHas(*c.learner, "update    2 "); }, 60)) << c.learner->log();
+  // Without backup tasks the dead worker's episodes come back only when it is dropped for its silence. The first
+  // batch starts only once both have joined and hands each a share, so a kill right after the second join is
+  // mid-run on any machine: the run cannot end before the dead worker is dropped.
+  Cluster c = StartCluster(dir, config, episodes, 2, {"--backup-factor", "0", "--wait-workers", "2"});
+  const auto joined = [&] {
+    const std::string log = c.learner->log();
+    std::size_t n = 0;
+    for (auto at = log.find(" joined ("); at != std::string::npos; at = log.find(" joined (", at + 1)) ++n;
+    return n;
+  };
+  ASSERT_TRUE(WaitFor([&] { return joined() >= 2; }, 120)) << c.learner->log();
   c.workers[1]->Kill(SIGKILL);
   EXPECT_EQ(c.workers[1]->Wait(10), -SIGKILL);
   c.workers.pop_back();
@@ -164,13 +172,13 @@ TEST(DistributedTraining, KilledWorkerIsDroppedAndTheRunCompletesWithTheSamePoli
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
 
-// Sends one frame (or several) on a DEALER and returns the learner's answer (a Reject or a Welcome), if any
-// comes within 5 s.
+// Sends one frame (or several) on a DEALER and returns the learner's answer (a Reject or a Welcome). The learner
+// answers every such message; 60 s only guards against a hang.
 std::optional<pb::Envelope> Exchange(zmq::socket_t& s, const std::vector<std::string>& frames) {
   for (std::size_t i = 0; i < frames.size(); ++i)
     (void)s.send(zmq::buffer(frames[i]), i + 1 < frames.size() ? zmq::send_flags::sndmore : zmq::send_flags::none);
   zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
-  for (const auto deadline = Clock::now() + std::chrono::seconds(5); Clock::now() < deadline;) {
+  for (const auto deadline = Clock::now() + std::chrono::seconds(60); Clock::now() < deadline;) {
     zmq::poll(items, 1, std::chrono::milliseconds(100));
     if (!(items[0].revents & ZMQ_POLLIN)) continue;
     zmq::message_t m;

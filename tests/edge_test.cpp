@@ -567,7 +567,7 @@ TEST(Edge, LearnerProcessPublishesItsFinalPolicyToTheAgent) {
 // A policy trained for other wrench limits, pushed to an agent flying the paper config: refused with the reason,
 // and nothing flies.
 TEST(Edge, RefusesAPolicyTrainedForOtherWrenchLimits) {
-  const std::uint32_t domain = 114;
+  const std::uint32_t domain = 115;
   const std::string dir = TempDir("edge_foreign");
   const std::string config =
       TinyConfig(dir, "weak.pbtxt", "limits {\n  force_n: 1.0", "limits {\n  force_n: 0.5");
