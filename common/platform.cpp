@@ -83,6 +83,17 @@ inline void CosSinSmall(double d, double& c, double& s) {
   s = d * (1.0 - d2 * (1.0 / 6 - d2 * (1.0 / 120 - d2 * (1.0 / 5040 - d2 / 362880))));
 }
 
+// Adds the body-frame thrust u, rotated B -> I at the sub-step's midpoint orientation, to the acceleration: the
+// sub-step of length dt starts `turned` from theta0 (cos c0, sin c0) and turns at w with angular acceleration alpha.
+inline void AddThrust(const Wrench& u, double c0, double s0, double turned, double w, double alpha, double dt,
+                      double inv_mass, double& ax, double& ay) {
+  double cd, sd;
+  CosSinSmall(turned + 0.5 * w * dt + 0.125 * alpha * dt * dt, cd, sd);
+  const double cm = c0 * cd - s0 * sd, sm = s0 * cd + c0 * sd;
+  ax += (cm * u[0] - sm * u[1]) * inv_mass;
+  ay += (sm * u[0] + cm * u[1]) * inv_mass;
+}
+
 // Byte i of kSpread[mask] is bit i of mask: adding these counts every nozzle's open sub-steps in one add.
 constexpr std::array<std::uint64_t, 256> MakeSpread() {
   std::array<std::uint64_t, 256> t{};
@@ -109,14 +120,7 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
     const Wrench& u = wrench_of_valves_[valves];
     const double alpha = u[2] * inv_inertia_;
     double ax = tilt_.x(), ay = tilt_.y();
-    if (valves != 0) {
-      // The thrust is rotated B -> I at the sub-step's midpoint orientation.
-      double cd, sd;
-      CosSinSmall(turned + 0.5 * w * h + 0.125 * alpha * h * h, cd, sd);
-      const double cm = c0 * cd - s0 * sd, sm = s0 * cd + c0 * sd;
-      ax += (cm * u[0] - sm * u[1]) * inv_mass_;
-      ay += (sm * u[0] + cm * u[1]) * inv_mass_;
-    }
+    if (valves != 0) AddThrust(u, c0, s0, turned, w, alpha, h, inv_mass_, ax, ay);
     AdvanceSubstep(ax, ay, alpha, h, x, y, vx, vy, turned, w);
   }
   state_ << x, y, vx, vy, WrapAngle(theta0 + turned), w;
@@ -220,11 +224,7 @@ void PlatformSim::AdvanceDelayed(double h, double c0, double s0, double& x, doub
       const double alpha = u[2] * inv_inertia_;
       double ax = tilt_.x(), ay = tilt_.y();
       if (thrusting_ != 0) {
-        double cd, sd;
-        CosSinSmall(turned + 0.5 * w * dt + 0.125 * alpha * dt * dt, cd, sd);
-        const double cm = c0 * cd - s0 * sd, sm = s0 * cd + c0 * sd;
-        ax += (cm * u[0] - sm * u[1]) * inv_mass_;
-        ay += (sm * u[0] + cm * u[1]) * inv_mass_;
+        AddThrust(u, c0, s0, turned, w, alpha, dt, inv_mass_, ax, ay);
         nozzle_seconds_ += std::popcount(thrusting_) * dt;
       }
       AdvanceSubstep(ax, ay, alpha, dt, x, y, vx, vy, turned, w);
