@@ -15,6 +15,22 @@ if(ZEROG_NATIVE)
 endif()
 # GCC 12 reports Eigen's AVX intrinsics (_mm256_undefined_pd) as maybe-uninitialized: noise, not our code.
 add_compile_options(-Wall -Wextra -Wno-unused-parameter -Wno-maybe-uninitialized)
+# make test-sanitize (build-sanitize): every target with AddressSanitizer and UndefinedBehaviorSanitizer; any
+# undefined behaviour aborts. make fuzz (build-fuzz, clang): the same plus libFuzzer's coverage, and tests/fuzz.
+option(ZEROG_SANITIZE "Build with -fsanitize=address,undefined" OFF)
+option(ZEROG_FUZZ "Build the libFuzzer targets in tests/fuzz (clang; implies ZEROG_SANITIZE)" OFF)
+if(ZEROG_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "ZEROG_FUZZ needs clang (libFuzzer): configure with CC=clang CXX=clang++")
+  endif()
+  set(ZEROG_SANITIZE ON)
+  # -Wno-maybe-uninitialized above is GCC's.
+  add_compile_options(-fsanitize=fuzzer-no-link -Wno-unknown-warning-option)
+endif()
+if(ZEROG_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(Protobuf REQUIRED)
@@ -135,3 +151,22 @@ endforeach()
 target_compile_definitions(zerog-bench PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
   ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>")
 add_dependencies(zerog-bench zerog-edge zerog-worker)
+
+# libFuzzer targets (make fuzz): one per parser that meets outside input, seeds in tests/fuzz/corpus/<target>.
+if(ZEROG_FUZZ)
+  file(GLOB ZEROG_FUZZ_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/fuzz/*_fuzz.cpp)
+  set(ZEROG_FUZZ_TARGETS)
+  foreach(src ${ZEROG_FUZZ_SRC})
+    get_filename_component(stem ${src} NAME_WE)
+    add_executable(${stem} ${src})
+    target_link_options(${stem} PRIVATE -fsanitize=fuzzer)
+    target_link_libraries(${stem} PRIVATE zerog_common zerog_learner zerog_worker zerog_edge)
+    target_compile_definitions(${stem} PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+    list(APPEND ZEROG_FUZZ_TARGETS ${stem})
+  endforeach()
+  # Writes the serialized protobuf seeds into tests/fuzz/corpus (run by hand when a message changes).
+  add_executable(zerog-fuzz-seeds ${CMAKE_SOURCE_DIR}/tests/fuzz/make_seeds.cpp)
+  target_link_libraries(zerog-fuzz-seeds PRIVATE zerog_common zerog_learner zerog_worker zerog_edge)
+  target_compile_definitions(zerog-fuzz-seeds PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  add_custom_target(zerog-fuzz DEPENDS ${ZEROG_FUZZ_TARGETS})
+endif()

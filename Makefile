@@ -4,7 +4,7 @@ CONFIG ?= deploy/configs/paper.pbtxt
 RUN ?= runs/paper
 JOBS ?= $(shell nproc)
 
-.PHONY: deps build test bench train clean
+.PHONY: deps build test bench train clean fuzz fuzz-deps test-sanitize
 
 deps:
 	@bash deploy/install-deps.sh
@@ -22,5 +22,36 @@ bench: build
 train: build
 	$(BUILD)/zerog train --config $(CONFIG) --out $(RUN) --workers $(JOBS)
 
+# make fuzz: the libFuzzer targets of tests/fuzz (clang, ASan, UBSan) in their own build folder, each run for
+# FUZZ_SECONDS on its seeds; one line per target (executions, crashes), exit 1 on a crash. FUZZ_TARGETS picks some;
+# FUZZ_RUNS=N stops each after N executions.
+FUZZ_BUILD ?= build-fuzz
+FUZZ_SECONDS ?= 30
+FUZZ_TARGETS ?=
+FUZZ_RUNS ?=
+
+fuzz-deps:
+	@bash deploy/install-deps.sh fuzz
+
+fuzz: fuzz-deps
+	@CC=clang CXX=clang++ cmake -S . -B $(FUZZ_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZEROG_FUZZ=ON >/dev/null
+	@cmake --build $(FUZZ_BUILD) -j $(JOBS) --target zerog-fuzz
+	@FUZZ_RUNS=$(FUZZ_RUNS) bash tests/fuzz/run.sh $(FUZZ_BUILD) $(FUZZ_SECONDS) $(FUZZ_TARGETS)
+
+# make test-sanitize: the whole suite built with AddressSanitizer and UndefinedBehaviorSanitizer in its own build
+# folder; any report fails the test (child processes are sanitized too). The HIL test's trained policy is taken
+# from $(BUILD)'s test cache when make test left one there (training it under ASan would take far longer).
+SANITIZE_BUILD ?= build-sanitize
+SANITIZE_ENV = ASAN_OPTIONS=detect_leaks=1 \
+  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/sanitize/lsan.supp:print_suppressions=0
+
+test-sanitize: deps
+	@cmake -S . -B $(SANITIZE_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZEROG_SANITIZE=ON >/dev/null
+	@$(SANITIZE_ENV) cmake --build $(SANITIZE_BUILD) -j $(JOBS)
+	@if [ -f $(BUILD)/test-cache/hil-run/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/hil-run/policy.pb ]; then \
+	  mkdir -p $(SANITIZE_BUILD)/test-cache/hil-run && cp $(BUILD)/test-cache/hil-run/policy.pb $(SANITIZE_BUILD)/test-cache/hil-run/; fi
+	$(SANITIZE_ENV) ctest --test-dir $(SANITIZE_BUILD) --output-on-failure -j $(JOBS)
+
 clean:
-	rm -rf $(BUILD)
+	rm -rf $(BUILD) $(FUZZ_BUILD) $(SANITIZE_BUILD)

@@ -60,12 +60,16 @@ bool ValidateCalibration(const pb::Calibration& c, std::string* error) {
 bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error) {
   std::string text;
   if (!ReadFile(path, &text, error)) return false;
+  return ParseCalibration(text, path, out, error);
+}
+
+bool ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out, std::string* error) {
   if (!google::protobuf::TextFormat::ParseFromString(text, out)) {
-    *error = path + ": not a zerog.pb.Calibration in protobuf text format";
+    *error = source + ": not a zerog.pb.Calibration in protobuf text format";
     return false;
   }
   if (!ValidateCalibration(*out, error)) {
-    *error = path + ": " + *error;
+    *error = source + ": " + *error;
     return false;
   }
   return true;

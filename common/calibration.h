@@ -21,6 +21,8 @@ constexpr double kMinMassFrac = 0.01, kMinInertiaFrac = 0.02, kMinTiltDeg = 0.01
 bool ValidateCalibration(const pb::Calibration& calibration, std::string* error);
 // Reads and validates a calibration in protobuf text format; the error names the file.
 bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error);
+// Same for text already in memory; `source` names it in the error.
+bool ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out, std::string* error);
 
 // platform.mass_kg and inertia_kgm2 := the estimates (the MPC's model); model_error, tilt and nozzle ranges
 // centred on the estimates with half-widths max(3 sigma, floor). Misalignment and failure odds stay as they were.

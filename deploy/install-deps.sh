@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs the Debian 12 packages zerog builds and runs with. Called by the Makefile before
 # every build; does nothing when all are present. Needs root to install; otherwise prints the command.
+#   deploy/install-deps.sh [fuzz]     fuzz: also clang and its runtimes (libFuzzer, ASan, UBSan) for make fuzz
 set -euo pipefail
 
 packages=(
@@ -14,6 +15,9 @@ packages=(
   gnuplot-nox
   slurmctld slurmd slurm-client munge
 )
+if [[ ${1:-} == fuzz ]]; then
+  packages+=(clang libclang-rt-14-dev)
+fi
 
 missing=()
 for p in "${packages[@]}"; do

@@ -209,7 +209,8 @@ std::vector<int> NullDirections(ceres::Problem& problem, std::vector<Segment>& s
 // "parameter X is not observable: why", with the parameters that share a reason named together.
 std::string Unobservable(const std::vector<std::pair<std::string, std::string>>& found) {
   std::vector<std::pair<std::vector<std::string>, std::string>> groups;
-  for (const auto& [name, why] : found) {
+  for (const auto& entry : found) {
+    const std::string &name = entry.first, &why = entry.second;  // not a structured binding: clang 14 can't capture one
     auto it = std::find_if(groups.begin(), groups.end(), [&](const auto& g) { return g.second == why; });
     if (it == groups.end()) groups.push_back({{name}, why});
     else it->first.push_back(name);

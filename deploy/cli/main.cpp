@@ -4,11 +4,9 @@
 //   zerog simulate --config FILE --scenario sysid [--pose-rate HZ] [--truth CALIBRATION] --out DIR
 //   zerog sysid LOG... --config FILE --out CALIBRATION.pbtxt
 // Usage errors, bad configs and malformed input: one line on stderr and exit code 2.
-#include <charconv>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
-#include <sstream>
 
 #include "common/calibration.h"
 #include "common/config.h"
@@ -16,6 +14,7 @@
 #include "common/excitation.h"
 #include "common/files.h"
 #include "common/mpc_reference.h"
+#include "common/state_csv.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
 #include "deploy/cli/args.h"
@@ -51,46 +50,11 @@ constexpr const char* kUsage =
     "                                                sends a policy to zerog-edge over DDS; exit 0 active,\n"
     "                                                1 rejected, 3 no answer\n";
 
-// Reads rows of x,y,vx,vy,theta,omega; a first row of names is skipped, blank lines and # comments too.
 std::vector<State> ReadStates(const std::string& path) {
   std::string text, error;
   if (!ReadFile(path, &text, &error)) throw UsageError(error);
   std::vector<State> states;
-  std::istringstream lines(text);
-  std::string line;
-  for (int number = 1; std::getline(lines, line); ++number) {
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    if (line.find_first_not_of(" \t") == std::string::npos || line[line.find_first_not_of(" \t")] == '#') continue;
-    if (states.empty() && line.rfind("x,", 0) == 0) continue;  // header
-    State s;
-    int count = 0;
-    const char* p = line.data();
-    const char* end = line.data() + line.size();
-    bool ok = true;
-    while (ok && p <= end) {
-      while (p < end && (*p == ' ' || *p == '\t')) ++p;
-      double v = 0;
-      const auto [next, ec] = std::from_chars(p, end, v);
-      if (ec != std::errc() || !std::isfinite(v) || count >= 6) {
-        ok = false;
-        break;
-      }
-      s[count++] = v;
-      p = next;
-      while (p < end && (*p == ' ' || *p == '\t')) ++p;
-      if (p == end) break;
-      if (*p != ',') {
-        ok = false;
-        break;
-      }
-      ++p;
-    }
-    if (!ok || count != 6)
-      throw UsageError(path + ":" + std::to_string(number) + ": '" + line +
-                       "': expected 6 finite numbers x,y,vx,vy,theta,omega (SI units, radians)");
-    states.push_back(s);
-  }
-  if (states.empty()) throw UsageError(path + ": no state rows (expected lines of x,y,vx,vy,theta,omega)");
+  if (!ParseStates(text, path, &states, &error)) throw UsageError(error);
   return states;
 }
 

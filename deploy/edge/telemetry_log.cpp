@@ -13,6 +13,11 @@ namespace zerog::edge {
 EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double dt) {
   std::string text, error;
   if (!ReadFile(path, &text, &error)) throw std::runtime_error(error);
+  return EpisodeFromTelemetryText(std::move(text), path, dt);
+}
+
+EpisodeResult EpisodeFromTelemetryText(std::string text, const std::string& path, double dt) {
+  std::string error;
   std::vector<std::string> columns = {"time_s", "x", "y", "theta", "est_vx", "est_vy", "est_omega"};
   for (int i = 0; i < kNozzleCount; ++i) columns.push_back("n" + std::to_string(i));
   auto csv = NamedCsv::Open(std::move(text), path, columns, "time_s, x, y, theta, est_vx, est_vy, est_omega, n0..n7",

@@ -1,0 +1,32 @@
+// The calibration text that zerog sysid writes and zerog train/simulate/eval --calibration/--truth read:
+// refused with an error, or valid, and then it applies to the paper config, which stays valid.
+#include <cmath>
+
+#include "common/calibration.h"
+#include "tests/fuzz/fuzz_util.h"
+
+using namespace zerog;
+
+extern "C" int LLVMFuzzerInitialize(int*, char***) {
+  fuzz::QuietProtobuf();
+  return 0;
+}
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  pb::Calibration calibration;
+  std::string error;
+  if (!ParseCalibration(fuzz::Text(data, size), "fuzz.pbtxt", &calibration, &error)) {
+    if (error.empty()) fuzz::Broken("a refused calibration without an error");
+    return 0;
+  }
+  pb::ExperimentConfig config = fuzz::PaperConfig();
+  if (ApplyCalibration(calibration, &config, &error)) {
+    // What train does next with the calibrated config (an invalid result is refused there, not a crash).
+    (void)ValidateConfig(config, &error);
+  } else if (error.empty()) {
+    fuzz::Broken("a refused calibration without an error");
+  }
+  const PlatformTruth truth = TruthFromCalibration(calibration);
+  (void)truth;
+  return 0;
+}

@@ -1,0 +1,38 @@
+// The learner's side of a worker's message (learner/learner_server.cpp, Handle): one frame that must parse as
+// a protocol 1 Envelope, and a Trajectory body that must pass ValidateTrajectory before PPO takes it. A
+// trajectory that passes must be one PPO can use: the shapes it promises, every value finite.
+#include <cmath>
+
+#include "distributed.pb.h"
+#include "learner/ppo_learner.h"
+#include "tests/fuzz/fuzz_util.h"
+
+using namespace zerog;
+
+extern "C" int LLVMFuzzerInitialize(int*, char***) {
+  fuzz::QuietProtobuf();
+  return 0;
+}
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  pb::Envelope e;
+  if (!e.ParseFromArray(data, static_cast<int>(size)) || e.protocol_version() != pb::PROTOCOL_V1) return 0;
+  if (!e.has_trajectory()) return 0;
+  const pb::Trajectory& t = e.trajectory();
+  for (const bool truncation : {false, true}) {
+    pb::PpoParams params = fuzz::PaperConfig().ppo();
+    params.set_success_is_truncation(truncation);
+    std::string error;
+    if (!learner::ValidateTrajectory(t, params, &error)) {
+      if (error.empty()) fuzz::Broken("a refused trajectory without an error");
+      continue;
+    }
+    const int steps = t.reward_size();
+    if (steps == 0 || t.observation_size() != kObservationSize * steps || t.action_size() != kActionSize * steps ||
+        t.log_prob_size() != steps)
+      fuzz::Broken("an accepted trajectory with inconsistent shapes");
+    for (float v : t.reward())
+      if (!std::isfinite(v)) fuzz::Broken("a non-finite reward accepted");
+  }
+  return 0;
+}
