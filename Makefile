@@ -41,17 +41,19 @@ fuzz: fuzz-deps
 # make test-sanitize: the whole suite built with AddressSanitizer and UndefinedBehaviorSanitizer in its own build
 # folder; any report fails the test (child processes are sanitized too). The HIL test's trained policy is taken
 # from $(BUILD)'s test cache when make test left one there (training it under ASan would take far longer).
+# SANITIZE_CTEST_ARGS passes on to ctest (e.g. -R Config).
 SANITIZE_BUILD ?= build-sanitize
+SANITIZE_CTEST_ARGS ?=
 SANITIZE_ENV = ASAN_OPTIONS=detect_leaks=1 \
   UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
   LSAN_OPTIONS=suppressions=$(CURDIR)/tests/sanitize/lsan.supp:print_suppressions=0
 
 test-sanitize: deps
 	@cmake -S . -B $(SANITIZE_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZEROG_SANITIZE=ON >/dev/null
-	@$(SANITIZE_ENV) cmake --build $(SANITIZE_BUILD) -j $(JOBS)
+	@$(SANITIZE_ENV) cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target zerog-tests
 	@if [ -f $(BUILD)/test-cache/hil-run/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/hil-run/policy.pb ]; then \
 	  mkdir -p $(SANITIZE_BUILD)/test-cache/hil-run && cp $(BUILD)/test-cache/hil-run/policy.pb $(SANITIZE_BUILD)/test-cache/hil-run/; fi
-	$(SANITIZE_ENV) ctest --test-dir $(SANITIZE_BUILD) --output-on-failure -j $(JOBS)
+	$(SANITIZE_ENV) ctest --test-dir $(SANITIZE_BUILD) --output-on-failure -j $(JOBS) $(SANITIZE_CTEST_ARGS)
 
 clean:
 	rm -rf $(BUILD) $(FUZZ_BUILD) $(SANITIZE_BUILD)
