@@ -23,6 +23,8 @@ constexpr double kMinValveDelayS = 0.0005, kMaxValveDelayS = 0.05;
 bool ValidateCalibration(const pb::Calibration& calibration, std::string* error);
 // Reads and validates a calibration in protobuf text format; the error names the file.
 bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error);
+// Same for text already in memory; `source` names it in the error.
+bool ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out, std::string* error);
 
 // platform.mass_kg and inertia_kgm2 := the estimates (the MPC's model); model_error, tilt and nozzle ranges
 // centred on the estimates with half-widths max(3 sigma, floor); measured valve delays turn on
