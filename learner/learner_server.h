@@ -65,6 +65,11 @@ struct ServerCounters {
   std::string BriefReport() const;      // "malformed 1, wrong version 1, ..."
 };
 
+// A worker's episode as the learner takes it: at most the training time limit's steps (max_steps =
+// success.train_time_limit_s / control_period_s), then ValidateTrajectory's shapes and finite values.
+bool ValidatePeerTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, std::uint64_t max_steps,
+                            std::string* error);
+
 class LearnerServer {
  public:
   // Binds the socket; throws std::runtime_error naming the endpoint when it cannot, std::invalid_argument

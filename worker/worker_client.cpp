@@ -235,7 +235,7 @@ class Client {
 
   void OnWelcome(const pb::Welcome& w) {
     std::string error;
-    if (!ValidateConfig(w.config(), &error) || !CheckWelcomeBounds(w, &error)) {
+    if (!ValidateWelcome(w, &error)) {
       Log("refused the learner's config: " + error);
       return;
     }
@@ -303,18 +303,12 @@ class Client {
                          : "policy version " + std::to_string(a.policy_version()) + " not received (have " +
                                std::to_string(current) + ")");
     }
-    const std::uint64_t batch = config_.ppo().episodes_per_batch();
     if (a.episode_count() == 0) return;
-    if (a.episode_count() > batch)
-      return decline("episode_count " + std::to_string(a.episode_count()) + ", expected at most " +
-                     std::to_string(batch) + " (ppo.episodes_per_batch)");
-    if (a.first_episode() > UINT64_MAX - a.episode_count())
-      return decline("first_episode " + std::to_string(a.first_episode()) + " + episode_count " +
-                     std::to_string(a.episode_count()) + " overflows 64 bits");
-    if (a.replaces_queue()) queue_.clear();  // the learner had them run elsewhere while this worker was late
-    if (QueuedEpisodes() + a.episode_count() > 4 * batch)
-      return decline(std::to_string(QueuedEpisodes()) + " episodes already queued, expected at most " +
-                     std::to_string(4 * batch) + " (4 x ppo.episodes_per_batch)");
+    // replaces_queue: the learner had the queued episodes run elsewhere while this worker was late.
+    const std::string why =
+        AssignmentBoundViolation(a, config_.ppo().episodes_per_batch(), a.replaces_queue() ? 0 : QueuedEpisodes());
+    if (!why.empty()) return decline(why);
+    if (a.replaces_queue()) queue_.clear();
     queue_.push_back({a.policy_version(), a.first_episode(), a.episode_count(), a.seed_stream()});
   }
 
@@ -361,6 +355,26 @@ class Client {
 };
 
 }  // namespace
+
+bool ValidateWelcome(const pb::Welcome& w, std::string* error) {
+  std::string e;
+  if (ValidateConfig(w.config(), &e) && CheckWelcomeBounds(w, &e)) return true;
+  if (error) *error = e;
+  return false;
+}
+
+std::string AssignmentBoundViolation(const pb::Assignment& a, std::uint64_t batch, std::uint64_t queued) {
+  if (a.episode_count() > batch)
+    return "episode_count " + std::to_string(a.episode_count()) + ", expected at most " + std::to_string(batch) +
+           " (ppo.episodes_per_batch)";
+  if (a.first_episode() > UINT64_MAX - a.episode_count())
+    return "first_episode " + std::to_string(a.first_episode()) + " + episode_count " +
+           std::to_string(a.episode_count()) + " overflows 64 bits";
+  if (queued + a.episode_count() > 4 * batch)
+    return std::to_string(queued) + " episodes already queued, expected at most " + std::to_string(4 * batch) +
+           " (4 x ppo.episodes_per_batch)";
+  return "";
+}
 
 ClientSummary RunWorkerClient(const ClientOptions& options, const std::function<bool()>& should_stop) {
   Client client(options);

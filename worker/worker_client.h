@@ -15,6 +15,8 @@
 #include <functional>
 #include <string>
 
+#include "distributed.pb.h"
+
 namespace zerog::worker {
 
 struct ClientOptions {
@@ -34,6 +36,15 @@ struct ClientSummary {
   std::uint64_t welcomes = 0;
   std::string message;
 };
+
+// A learner's Welcome as the worker takes it: ValidateConfig, then the physical ranges a worker can hold
+// (protos/distributed.proto, "Bounds": control period, time limits, steps per episode, batch, heartbeat).
+bool ValidateWelcome(const pb::Welcome& welcome, std::string* error);
+
+// Why a worker declines an Assignment of its current policy version (empty: it takes it): more episodes than a
+// batch, a range past 2^64, or more than 4 batches queued with the `queued` it already holds.
+std::string AssignmentBoundViolation(const pb::Assignment& assignment, std::uint64_t episodes_per_batch,
+                                     std::uint64_t queued);
 
 // Runs until the learner says Shutdown, the learner has been gone for give_up_s, or should_stop() (checked
 // every 100 ms and between episodes) turns true.

@@ -1,9 +1,11 @@
 // The learner's side of a worker's message (learner/learner_server.cpp, Handle): one frame that must parse as
-// a protocol 1 Envelope, and a Trajectory body that must pass ValidateTrajectory before PPO takes it. A
-// trajectory that passes must be one PPO can use: the shapes it promises, every value finite.
+// a protocol 1 Envelope, and a Trajectory body that must pass ValidatePeerTrajectory before PPO takes it. A
+// trajectory that passes must be one PPO can use: within the time limit's steps, the shapes it promises, every
+// value finite.
 #include <cmath>
 
 #include "distributed.pb.h"
+#include "learner/learner_server.h"
 #include "learner/ppo_learner.h"
 #include "tests/fuzz/fuzz_util.h"
 
@@ -23,11 +25,13 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     pb::PpoParams params = fuzz::PaperConfig().ppo();
     params.set_success_is_truncation(truncation);
     std::string error;
-    if (!learner::ValidateTrajectory(t, params, &error)) {
+    const std::uint64_t max_steps = 600;  // the paper config: 60 s at 0.1 s
+    if (!learner::ValidatePeerTrajectory(t, params, max_steps, &error)) {
       if (error.empty()) fuzz::Broken("a refused trajectory without an error");
       continue;
     }
     const int steps = t.reward_size();
+    if (static_cast<std::uint64_t>(steps) > max_steps) fuzz::Broken("an episode longer than the time limit accepted");
     if (steps == 0 || t.observation_size() != kObservationSize * steps || t.action_size() != kActionSize * steps ||
         t.log_prob_size() != steps)
       fuzz::Broken("an accepted trajectory with inconsistent shapes");

@@ -1,6 +1,7 @@
-// The worker's side of a learner's message (worker/worker_client.cpp, Drain/OnWelcome/OnPolicy): one frame that
-// must parse as a protocol 1 Envelope; a Welcome's config must pass ValidateConfig and its policy, like a
-// PolicyUpdate's, RolloutWorker::SetPolicy (Policy::Load); an Assignment names episodes for the current policy.
+// The worker's side of a learner's message (worker/worker_client.cpp, Drain/OnWelcome/OnPolicy/OnAssignment): one
+// frame that must parse as a protocol 1 Envelope; a Welcome must pass ValidateWelcome (ValidateConfig and the
+// worker's physical bounds) and its policy, like a PolicyUpdate's, RolloutWorker::SetPolicy (Policy::Load); an
+// Assignment must pass AssignmentBoundViolation before the worker queues its range.
 //
 // Input: one flags byte, then the frame. Flag 1 reseals each policy's weights_checksum first, as a learner
 // does, so that the fuzzer gets past the checksum to the shapes and values behind it.
@@ -11,6 +12,7 @@
 #include "distributed.pb.h"
 #include "tests/fuzz/fuzz_util.h"
 #include "worker/rollout_worker.h"
+#include "worker/worker_client.h"
 
 using namespace zerog;
 
@@ -45,10 +47,14 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     case pb::Envelope::kWelcome: {
       const pb::Welcome& w = e.welcome();
       std::string error;
-      if (!ValidateConfig(w.config(), &error)) {
+      if (!worker::ValidateWelcome(w, &error)) {
         if (error.empty()) fuzz::Broken("a refused config without an error");
         return 0;
       }
+      const auto& c = w.config();
+      if (!(c.success().train_time_limit_s() / c.control_period_s() <= 1e6) ||
+          !(c.success().test_time_limit_s() / c.control_period_s() <= 1e6))
+        fuzz::Broken("a Welcome accepted with more steps per episode than a worker can hold");
       worker::RolloutWorker fresh(w.config(), 0);
       const Status s = fresh.SetPolicy(w.policy());
       if (s.ok() != ValidatePolicySnapshot(w.policy()).ok()) fuzz::Broken("SetPolicy and ValidatePolicySnapshot differ");
@@ -64,6 +70,17 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
         return 0;
       }
       Act(policy);
+      break;
+    }
+    case pb::Envelope::kAssignment: {
+      const pb::Assignment& a = e.assignment();
+      for (const std::uint64_t queued : {std::uint64_t{0}, std::uint64_t{799}}) {
+        const std::string why = worker::AssignmentBoundViolation(a, 200, queued);
+        if (!why.empty()) continue;
+        if (a.episode_count() > 200 || a.first_episode() > UINT64_MAX - a.episode_count() ||
+            queued + a.episode_count() > 800)
+          fuzz::Broken("an Assignment past the worker's bounds accepted");
+      }
       break;
     }
     case pb::Envelope::kReject:
