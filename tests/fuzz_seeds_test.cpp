@@ -55,7 +55,9 @@ TEST(FuzzSeeds, MessageSeedsAreAccepted) {
     ASSERT_TRUE(e.ParseFromString(testing::ReadText(path))) << path;
     EXPECT_EQ(e.protocol_version(), pb::PROTOCOL_V1) << path;
     std::string error;
-    if (e.has_trajectory()) EXPECT_TRUE(learner::ValidateTrajectory(e.trajectory(), config.ppo(), &error)) << error;
+    if (e.has_trajectory()) {
+      EXPECT_TRUE(learner::ValidateTrajectory(e.trajectory(), config.ppo(), &error)) << error;
+    }
   }
   for (const auto& path : Seeds("worker_message")) {
     const std::string bytes = testing::ReadText(path);  // flags byte, then the frame
@@ -68,7 +70,9 @@ TEST(FuzzSeeds, MessageSeedsAreAccepted) {
       EXPECT_TRUE(ValidateConfig(e.welcome().config(), &error)) << error;
       EXPECT_TRUE(ValidatePolicySnapshot(e.welcome().policy()).ok()) << path;
     }
-    if (e.has_policy()) EXPECT_TRUE(ValidatePolicySnapshot(e.policy().policy()).ok()) << path;
+    if (e.has_policy()) {
+      EXPECT_TRUE(ValidatePolicySnapshot(e.policy().policy()).ok()) << path;
+    }
   }
   for (const auto& path : Seeds("edge_policy")) {
     std::string bytes = testing::ReadText(path);  // flags, version, SHA-256, snapshot
