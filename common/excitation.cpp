@@ -24,6 +24,23 @@ constexpr double kGuardBoxM = 0.25;
 
 long PeriodIndex(double t_s) { return static_cast<long>(std::floor(t_s / kExcitationPeriodS + 1e-6)); }
 
+// printf-style formatting appended to `out`, at whatever length it takes (%.9f of 1e70 is 80 digits: a fixed
+// buffer once let a fuzzed valve events file read past its end).
+template <typename... Args>
+void AppendFormatted(std::string& out, const char* format, Args... args) {
+  char buf[128];
+  const int n = std::snprintf(buf, sizeof buf, format, args...);
+  if (n < 0) return;
+  if (static_cast<std::size_t>(n) < sizeof buf) {
+    out.append(buf, static_cast<std::size_t>(n));
+    return;
+  }
+  const std::size_t at = out.size();
+  out.resize(at + static_cast<std::size_t>(n) + 1);
+  std::snprintf(out.data() + at, static_cast<std::size_t>(n) + 1, format, args...);
+  out.resize(at + static_cast<std::size_t>(n));
+}
+
 }  // namespace
 
 Excitation::Excitation(const ThrusterLayout& layout) {
@@ -141,24 +158,16 @@ std::string ValveEventsPath(const std::string& pose_log_path) {
 
 std::string ValveEventsCsv(const std::vector<ValveEvent>& events) {
   std::string out = "time_s,nozzle,open\n";
-  char buf[64];
-  for (const ValveEvent& e : events) {
-    const int n = std::snprintf(buf, sizeof buf, "%.9f,%d,%d\n", e.time_s, e.nozzle, e.open ? 1 : 0);
-    out.append(buf, n);
-  }
+  for (const ValveEvent& e : events) AppendFormatted(out, "%.9f,%d,%d\n", e.time_s, e.nozzle, e.open ? 1 : 0);
   return out;
 }
 
 std::string PoseLogCsv(const std::vector<PoseSample>& samples) {
   std::string out = "time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7\n";
   out.reserve(samples.size() * 64);
-  char buf[160];
-  for (const PoseSample& s : samples) {
-    const int n = std::snprintf(buf, sizeof buf, "%.9g,%.9g,%.9g,%.9g,%g,%g,%g,%g,%g,%g,%g,%g\n", s.time_s, s.x, s.y,
-                                s.theta, s.open[0], s.open[1], s.open[2], s.open[3], s.open[4], s.open[5], s.open[6],
-                                s.open[7]);
-    out.append(buf, n);
-  }
+  for (const PoseSample& s : samples)
+    AppendFormatted(out, "%.9g,%.9g,%.9g,%.9g,%g,%g,%g,%g,%g,%g,%g,%g\n", s.time_s, s.x, s.y, s.theta, s.open[0],
+                    s.open[1], s.open[2], s.open[3], s.open[4], s.open[5], s.open[6], s.open[7]);
   return out;
 }
 
