@@ -1,6 +1,6 @@
 // MPC reference of eq. (9): the nominal model's optimal input and predicted state derivative.
 //
-// Discrete form (design.md): s_{k+1} = A s_k + B u_k, the exact zero-order hold of three decoupled double
+// Discrete form: s_{k+1} = A s_k + B u_k, the exact zero-order hold of three decoupled double
 // integrators (x, y, theta) at step_s with nominal mass and inertia; u is the lab-frame force and the torque.
 //   J = sum_{k=0}^{N-1} ||s_{k+1} - s_d||^2_Omega + ||u_k||^2_rho,  s_0 = current state (theta wrapped), s_d = 0,
 //   subject to |u_k| <= input box (lab frame: |F_x|, |F_y| <= force_n / sqrt(2), |M| <= torque_nm, so that the

@@ -1,4 +1,4 @@
-// Reward of eq. (10) as design.md reads it:
+// Reward of eq. (10) as the README's decisions read it:
 //   r = scale * ( -||s'_ref - s'||^2_M - ||a||^2_P + Psi1 / (1 + e^{k(t) delta}) + Psi2 / (1 + e^{k(t) sigma}) )
 // s' is the platform's realized derivative over the step, s'_ref the MPC's (zero for PPO-only); M weighs
 // [position rates, accelerations, attitude rates] blockwise; delta = attitude error (rad), sigma = position
