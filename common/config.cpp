@@ -106,6 +106,13 @@ void CheckUncertainty(const pb::Uncertainty& u, Checker& c) {
              "0 or " + std::to_string(kNozzleCount) + " values");
     for (int k = 0; k < n.force_scale_centre_size(); ++k)  // 0 = a failed nozzle, as measured
       c.InRange("uncertainty.nozzles.force_scale_centre[" + std::to_string(k) + "]", n.force_scale_centre(k), 0, 2);
+    c.InRange("uncertainty.nozzles.weak_probability", n.weak_probability(), 0, 1);
+    if (n.weak_probability() > 0) {
+      c.InRange("uncertainty.nozzles.weak_min_scale", n.weak_min_scale(), 0, 1);
+      if (!(n.weak_max_scale() >= n.weak_min_scale() && n.weak_max_scale() <= 1))
+        c.Fail("uncertainty.nozzles.weak_max_scale", Num(n.weak_max_scale()),
+               "a value in [weak_min_scale (" + Num(n.weak_min_scale()) + "), 1]");
+    }
   }
   if (u.sensing().enabled()) {
     c.NonNegative("uncertainty.sensing.position_noise_m", u.sensing().position_noise_m());
@@ -143,6 +150,31 @@ void CheckMpc(const pb::ExperimentConfig& config, Checker& c) {
     if (!(m.floor_x_m() > 2 * r)) c.Fail("mpc.floor_x_m", Num(m.floor_x_m()), "> twice platform.radius_m");
     if (!(m.floor_y_m() > 2 * r)) c.Fail("mpc.floor_y_m", Num(m.floor_y_m()), "> twice platform.radius_m");
   }
+}
+
+void CheckEstimator(const pb::ExperimentConfig& config, Checker& c) {
+  const auto& e = config.estimator();
+  if (e.enabled()) {
+    c.InRange("estimator.pose_rate_hz", e.pose_rate_hz(), 1, 10000);
+    if (c.ok() && !(e.pose_rate_hz() * config.control_period_s() >= 1))
+      c.Fail("estimator.pose_rate_hz", Num(e.pose_rate_hz()),
+             "at least one pose per control_period_s (" + Num(config.control_period_s()) + " s)");
+    c.Positive("estimator.position_noise_m", e.position_noise_m());
+    c.Positive("estimator.attitude_noise_deg", e.attitude_noise_deg());
+    c.Positive("estimator.force_noise_n", e.force_noise_n());
+    c.Positive("estimator.torque_noise_nm", e.torque_noise_nm());
+    c.Positive("estimator.force_drift_n", e.force_drift_n());
+    c.Positive("estimator.torque_drift_nm", e.torque_drift_nm());
+    c.Positive("estimator.initial_force_n", e.initial_force_n());
+    c.Positive("estimator.initial_torque_nm", e.initial_torque_nm());
+  }
+  if (config.mpc().offset_free() && !e.enabled())
+    c.Fail("mpc.offset_free", "true", "estimator.enabled (the offset-free MPC plans with its disturbance)");
+  const auto kind = config.observation();
+  if (kind != pb::OBSERVATION_UNSPECIFIED && kind != pb::PAPER_STATE && kind != pb::STATE_AND_DISTURBANCE)
+    c.Fail("observation", std::to_string(kind), "PAPER_STATE or STATE_AND_DISTURBANCE");
+  if (kind == pb::STATE_AND_DISTURBANCE && !e.enabled())
+    c.Fail("observation", "STATE_AND_DISTURBANCE", "estimator.enabled (the disturbance comes from the estimator)");
 }
 
 void CheckReward(const pb::RewardParams& r, Checker& c) {
@@ -223,6 +255,7 @@ bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
 
   CheckUncertainty(config.uncertainty(), c);
   CheckMpc(config, c);
+  CheckEstimator(config, c);
   CheckReward(config.reward(), c);
 
   const auto& s = config.success();

@@ -14,6 +14,10 @@ enum StateIndex : int { kX = 0, kY = 1, kVx = 2, kVy = 3, kTheta = 4, kOmega = 5
 // u = [Fx, Fy, M]: force (N) and torque (N m), in the body frame B unless a name says lab frame.
 using Wrench = Eigen::Vector3d;
 
+// An unknown constant load on the platform besides its nozzles, [Fx, Fy, M]: a lab-frame force (N) and a yaw
+// torque (N m). The floor's tilt is m g sin(beta) along the slope; weak or misaligned nozzles add a bias.
+using Disturbance = Eigen::Vector3d;
+
 // Normalized policy action: each component in [-1, 1], +-1 = the wrench limit.
 using Action = Eigen::Vector3d;
 

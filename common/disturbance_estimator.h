@@ -1,0 +1,60 @@
+// The disturbance estimator: a Kalman filter on the nominal model that turns motion-capture poses and the
+// commanded wrench into the state and a constant unknown load (floor tilt, nozzle bias). The rollout workers
+// and the edge agent both run this class, at the pose rate, so that the policy learns on what the agent computes.
+//
+// Per lab axis a in {x, y, theta}, with nominal mass (or inertia) m_a, state z = [position, rate, disturbance]:
+//   position' = rate,  rate' = (u_a + d_a) / m_a,  d_a' = white noise
+// where u is the commanded body-frame wrench rotated into the lab frame by the estimated attitude at the
+// previous pose. Between poses u is held; the filter is discretized exactly for the elapsed time
+// (protos/policy.proto spells out the matrices). The attitude's innovation is wrapped to (-pi, pi].
+#pragma once
+
+#include <Eigen/Core>
+
+#include "common/state.h"
+#include "experiment.pb.h"
+
+namespace zerog {
+
+class DisturbanceEstimator {
+ public:
+  // Nominal mass and inertia from config.platform, noise levels from config.estimator (which must be valid).
+  explicit DisturbanceEstimator(const pb::ExperimentConfig& config);
+
+  // Forgets everything: the next pose starts the filter again.
+  void Reset();
+  // The body-frame wrench commanded from time_s on (held until the next call). Poses before time_s predict with
+  // the previous command.
+  void Command(double time_s, const Wrench& wrench_body);
+  // One pose (lab frame, m and rad) measured at time_s, later than the previous pose: predicts to time_s, then
+  // corrects. The first pose after a Reset initializes the filter at rest with no disturbance.
+  void AddPose(double time_s, double x, double y, double theta);
+
+  bool ready() const { return poses_ > 0; }
+  // The estimate at the last pose's time: [x, y, vx, vy, theta, omega], theta wrapped to (-pi, pi].
+  State state() const;
+  // The estimated disturbance: lab-frame force (N) and torque (N m).
+  Disturbance disturbance() const;
+  // Standard deviations of the estimate's disturbance (N, N, N m), from the filter's covariance.
+  Disturbance disturbance_std() const;
+  double last_pose_time_s() const { return last_time_s_; }
+
+ private:
+  using Vec3 = Eigen::Vector3d;
+  using Mat3 = Eigen::Matrix3d;
+  struct Axis {
+    double mass = 1, r = 0, q_rate = 0, q_drift = 0, p0_drift = 0;  // mass or inertia; variances
+    Vec3 z = Vec3::Zero();
+    Mat3 p = Mat3::Zero();
+  };
+  void Predict(double dt);
+
+  Axis axes_[3];
+  Wrench command_body_ = Wrench::Zero();       // in force from command_time_s_
+  Wrench pending_body_ = Wrench::Zero();       // a command that starts after the last pose
+  double pending_time_s_ = -1;
+  double last_time_s_ = 0;
+  long poses_ = 0;
+};
+
+}  // namespace zerog
