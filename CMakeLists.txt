@@ -32,6 +32,19 @@ if(ZEROG_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# GCC 12.2 at -O2 miscompiles a bit-counting loop (tests/sanitize/gcc12_vrp_repro.cpp): run the reproducer with
+# this build's flags, and where it counts wrong turn off the pass that does it (value range propagation).
+string(TOUPPER "${CMAKE_BUILD_TYPE}" ZEROG_BUILD_TYPE_UPPER)
+separate_arguments(ZEROG_VRP_FLAGS UNIX_COMMAND "${CMAKE_CXX_FLAGS} ${CMAKE_CXX_FLAGS_${ZEROG_BUILD_TYPE_UPPER}}")
+try_run(ZEROG_VRP_RUN ZEROG_VRP_COMPILED ${CMAKE_BINARY_DIR}/vrp-check ${CMAKE_SOURCE_DIR}/tests/sanitize/gcc12_vrp_repro.cpp
+        COMPILE_DEFINITIONS ${ZEROG_VRP_FLAGS} RUN_OUTPUT_VARIABLE ZEROG_VRP_OUTPUT)
+if(ZEROG_VRP_COMPILED AND NOT ZEROG_VRP_RUN EQUAL 0 AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  string(STRIP "${ZEROG_VRP_OUTPUT}" ZEROG_VRP_OUTPUT)
+  message(STATUS "This GCC miscompiles tests/sanitize/gcc12_vrp_repro.cpp at these flags (${ZEROG_VRP_OUTPUT}): "
+                 "building with -fno-tree-vrp")
+  add_compile_options(-fno-tree-vrp)
+endif()
+
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(Protobuf REQUIRED)
 find_package(Threads REQUIRED)

@@ -1,7 +1,7 @@
 # The two commands a user needs: `make train` and `make test`. Both install what is missing first.
 BUILD ?= build
-CONFIG ?= deploy/configs/paper.pbtxt
-RUN ?= runs/paper
+CONFIG ?= deploy/configs/lab-floor.pbtxt
+RUN ?= runs/lab-floor
 JOBS ?= $(shell nproc)
 
 .PHONY: deps build test bench train clean fuzz fuzz-deps test-sanitize
@@ -48,8 +48,11 @@ SANITIZE_ENV = ASAN_OPTIONS=detect_leaks=1 \
   UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
   LSAN_OPTIONS=suppressions=$(CURDIR)/tests/sanitize/lsan.supp:print_suppressions=0
 
+# -O1, as the sanitizers' documentation advises; GCC 12.2 at -O2 also miscompiles a bit-counting loop of the tests
+# (tests/sanitize/gcc12_vrp_repro.cpp), which -O1 does not.
 test-sanitize: deps
-	@cmake -S . -B $(SANITIZE_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZEROG_SANITIZE=ON >/dev/null
+	@cmake -S . -B $(SANITIZE_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g -DNDEBUG" \
+	  -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -g -DNDEBUG" -DZEROG_SANITIZE=ON >/dev/null
 	@$(SANITIZE_ENV) cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target zerog-tests
 	@if [ -f $(BUILD)/test-cache/hil-run/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/hil-run/policy.pb ]; then \
 	  mkdir -p $(SANITIZE_BUILD)/test-cache/hil-run && cp $(BUILD)/test-cache/hil-run/policy.pb $(SANITIZE_BUILD)/test-cache/hil-run/; fi

@@ -12,52 +12,101 @@ bool IsStabilized(const State& s, const pb::SuccessCriteria& c) {
 
 Controller MpcController(const pb::ExperimentConfig& config) {
   const Wrench limits(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm());
-  return [limits](const State&, const MpcSolution& mpc, double) -> Action {
+  return [limits](const Sensed&, const MpcSolution& mpc, double) -> Action {
     return mpc.input_body.cwiseQuotient(limits).cwiseMax(-1.0).cwiseMin(1.0);
   };
 }
 
 Controller ZeroController() {
-  return [](const State&, const MpcSolution&, double) -> Action { return Action::Zero(); };
+  return [](const Sensed&, const MpcSolution&, double) -> Action { return Action::Zero(); };
 }
 
 EpisodeRunner::EpisodeRunner(const pb::ExperimentConfig& config)
     : config_(config),
       mpc_(config),
+      estimator_(config),
       layout_(config.thrusters()),
       reward_(config),
-      limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {}
+      limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {
+  if (config.estimator().enabled()) {
+    poses_.period_s = 1.0 / config.estimator().pose_rate_hz();
+    poses_.poses.reserve(static_cast<std::size_t>(config.control_period_s() * config.estimator().pose_rate_hz()) + 2);
+  }
+}
 
 EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller& controller, bool record) {
   const double dt = config_.control_period_s();
   const int max_steps = static_cast<int>(std::lround(cond.time_limit_s / dt));
+  const bool estimating = config_.estimator().enabled();
+  const bool offset_free = config_.mpc().offset_free();
+  const double range_m = config_.success().position_m(), range_rad = DegToRad(config_.success().attitude_deg());
   PlatformSim sim(config_, cond.truth);
   sim.Reset(cond.initial);
   std::mt19937_64 noise_rng(cond.noise_seed);
   std::normal_distribution<double> normal(0.0, 1.0);
+  // A pose as the motion capture reports it: the true one plus the configured noise.
+  auto noisy = [&](double x, double y, double theta) {
+    if (cond.position_noise_m > 0 || cond.attitude_noise_rad > 0) {
+      x += cond.position_noise_m * normal(noise_rng);
+      y += cond.position_noise_m * normal(noise_rng);
+      theta += cond.attitude_noise_rad * normal(noise_rng);
+    }
+    return Eigen::Vector3d(x, y, theta);
+  };
+  if (estimating) {
+    estimator_.Reset();
+    const Eigen::Vector3d p = noisy(cond.initial[kX], cond.initial[kY], cond.initial[kTheta]);
+    estimator_.AddPose(0.0, p[0], p[1], p[2]);
+    poses_.next_s = poses_.period_s;
+  }
+  auto sense = [&](const State& truth) {
+    Sensed sensed;
+    if (estimating) {
+      sensed.state = estimator_.state();
+      sensed.disturbance = estimator_.disturbance();
+    } else {
+      const Eigen::Vector3d p = noisy(truth[kX], truth[kY], truth[kTheta]);
+      sensed.state = truth;
+      sensed.state[kX] = p[0];
+      sensed.state[kY] = p[1];
+      sensed.state[kTheta] = WrapAngle(p[2]);
+    }
+    return sensed;
+  };
 
   EpisodeResult result;
   if (record) result.steps.reserve(max_steps);
   NozzleDuty pending = NozzleDuty::Zero();  // the command of the previous step, for the actuation delay
+  Wrench pending_wrench = Wrench::Zero();
   std::size_t next_push = 0;
   MpcSolution mpc;
   bool stabilized_at_end = false;
+  double late_error_sum = 0;
+  int late_steps = 0;
   for (int k = 0; k < max_steps; ++k) {
     const double t = k * dt;
     const State s = sim.state();
-    State observed = s;
-    if (cond.position_noise_m > 0 || cond.attitude_noise_rad > 0) {
-      observed[kX] += cond.position_noise_m * normal(noise_rng);
-      observed[kY] += cond.position_noise_m * normal(noise_rng);
-      observed[kTheta] = WrapAngle(observed[kTheta] + cond.attitude_noise_rad * normal(noise_rng));
-    }
-    mpc_.SolveWarm(observed, &mpc);
-    const Action action = controller(observed, mpc, t).cwiseMax(-1.0).cwiseMin(1.0);
-    const Wrench wrench = action.cwiseProduct(limits_);
+    const Sensed sensed = sense(s);
+    if (offset_free)
+      mpc_.SolveWarm(sensed.state, sensed.disturbance, &mpc);
+    else
+      mpc_.SolveWarm(sensed.state, &mpc);
+    const Action action = controller(sensed, mpc, t).cwiseMax(-1.0).cwiseMin(1.0);
+    Wrench wrench = action.cwiseProduct(limits_);
     NozzleDuty duty = layout_.Allocate(wrench);
-    if (cond.actuation_delay) std::swap(duty, pending);
+    Wrench acting = wrench;  // what the nozzles are told to produce during this step
+    if (cond.actuation_delay) {
+      std::swap(duty, pending);
+      std::swap(acting, pending_wrench);
+    }
+    if (estimating) estimator_.Command(t, acting);
 
-    const NozzleDuty open = sim.Step(duty);
+    const NozzleDuty open = sim.Step(duty, estimating ? &poses_ : nullptr);
+    if (estimating)
+      for (const PoseStream::Pose& pose : poses_.poses) {
+        const Eigen::Vector3d p = noisy(pose.x, pose.y, pose.theta);
+        estimator_.AddPose(pose.time_s, p[0], p[1], p[2]);
+      }
     bool pushed = false;
     while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s < t + dt) {
       sim.Kick(cond.pushes[next_push].dv_mps, cond.pushes[next_push].dw_radps);
@@ -71,10 +120,21 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
                                            std::abs(next[kTheta]));
     result.total_reward += r.total;
     ++result.step_count;
+    if (2 * k >= max_steps) {
+      late_error_sum += next.head<2>().norm();
+      ++late_steps;
+    }
     if (record) {
-      result.steps.push_back({t, s, observed, action, wrench, open, mpc.derivative, realized, r, pushed});
+      result.steps.push_back(
+          {t, s, sensed.state, sensed.disturbance, action, wrench, open, mpc.derivative, realized, r, pushed});
     }
     const bool stabilized = IsStabilized(next, config_.success());
+    if (stabilized && !result.reached) {
+      result.reached = result.held = true;
+      result.reach_time_s = t + dt;
+    }
+    if (result.reached && (next.head<2>().norm() > range_m || std::abs(WrapAngle(next[kTheta])) > range_rad))
+      result.held = false;
     if (stabilized && result.stabilize_time_s < 0) result.stabilize_time_s = t + dt;
     if (!stabilized) result.stabilize_time_s = -1;
     stabilized_at_end = stabilized;
@@ -83,9 +143,12 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
   result.success = stabilized_at_end;
   result.duration_s = result.step_count * dt;
   result.final_state = sim.state();
+  // The final observation bootstraps the value; without the estimator it has always been the true state.
+  result.final_sensed = estimating ? sense(result.final_state) : Sensed{result.final_state, Disturbance::Zero()};
   result.final_position_error_m = result.final_state.head<2>().norm();
   result.final_attitude_error_deg = RadToDeg(std::abs(result.final_state[kTheta]));
   result.nozzle_seconds = sim.nozzle_seconds();
+  result.late_mean_position_error_m = late_steps ? late_error_sum / late_steps : result.final_position_error_m;
   return result;
 }
 

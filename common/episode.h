@@ -1,12 +1,15 @@
-// One episode of the platform in closed loop: every control period the controller sees the (noisy) pose,
-// the MPC reference is solved at it, the action goes through allocation, PWPF and the valves, the platform
-// moves under the episode's true parameters and pushes, and the reward of eq. (10) is evaluated.
+// One episode of the platform in closed loop: every control period the controller sees what is sensed (the
+// noisy pose with true velocities, or, with config.estimator, the disturbance estimator's output from a
+// simulated motion-capture stream), the MPC reference is solved there (offset-free with mpc.offset_free), the
+// action goes through allocation, PWPF and the valves, the platform moves under the episode's true parameters
+// and pushes, and the reward of eq. (10) is evaluated.
 // Shared by `zerog simulate` (MPC or no control) and the rollout worker (the policy).
 #pragma once
 
 #include <functional>
 #include <vector>
 
+#include "common/disturbance_estimator.h"
 #include "common/mpc_reference.h"
 #include "common/platform.h"
 #include "common/reward.h"
@@ -16,10 +19,17 @@
 
 namespace zerog {
 
+// What a controller knows at a control instant.
+struct Sensed {
+  State state = State::Zero();                    // the estimate, or the noisy pose with the true velocities
+  Disturbance disturbance = Disturbance::Zero();  // the estimator's; zero without one
+};
+
 struct StepRecord {
   double time_s = 0;          // at the start of the step
   State state;                // true state at the start of the step
-  State observed;             // what the controller saw
+  State observed;             // what the controller saw (Sensed::state)
+  Disturbance disturbance;    // and the disturbance it was told
   Action action;              // normalized action the controller chose
   Wrench wrench_body;         // the wrench it stands for (before allocation)
   NozzleDuty nozzle_open;     // fraction of the step each nozzle was open
@@ -32,19 +42,26 @@ struct StepRecord {
 struct EpisodeResult {
   std::vector<StepRecord> steps;  // filled when recording
   bool success = false;           // ended on success (or, for a scripted scenario, stabilized at the end)
+  bool reached = false;           // met the stabilization condition at some step
+  // Reached, and from then on to the end within the range (success.position_m, success.attitude_deg).
+  bool held = false;
+  double reach_time_s = -1;       // when it first met the condition; -1 if never
   double stabilize_time_s = -1;   // since when the criteria hold without a break to the end; -1 if they don't
   double duration_s = 0;
   State final_state;
+  Sensed final_sensed;            // what the controller would see at the end (the final observation)
   double final_position_error_m = 0, final_attitude_error_deg = 0;
+  double late_mean_position_error_m = 0;  // over the second half of the steps: the steady offset
   double nozzle_seconds = 0;
   double total_reward = 0;
   int step_count = 0;
 };
 
 // Chooses the normalized action from what the controller sees and the MPC's solution there.
-using Controller = std::function<Action(const State& observed, const MpcSolution& mpc, double time_s)>;
+using Controller = std::function<Action(const Sensed& sensed, const MpcSolution& mpc, double time_s)>;
 
-// The MPC itself as the controller: its u*_0 in the body frame, divided by the wrench limits.
+// The MPC itself as the controller: its u*_0 in the body frame, divided by the wrench limits. Whether it is the
+// paper's or the offset-free MPC is the runner's config.mpc.offset_free.
 Controller MpcController(const pb::ExperimentConfig& config);
 // No control at all (the platform drifts).
 Controller ZeroController();
@@ -61,6 +78,8 @@ class EpisodeRunner {
  private:
   pb::ExperimentConfig config_;
   MpcReference mpc_;
+  DisturbanceEstimator estimator_;
+  PoseStream poses_;
   ThrusterLayout layout_;
   Reward reward_;
   Wrench limits_;

@@ -106,8 +106,18 @@ constexpr std::array<std::uint64_t, 256> kSpread = MakeSpread();
 
 }  // namespace
 
-NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
-  if (delayed_) return StepDelayed(duty);
+namespace {
+void SamplePose(PoseStream* poses, double t, double x, double y, double theta) {
+  if (!poses || !(poses->period_s > 0) || t < poses->next_s - 1e-9) return;
+  poses->poses.push_back({t, x, y, theta});
+  while (poses->next_s <= t + 1e-9) poses->next_s += poses->period_s;
+}
+}  // namespace
+
+NozzleDuty PlatformSim::Step(const NozzleDuty& duty, PoseStream* poses) {
+  if (poses) poses->poses.clear();
+  if (delayed_) return StepDelayed(duty, poses);
+  const double t0 = time_s_;
   double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
   const double theta0 = state_[kTheta];
   const double c0 = std::cos(theta0), s0 = std::sin(theta0);
@@ -122,6 +132,7 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
     double ax = tilt_.x(), ay = tilt_.y();
     if (valves != 0) AddThrust(u, c0, s0, turned, w, alpha, h, inv_mass_, ax, ay);
     AdvanceSubstep(ax, ay, alpha, h, x, y, vx, vy, turned, w);
+    if (poses) SamplePose(poses, t0 + (k + 1) * h, x, y, theta0 + turned);
   }
   state_ << x, y, vx, vy, WrapAngle(theta0 + turned), w;
   NozzleDuty open;
@@ -138,7 +149,7 @@ NozzleDuty PlatformSim::Step(const NozzleDuty& duty) {
 
 // Step with valve delays: the same modulators, the thrust switched by Command/AdvanceDelayed (which count the
 // thrust's time themselves). Kept apart so that the ideal valves' loop above stays as tight as it was.
-NozzleDuty PlatformSim::StepDelayed(const NozzleDuty& duty) {
+NozzleDuty PlatformSim::StepDelayed(const NozzleDuty& duty, PoseStream* poses) {
   double x = state_[kX], y = state_[kY], vx = state_[kVx], vy = state_[kVy], w = state_[kOmega];
   const double theta0 = state_[kTheta];
   const double c0 = std::cos(theta0), s0 = std::sin(theta0);
@@ -149,6 +160,7 @@ NozzleDuty PlatformSim::StepDelayed(const NozzleDuty& duty) {
     open_count += kSpread[valves];
     Command(valves);
     AdvanceDelayed(h_, c0, s0, x, y, vx, vy, turned, w);
+    if (poses) SamplePose(poses, time_s_, x, y, theta0 + turned);  // AdvanceDelayed moved time_s_ on
   }
   state_ << x, y, vx, vy, WrapAngle(theta0 + turned), w;
   NozzleDuty open;

@@ -46,6 +46,17 @@ inline void AdvanceSubstep(const T& ax, const T& ay, const T& alpha, double h, T
   w += alpha * h;
 }
 
+// The motion capture's view of a Step: the pose at the end of each sub-step where a pose falls due, every
+// period_s from the first due time (so a 240 Hz stream lands on the 1 kHz sub-step grid, stamped exactly).
+struct PoseStream {
+  struct Pose {
+    double time_s, x, y, theta;  // since Reset; theta unwrapped within the step
+  };
+  double period_s = 0;  // 0: no poses
+  double next_s = 0;    // when the next pose falls due
+  std::vector<Pose> poses;  // this Step's, cleared by each Step (capacity kept)
+};
+
 class PlatformSim {
  public:
   PlatformSim(const pb::ExperimentConfig& config, const PlatformTruth& truth);
@@ -54,7 +65,7 @@ class PlatformSim {
   // One control period: the PWPF modulators turn the duties into valve switching at the modulation rate,
   // and the open nozzles' wrench drives the platform (exact for constant orientation; the rotation of the
   // thrust is taken at each sub-step's midpoint). Returns the fraction of the period each nozzle was open.
-  NozzleDuty Step(const NozzleDuty& duty);
+  NozzleDuty Step(const NozzleDuty& duty, PoseStream* poses = nullptr);
   // Valve patterns are commands: with the truth's valve delays the thrust follows each change late (the
   // returned fractions are the commanded ones; nozzle_seconds counts the thrust).
   // Holds the valve pattern (bit i = nozzle i open) for duration_s, bypassing the PWPF: how the system
@@ -82,7 +93,7 @@ class PlatformSim {
   // The valves with delays: schedules the thrust changes of a new command, then advances h seconds through
   // the thrust pattern, split where a change falls inside. Orientation relative to (c0, s0), as in Step.
   void Command(std::uint8_t valves);
-  NozzleDuty StepDelayed(const NozzleDuty& duty);
+  NozzleDuty StepDelayed(const NozzleDuty& duty, PoseStream* poses);
   void AdvanceDelayed(double h, double c0, double s0, double& x, double& y, double& vx, double& vy, double& turned,
                       double& w);
 

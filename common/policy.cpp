@@ -64,21 +64,24 @@ Status ValidatePolicySnapshot(const pb::PolicySnapshot& s) {
   if (s.format_version() != kPolicyFormatVersion)
     return error("format_version " + std::to_string(s.format_version()) + ", expected " +
                  std::to_string(kPolicyFormatVersion));
-  bool fields_ok = s.observation_fields_size() == kObservationSize;
-  for (int i = 0; fields_ok && i < kObservationSize; ++i)
-    fields_ok = s.observation_fields(i) == kObservationNames[i];
+  const int n_obs = s.observation_fields_size();
+  bool fields_ok = n_obs == kPaperObservationSize || n_obs == kMaxObservationSize;
+  for (int i = 0; fields_ok && i < n_obs; ++i) fields_ok = s.observation_fields(i) == kObservationNames[i];
   if (!fields_ok) {
-    std::string got;
+    std::string got, paper, full;
     for (const auto& f : s.observation_fields()) got += (got.empty() ? "" : ", ") + f;
-    return error("observation_fields are [" + got + "], expected [x, y, vx, vy, cos_theta, sin_theta, omega]");
+    for (auto f : ObservationNames(pb::STATE_AND_DISTURBANCE)) full += (full.empty() ? "" : ", ") + std::string(f);
+    for (auto f : ObservationNames(pb::PAPER_STATE)) paper += (paper.empty() ? "" : ", ") + std::string(f);
+    return error("observation_fields are [" + got + "], expected [" + paper + "] or [" + full + "]");
   }
   if (s.hidden_activation() != "tanh")
     return error("hidden_activation \"" + s.hidden_activation() + "\", expected \"tanh\"");
   const int n_sizes = s.layer_sizes_size();
   if (n_sizes < 2) return error("layer_sizes has " + std::to_string(n_sizes) + " entries, expected >= 2");
-  if (s.layer_sizes(0) != kObservationSize || s.layer_sizes(n_sizes - 1) != kActionSize)
+  if (s.layer_sizes(0) != static_cast<std::uint32_t>(n_obs) || s.layer_sizes(n_sizes - 1) != kActionSize)
     return error("layer_sizes run from " + std::to_string(s.layer_sizes(0)) + " to " +
-                 std::to_string(s.layer_sizes(n_sizes - 1)) + ", expected 7 inputs and 3 outputs");
+                 std::to_string(s.layer_sizes(n_sizes - 1)) + ", expected " + std::to_string(n_obs) +
+                 " inputs (one per observation field) and 3 outputs");
   if (s.layers_size() != n_sizes - 1)
     return error(std::to_string(s.layers_size()) + " layers for " + std::to_string(n_sizes) +
                  " layer_sizes, expected " + std::to_string(n_sizes - 1));
@@ -102,14 +105,13 @@ Status ValidatePolicySnapshot(const pb::PolicySnapshot& s) {
     if (size == expected) return {};
     return std::string(field) + " has " + std::to_string(size) + " values, expected " + std::to_string(expected);
   };
-  for (auto m : {check_size(s.obs_mean_size(), kObservationSize, "obs_mean"),
-                 check_size(s.obs_std_size(), kObservationSize, "obs_std"),
+  for (auto m : {check_size(s.obs_mean_size(), n_obs, "obs_mean"), check_size(s.obs_std_size(), n_obs, "obs_std"),
                  check_size(s.action_scale_size(), kActionSize, "action_scale"),
                  check_size(s.log_std_size(), kActionSize, "log_std"),
                  FirstNonFinite(s.obs_mean(), "obs_mean"), FirstNonFinite(s.obs_std(), "obs_std"),
                  FirstNonFinite(s.action_scale(), "action_scale"), FirstNonFinite(s.log_std(), "log_std")})
     if (!m.empty()) return error(m);
-  for (int i = 0; i < kObservationSize; ++i)
+  for (int i = 0; i < n_obs; ++i)
     if (!(s.obs_std(i) > 0)) return error("obs_std[" + std::to_string(i) + "] is not > 0");
   for (int i = 0; i < kActionSize; ++i)
     if (!(s.action_scale(i) > 0)) return error("action_scale[" + std::to_string(i) + "] is not > 0");
@@ -119,6 +121,10 @@ Status ValidatePolicySnapshot(const pb::PolicySnapshot& s) {
     return error("weights_checksum " + std::to_string(s.weights_checksum()) + " does not match the data (" +
                  std::to_string(checksum) + "): corrupted in transit or not sealed with PolicyChecksum");
   return Status::Ok();
+}
+
+pb::ObservationKind SnapshotObservationKind(const pb::PolicySnapshot& s) {
+  return s.observation_fields_size() == kMaxObservationSize ? pb::STATE_AND_DISTURBANCE : pb::PAPER_STATE;
 }
 
 Status Policy::Load(const pb::PolicySnapshot& s) {
@@ -133,8 +139,10 @@ Status Policy::Load(const pb::PolicySnapshot& s) {
     layers.push_back(std::move(layer));
   }
   layers_ = std::move(layers);
-  obs_mean_ = Eigen::Map<const Observation>(s.obs_mean().data());
-  obs_std_ = Eigen::Map<const Observation>(s.obs_std().data());
+  kind_ = SnapshotObservationKind(s);
+  obs_mean_ = Eigen::Map<const Eigen::VectorXf>(s.obs_mean().data(), s.obs_mean_size());
+  obs_std_ = Eigen::Map<const Eigen::VectorXf>(s.obs_std().data(), s.obs_std_size());
+  input_ = Eigen::VectorXf::Zero(s.obs_mean_size());
   obs_clip_ = s.obs_clip();
   log_std_ = Eigen::Map<const Eigen::Vector3f>(s.log_std().data());
   action_scale_ = Eigen::Map<const Eigen::Vector3f>(s.action_scale().data());
@@ -143,7 +151,8 @@ Status Policy::Load(const pb::PolicySnapshot& s) {
 }
 
 Eigen::Vector3f Policy::Mean(const Observation& raw) {
-  if (!loaded()) return Eigen::Vector3f::Zero();  // nothing to run: no thrust
+  // Nothing to run, or an observation of another kind: no thrust.
+  if (!loaded() || raw.size() != obs_mean_.size()) return Eigen::Vector3f::Zero();
   input_ = ((raw - obs_mean_).cwiseQuotient(obs_std_)).cwiseMax(-obs_clip_).cwiseMin(obs_clip_);
   const Eigen::VectorXf* h = &input_;
   for (std::size_t l = 0; l < layers_.size(); ++l) {
@@ -156,12 +165,12 @@ Eigen::Vector3f Policy::Mean(const Observation& raw) {
   return *h;
 }
 
-Eigen::Vector3d Policy::Act(const Eigen::Matrix<double, 6, 1>& state) {
-  return Mean(FromState(state)).cast<double>().cwiseMax(-1.0).cwiseMin(1.0);
+Eigen::Vector3d Policy::Act(const State& state, const Disturbance& disturbance) {
+  return Mean(Observe(kind_, state, disturbance)).cast<double>().cwiseMax(-1.0).cwiseMin(1.0);
 }
 
-Eigen::Vector3d Policy::Wrench(const Eigen::Matrix<double, 6, 1>& state) {
-  return Act(state).cwiseProduct(action_scale_.cast<double>());
+Eigen::Vector3d Policy::Wrench(const State& state, const Disturbance& disturbance) {
+  return Act(state, disturbance).cwiseProduct(action_scale_.cast<double>());
 }
 
 Status WritePolicy(const std::string& path, const pb::PolicySnapshot& snapshot) {

@@ -37,6 +37,8 @@ std::uint64_t PolicyChecksum(const pb::PolicySnapshot& snapshot);
 
 // Every check Policy::Load makes: format version, observation fields, layer shapes, finite values, checksum.
 Status ValidatePolicySnapshot(const pb::PolicySnapshot& snapshot);
+// The observation kind a snapshot's observation_fields name (the snapshot must be valid).
+pb::ObservationKind SnapshotObservationKind(const pb::PolicySnapshot& snapshot);
 
 class Policy {
  public:
@@ -46,13 +48,16 @@ class Policy {
   Status Load(const pb::PolicySnapshot& snapshot);
   bool loaded() const { return !layers_.empty(); }
 
-  // The Gaussian mean for a raw observation (not clipped to [-1, 1]). Requires loaded().
+  // The Gaussian mean for a raw observation of the policy's kind (not clipped to [-1, 1]); zero when nothing is
+  // loaded or the observation has another size.
   Eigen::Vector3f Mean(const Observation& raw_observation);
-  // clip(mean, -1, 1) for a state [x, y, vx, vy, theta, omega]: the normalized wrench command.
-  Eigen::Vector3d Act(const Eigen::Matrix<double, 6, 1>& state);
-  // Act(state) * action_scale: body-frame [Fx, Fy, M] in N, N, N m.
-  Eigen::Vector3d Wrench(const Eigen::Matrix<double, 6, 1>& state);
+  // clip(mean, -1, 1) for a state estimate [x, y, vx, vy, theta, omega] and disturbance estimate (ignored by a
+  // PAPER_STATE policy): the normalized wrench command.
+  Eigen::Vector3d Act(const State& state, const Disturbance& disturbance = Disturbance::Zero());
+  // Act(...) * action_scale: body-frame [Fx, Fy, M] in N, N, N m.
+  Eigen::Vector3d Wrench(const State& state, const Disturbance& disturbance = Disturbance::Zero());
 
+  pb::ObservationKind observation_kind() const { return kind_; }
   const Eigen::Vector3f& log_std() const { return log_std_; }
   const Eigen::Vector3f& action_scale() const { return action_scale_; }
   std::uint64_t policy_version() const { return policy_version_; }
@@ -64,10 +69,11 @@ class Policy {
     Eigen::VectorXf output;  // scratch
   };
   std::vector<Layer> layers_;
-  Observation obs_mean_ = Observation::Zero();
-  Observation obs_std_ = Observation::Ones();
+  pb::ObservationKind kind_ = pb::PAPER_STATE;
+  Observation obs_mean_ = Observation::Zero(kPaperObservationSize);
+  Observation obs_std_ = Observation::Ones(kPaperObservationSize);
   float obs_clip_ = 10.0f;
-  Eigen::VectorXf input_ = Eigen::VectorXf::Zero(kObservationSize);
+  Eigen::VectorXf input_ = Eigen::VectorXf::Zero(kPaperObservationSize);
   Eigen::Vector3f log_std_ = Eigen::Vector3f::Zero();
   Eigen::Vector3f action_scale_ = Eigen::Vector3f::Ones();
   std::uint64_t policy_version_ = 0;

@@ -106,6 +106,14 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
       c.truth.close_delay_s[k] = 1e-3 * draw.Uniform(v.min_close_delay_ms(), v.max_close_delay_ms());
     }
   }
+  // Also last, for the same reason.
+  if (u.nozzles().enabled() && u.nozzles().weak_probability() > 0) {
+    const auto& n = u.nozzles();
+    if (draw.Uniform(0, 1) < n.weak_probability()) {
+      const int weak = draw.Integer(0, kNozzleCount - 1);
+      c.truth.force_scale[weak] *= draw.Uniform(n.weak_min_scale(), std::max(n.weak_min_scale(), n.weak_max_scale()));
+    }
+  }
   return c;
 }
 
@@ -127,11 +135,24 @@ EpisodeConditions PaperDisturbanceScenario(const pb::ExperimentConfig& config) {
   return c;
 }
 
+EpisodeConditions HoldScenario(const pb::ExperimentConfig& config, double tilt_deg, double tilt_direction_deg,
+                               double duration_s) {
+  EpisodeConditions c;
+  c.truth = PlatformTruth::Nominal(config);
+  c.truth.tilt_accel_mps2 = TiltAcceleration(tilt_deg, tilt_direction_deg);
+  c.time_limit_s = duration_s;
+  c.end_on_success = false;
+  ApplySensing(config, c);
+  c.noise_seed = 20261216;
+  return c;
+}
+
 EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed) {
   if (name == "paper-disturbance") return PaperDisturbanceScenario(config);
   if (name == "random") return SampleConditions(config, seed, /*training=*/false);
   if (name == "sysid") return SysidScenario(config, seed);
-  throw std::invalid_argument("unknown scenario '" + name + "': expected paper-disturbance, random or sysid");
+  if (name == "hold") return HoldScenario(config, 0, 0, config.success().test_time_limit_s());
+  throw std::invalid_argument("unknown scenario '" + name + "': expected paper-disturbance, hold, random or sysid");
 }
 
 }  // namespace zerog

@@ -39,6 +39,11 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
 // mostly rotational; a slight floor tilt, nominal platform, sensing noise as configured.
 EpisodeConditions PaperDisturbanceScenario(const pb::ExperimentConfig& config);
 
+// Station keeping: at rest at the centre, nominal platform, a floor tilted by tilt_deg towards
+// tilt_direction_deg (lab frame), no push, sensing as configured, for duration_s.
+EpisodeConditions HoldScenario(const pb::ExperimentConfig& config, double tilt_deg, double tilt_direction_deg,
+                               double duration_s);
+
 // Names the scenarios that tools take with --scenario; throws std::invalid_argument for others.
 EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed);
 

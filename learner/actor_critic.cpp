@@ -7,9 +7,10 @@
 
 namespace zerog::learner {
 
-ActorCritic::ActorCritic(int block_size, float initial_log_std, std::mt19937_64& rng, unsigned threads)
-    : actor(kActorLayerSizes, std::max(1, block_size)),
-      critic(kCriticLayerSizes, std::max(1, block_size)),
+ActorCritic::ActorCritic(int observation_size, int block_size, float initial_log_std, std::mt19937_64& rng,
+                         unsigned threads)
+    : actor(ActorLayerSizes(observation_size), std::max(1, block_size)),
+      critic(CriticLayerSizes(observation_size), std::max(1, block_size)),
       log_std(Eigen::VectorXf::Constant(kActionSize, initial_log_std)),
       actor_adam(static_cast<int>(actor.parameters().size())),
       log_std_adam(kActionSize),
@@ -21,7 +22,7 @@ ActorCritic::ActorCritic(int block_size, float initial_log_std, std::mt19937_64&
   actor.Initialize(rng, std::sqrt(2.0f), 0.01f);
   critic.Initialize(rng, std::sqrt(2.0f), 1.0f);
   for (unsigned t = 0; t < pool_->threads(); ++t)
-    lanes_.push_back({Mlp(kActorLayerSizes, block_), Mlp(kCriticLayerSizes, block_), Eigen::MatrixXf(kActionSize, block_),
+    lanes_.push_back({Mlp(actor.layer_sizes(), block_), Mlp(critic.layer_sizes(), block_), Eigen::MatrixXf(kActionSize, block_),
                       Eigen::MatrixXf(1, block_)});
   shards_.resize(kGradientShards);
 }

@@ -20,8 +20,8 @@
 
 namespace zerog::learner {
 
-inline const std::vector<int> kActorLayerSizes = {kObservationSize, 128, 64, kActionSize};
-inline const std::vector<int> kCriticLayerSizes = {kObservationSize, 128, 64, 8, 1};
+inline std::vector<int> ActorLayerSizes(int observation_size) { return {observation_size, 128, 64, kActionSize}; }
+inline std::vector<int> CriticLayerSizes(int observation_size) { return {observation_size, 128, 64, 8, 1}; }
 
 constexpr int kGradientShards = 8;
 
@@ -34,9 +34,10 @@ struct MinibatchStats {
 class ActorCritic {
  public:
   // threads: 1 computes every shard on the caller's thread.
-  ActorCritic(int block_size, float initial_log_std, std::mt19937_64& rng, unsigned threads = 1);
+  ActorCritic(int observation_size, int block_size, float initial_log_std, std::mt19937_64& rng,
+              unsigned threads = 1);
 
-  // Normalized observations (7 x n), sampled actions (3 x n), and 1 x n old log-probs, normalized
+  // Normalized observations (observation_size x n), sampled actions (3 x n), and 1 x n old log-probs, normalized
   // advantages and value targets.
   MinibatchStats TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
                                 const Eigen::Ref<const Eigen::MatrixXf>& action,

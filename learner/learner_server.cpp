@@ -108,14 +108,14 @@ std::string ServerCounters::BriefReport() const {
 }
 
 bool ValidatePeerTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, std::uint64_t max_steps,
-                            std::string* error) {
+                            int observation_size, std::string* error) {
   if (static_cast<std::uint64_t>(t.reward_size()) > max_steps) {
     if (error)
       *error = std::to_string(t.reward_size()) + " steps, more than the time limit allows (" +
                std::to_string(max_steps) + " = success.train_time_limit_s / control_period_s)";
     return false;
   }
-  return ValidateTrajectory(t, params, error);
+  return ValidateTrajectory(t, params, observation_size, error);
 }
 
 class LearnerServer::Impl {
@@ -515,7 +515,7 @@ class LearnerServer::Impl {
     }
     // Checked before anything else, so that a bad episode is rejected whether or not another copy came first.
     std::string error;
-    if (!ValidatePeerTrajectory(t, config_.ppo(), max_steps_, &error)) {
+    if (!ValidatePeerTrajectory(t, config_.ppo(), max_steps_, ObservationSize(config_.observation()), &error)) {
       ++counters_.invalid_trajectories;
       Log("rejected a trajectory from %s: %s", PeerName(id), error + " [invalid trajectory]");
       SendReject(id, pb::INVALID_TRAJECTORY, error);

@@ -68,7 +68,7 @@ struct ServerCounters {
 // A worker's episode as the learner takes it: at most the training time limit's steps (max_steps =
 // success.train_time_limit_s / control_period_s), then ValidateTrajectory's shapes and finite values.
 bool ValidatePeerTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, std::uint64_t max_steps,
-                            std::string* error);
+                            int observation_size, std::string* error);
 
 class LearnerServer {
  public:

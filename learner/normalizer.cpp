@@ -13,10 +13,10 @@ constexpr double kMinStd = 1e-4;
 void RunningNormalizer::Update(const Eigen::Ref<const Eigen::MatrixXf>& observations) {
   const double n = static_cast<double>(observations.cols());
   if (n == 0) return;
-  Stats batch_mean = Stats::Zero();
+  Stats batch_mean = Stats::Zero(size());
   for (Eigen::Index j = 0; j < observations.cols(); ++j) batch_mean += observations.col(j).cast<double>();
   batch_mean /= n;
-  Stats batch_m2 = Stats::Zero();
+  Stats batch_m2 = Stats::Zero(size());
   for (Eigen::Index j = 0; j < observations.cols(); ++j)
     batch_m2 += (observations.col(j).cast<double>() - batch_mean).array().square().matrix();
   // Chan et al.'s parallel merge of two (count, mean, M2) summaries.
@@ -28,17 +28,17 @@ void RunningNormalizer::Update(const Eigen::Ref<const Eigen::MatrixXf>& observat
 }
 
 Observation RunningNormalizer::mean() const {
-  Observation m = Observation::Zero();
+  Observation m = Observation::Zero(size());
   if (count_ < 1) return m;
-  for (int i = 0; i < kObservationSize; ++i)
+  for (int i = 0; i < size(); ++i)
     if (IsNormalized(i)) m[i] = static_cast<float>(mean_[i]);
   return m;
 }
 
 Observation RunningNormalizer::std() const {
-  Observation s = Observation::Ones();
+  Observation s = Observation::Ones(size());
   if (count_ < 2) return s;
-  for (int i = 0; i < kObservationSize; ++i)
+  for (int i = 0; i < size(); ++i)
     if (IsNormalized(i)) s[i] = static_cast<float>(std::max(std::sqrt(m2_[i] / count_), kMinStd));
   return s;
 }

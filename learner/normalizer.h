@@ -10,11 +10,14 @@ namespace zerog::learner {
 
 class RunningNormalizer {
  public:
-  using Stats = Eigen::Matrix<double, kObservationSize, 1>;
+  using Stats = Eigen::VectorXd;
 
-  explicit RunningNormalizer(float clip = 10.0f) : clip_(clip) {}
+  // size: the observation's (ObservationSize of the config's kind).
+  explicit RunningNormalizer(int size = kPaperObservationSize, float clip = 10.0f)
+      : clip_(clip), mean_(Stats::Zero(size)), m2_(Stats::Zero(size)) {}
+  int size() const { return static_cast<int>(mean_.size()); }
 
-  // Merges the statistics of a batch of raw observations (kObservationSize x n).
+  // Merges the statistics of a batch of raw observations (size() x n).
   void Update(const Eigen::Ref<const Eigen::MatrixXf>& observations);
 
   // (raw - mean) / std, clipped to +-clip. in and out may be the same matrix.
@@ -30,13 +33,14 @@ class RunningNormalizer {
   double count() const { return count_; }
   const Stats& running_mean() const { return mean_; }
   const Stats& running_m2() const { return m2_; }
+  // The sizes must be size().
   void Restore(double count, const Stats& mean, const Stats& m2);
 
  private:
   float clip_;
   double count_ = 0.0;
-  Stats mean_ = Stats::Zero();
-  Stats m2_ = Stats::Zero();  // sum of squared deviations from the mean
+  Stats mean_;
+  Stats m2_;  // sum of squared deviations from the mean
 };
 
 }  // namespace zerog::learner

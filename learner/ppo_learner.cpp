@@ -82,6 +82,7 @@ LearnerOptions OptionsFromConfig(const pb::ExperimentConfig& config, std::string
                     static_cast<float>(config.limits().torque_nm())};
   o.config_hash = std::move(config_hash);
   o.training_config = config;
+  o.observation = Resolved(config.observation());
   return o;
 }
 
@@ -89,23 +90,23 @@ bool BootstrapsValue(const pb::Trajectory& t, const pb::PpoParams& params) {
   return t.success() ? params.success_is_truncation() : t.truncated();
 }
 
-bool ValidateTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, std::string* error) {
+bool ValidateTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, int n_obs, std::string* error) {
   auto fail = [&](const std::string& m) {
     if (error) *error = m;
     return false;
   };
   const int steps = t.reward_size();
   if (steps == 0) return fail("no steps");
-  if (t.observation_size() != kObservationSize * steps)
+  if (t.observation_size() != static_cast<std::int64_t>(n_obs) * steps)
     return fail("observation has " + Str(t.observation_size()) + " values for " + Str(steps) + " steps, expected " +
-                Str(kObservationSize * steps));
+                Str(static_cast<std::int64_t>(n_obs) * steps) + " (" + Str(n_obs) + " per step)");
   if (t.action_size() != kActionSize * steps)
     return fail("action has " + Str(t.action_size()) + " values for " + Str(steps) + " steps, expected " +
                 Str(kActionSize * steps));
   if (t.log_prob_size() != steps)
     return fail("log_prob has " + Str(t.log_prob_size()) + " values for " + Str(steps) + " steps");
-  if (t.final_observation_size() != 0 && t.final_observation_size() != kObservationSize)
-    return fail("final_observation has " + Str(t.final_observation_size()) + " values, expected 7");
+  if (t.final_observation_size() != 0 && t.final_observation_size() != n_obs)
+    return fail("final_observation has " + Str(t.final_observation_size()) + " values, expected " + Str(n_obs));
   if (BootstrapsValue(t, params) && t.final_observation_size() == 0)
     return fail(std::string(t.success() ? "success" : "truncated") +
                 " episode without the final_observation to bootstrap from");
@@ -132,8 +133,9 @@ class PpoLearner::Impl {
   explicit Impl(const LearnerOptions& o)
       : options(o),
         rng(o.seed),
-        net(o.block_size, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads),
-        normalizer(kObservationClip),
+        n_obs(ObservationSize(o.observation)),
+        net(n_obs, o.block_size, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads),
+        normalizer(n_obs, kObservationClip),
         schedule(o.ppo) {}
 
   UpdateSummary Update(std::span<const pb::Trajectory> batch);
@@ -144,6 +146,7 @@ class PpoLearner::Impl {
 
   LearnerOptions options;
   std::mt19937_64 rng;  // initialization, then minibatch shuffling
+  int n_obs;
   ActorCritic net;
   RunningNormalizer normalizer;
   KlAdaptiveSchedule schedule;
@@ -160,14 +163,14 @@ class PpoLearner::Impl {
 
 void PpoLearner::Impl::Reserve(int samples, int eps) {
   if (obs.cols() < samples) {
-    for (Eigen::MatrixXf* m : {&obs, &shuffled_obs}) m->resize(kObservationSize, samples);
+    for (Eigen::MatrixXf* m : {&obs, &shuffled_obs}) m->resize(n_obs, samples);
     for (Eigen::MatrixXf* m : {&action, &shuffled_action, &old_mean, &new_mean}) m->resize(kActionSize, samples);
     for (Eigen::MatrixXf* m : {&old_log_prob, &advantage, &target, &value, &shuffled_old_log_prob,
                                &shuffled_advantage, &shuffled_target})
       m->resize(1, samples);
   }
   if (final_obs.cols() < eps) {
-    final_obs.resize(kObservationSize, eps);
+    final_obs.resize(n_obs, eps);
     final_value.resize(1, eps);
   }
   order.resize(samples);
@@ -188,7 +191,7 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
   int samples = 0;
   for (const pb::Trajectory& t : batch) {
     std::string error;
-    if (!ValidateTrajectory(t, p, &error)) {
+    if (!ValidateTrajectory(t, p, n_obs, &error)) {
       if (s.rejected_episodes++ == 0)
         s.message = "worker " + Str(t.worker()) + " episode " + Str(t.episode_index()) + ": " + error;
       continue;
@@ -210,11 +213,11 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
   for (int e = 0; e < n_eps; ++e) {
     const pb::Trajectory& t = *used[e];
     const int steps = t.reward_size();
-    obs.middleCols(col, steps) = Eigen::Map<const Eigen::MatrixXf>(t.observation().data(), kObservationSize, steps);
+    obs.middleCols(col, steps) = Eigen::Map<const Eigen::MatrixXf>(t.observation().data(), n_obs, steps);
     action.middleCols(col, steps) = Eigen::Map<const Eigen::MatrixXf>(t.action().data(), kActionSize, steps);
     old_log_prob.middleCols(col, steps) = Eigen::Map<const Eigen::MatrixXf>(t.log_prob().data(), 1, steps);
-    if (t.final_observation_size() == kObservationSize)
-      final_obs.col(e) = Eigen::Map<const Observation>(t.final_observation().data());
+    if (t.final_observation_size() == n_obs)
+      final_obs.col(e) = Eigen::Map<const Eigen::VectorXf>(t.final_observation().data(), n_obs);
     else
       final_obs.col(e).setZero();
     col += steps;
@@ -317,8 +320,8 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
 pb::LearnerCheckpoint PpoLearner::Impl::ToCheckpoint() const {
   pb::LearnerCheckpoint c;
   c.set_format_version(kCheckpointFormatVersion);
-  for (int v : kActorLayerSizes) c.add_actor_layer_sizes(v);
-  for (int v : kCriticLayerSizes) c.add_critic_layer_sizes(v);
+  for (int v : net.actor.layer_sizes()) c.add_actor_layer_sizes(v);
+  for (int v : net.critic.layer_sizes()) c.add_critic_layer_sizes(v);
   AddAll(c.mutable_actor_params(), net.actor.parameters());
   AddAll(c.mutable_critic_params(), net.critic.parameters());
   AddAll(c.mutable_log_std(), net.log_std);
@@ -360,8 +363,10 @@ bool PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std:
     return std::equal(stored.begin(), stored.end(), expected.begin(), expected.end(),
                       [](std::uint32_t a, int b) { return static_cast<int>(a) == b; });
   };
-  if (!same_sizes(c.actor_layer_sizes(), kActorLayerSizes) || !same_sizes(c.critic_layer_sizes(), kCriticLayerSizes))
-    return fail("network layer sizes differ from this learner's (actor 7-128-64-3, critic 7-128-64-8-1)");
+  if (!same_sizes(c.actor_layer_sizes(), net.actor.layer_sizes()) ||
+      !same_sizes(c.critic_layer_sizes(), net.critic.layer_sizes()))
+    return fail("network layer sizes differ from this learner's (actor " + Str(n_obs) + "-128-64-3, critic " +
+                Str(n_obs) + "-128-64-8-1): was it trained with another observation?");
   auto check = [&](const google::protobuf::RepeatedField<float>& v, Eigen::Index expected,
                    const std::string& field) -> std::string {
     if (v.size() != expected) return field + " has " + Str(v.size()) + " values, expected " + Str(expected);
@@ -380,9 +385,10 @@ bool PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std:
         check(c.critic_adam().second_moment(), nc, "critic_adam.second_moment")})
     if (!m.empty()) return fail(m);
   const pb::NormalizerState& n = c.normalizer();
-  if (n.mean_size() != kObservationSize || n.m2_size() != kObservationSize || !(n.count() >= 0) ||
-      !AllFinite(n.mean()) || !AllFinite(n.m2()))
-    return fail("normalizer state is malformed (expected 7 finite means and M2 sums and a count >= 0)");
+  if (n.mean_size() != n_obs || n.m2_size() != n_obs || !(n.count() >= 0) || !AllFinite(n.mean()) ||
+      !AllFinite(n.m2()))
+    return fail("normalizer state is malformed (expected " + Str(n_obs) +
+                " finite means and M2 sums and a count >= 0)");
   std::mt19937_64 restored_rng;
   std::istringstream rng_in(c.rng_state());
   rng_in >> restored_rng;
@@ -403,8 +409,8 @@ bool PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std:
                        c.log_std_adam().step());
   net.critic_adam.Restore(ToVector(c.critic_adam().first_moment()), ToVector(c.critic_adam().second_moment()),
                       c.critic_adam().step());
-  normalizer.Restore(n.count(), Eigen::Map<const RunningNormalizer::Stats>(n.mean().data()),
-                     Eigen::Map<const RunningNormalizer::Stats>(n.m2().data()));
+  normalizer.Restore(n.count(), Eigen::Map<const RunningNormalizer::Stats>(n.mean().data(), n_obs),
+                     Eigen::Map<const RunningNormalizer::Stats>(n.m2().data(), n_obs));
   schedule.Restore(c.learning_rate(), c.clip());
   updates = c.update_count();
   episodes = c.episode_count();
@@ -439,9 +445,9 @@ pb::PolicySnapshot PpoLearner::Snapshot() const {
   const Impl& m = *impl_;
   pb::PolicySnapshot s;
   s.set_format_version(kPolicyFormatVersion);
-  for (std::string_view name : kObservationNames) s.add_observation_fields(std::string(name));
-  s.set_observation_description(std::string(kObservationDescription));
-  for (int v : kActorLayerSizes) s.add_layer_sizes(v);
+  for (std::string_view name : ObservationNames(m.options.observation)) s.add_observation_fields(std::string(name));
+  s.set_observation_description(std::string(ObservationDescription(m.options.observation)));
+  for (int v : m.net.actor.layer_sizes()) s.add_layer_sizes(v);
   for (int l = 0; l < m.net.actor.layer_count(); ++l) {
     const auto w = m.net.actor.Weight(l);
     pb::LayerWeights* layer = s.add_layers();

@@ -37,6 +37,7 @@ struct LearnerOptions {
   std::array<float, kActionSize> action_scale = {1, 1, 1};  // [force_n, force_n, torque_nm]
   std::string config_hash;
   std::optional<pb::ExperimentConfig> training_config;  // copied into every snapshot, so an agent can check it
+  pb::ObservationKind observation = pb::PAPER_STATE;     // the networks' input (common/observation.h)
   int block_size = 256;  // samples per forward/backward pass: keeps activations in cache
   unsigned threads = 1;  // for the update's passes; the result does not depend on it (actor_critic.h)
 };
@@ -51,7 +52,9 @@ bool BootstrapsValue(const pb::Trajectory& trajectory, const pb::PpoParams& para
 
 // Checks one episode's shapes and values (and the final observation where it bootstraps); on failure sets
 // *error to what is wrong.
-bool ValidateTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, std::string* error);
+// observation_size: ObservationSize of the run's observation kind.
+bool ValidateTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, int observation_size,
+                        std::string* error);
 
 struct UpdateSummary {
   bool updated = false;        // false: no usable episode in the batch (see message)

@@ -621,7 +621,7 @@ TEST(DistributedBounds, AWorkerRefusesAbsurdWelcomesAndAssignmentsAndKeepsWorkin
   EXPECT_EQ(t->trajectory().episode_index(), 7u);
   EXPECT_EQ(t->trajectory().policy_version(), 0u);
   std::string error;
-  EXPECT_TRUE(learner::ValidateTrajectory(t->trajectory(), config.ppo(), &error)) << error;
+  EXPECT_TRUE(learner::ValidateTrajectory(t->trajectory(), config.ppo(), kPaperObservationSize, &error)) << error;
   const auto beat = fake.Await(pb::Envelope::kHeartbeat);
   ASSERT_TRUE(beat) << worker->log();
   EXPECT_EQ(beat->heartbeat().assignments_received(), 4u);

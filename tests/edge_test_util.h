@@ -32,9 +32,9 @@ namespace zerog::testing {
 inline pb::PolicySnapshot TestPolicy(std::uint64_t version, float push = 0.4f) {
   pb::PolicySnapshot s;
   s.set_format_version(kPolicyFormatVersion);
-  for (auto name : kObservationNames) s.add_observation_fields(std::string(name));
-  s.set_observation_description(std::string(kObservationDescription));
-  for (int n : {kObservationSize, 8, kActionSize}) s.add_layer_sizes(n);
+  for (auto name : ObservationNames(pb::PAPER_STATE)) s.add_observation_fields(std::string(name));
+  s.set_observation_description(std::string(ObservationDescription(pb::PAPER_STATE)));
+  for (int n : {kPaperObservationSize, 8, kActionSize}) s.add_layer_sizes(n);
   for (int l = 0; l < 2; ++l) {
     auto* layer = s.add_layers();
     const int rows = s.layer_sizes(l + 1), cols = s.layer_sizes(l);
@@ -44,7 +44,7 @@ inline pb::PolicySnapshot TestPolicy(std::uint64_t version, float push = 0.4f) {
     for (int i = 0; i < rows; ++i) layer->add_bias(l == 1 && i == 0 ? push : 0.0f);
   }
   s.set_hidden_activation("tanh");
-  for (int i = 0; i < kObservationSize; ++i) {
+  for (int i = 0; i < kPaperObservationSize; ++i) {
     s.add_obs_mean(0);
     s.add_obs_std(1);
   }

@@ -95,7 +95,7 @@ TEST(EpisodeRunner, ActuationDelayShiftsTheCommandByOneStep) {
   EpisodeConditions cond = SampleConditions(config, 5, true);
   cond.initial << 0.5, 0, 0, 0, 0, 0;
   cond.time_limit_s = 0.2;
-  const Controller push_x = [](const State&, const MpcSolution&, double) { return Action(1, 0, 0); };
+  const Controller push_x = [](const Sensed&, const MpcSolution&, double) { return Action(1, 0, 0); };
   const EpisodeResult now = runner.Run(cond, push_x, true);
   cond.actuation_delay = true;
   const EpisodeResult delayed = runner.Run(cond, push_x, true);

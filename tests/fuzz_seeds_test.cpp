@@ -56,7 +56,7 @@ TEST(FuzzSeeds, MessageSeedsAreAccepted) {
     EXPECT_EQ(e.protocol_version(), pb::PROTOCOL_V1) << path;
     std::string error;
     if (e.has_trajectory()) {
-      EXPECT_TRUE(learner::ValidateTrajectory(e.trajectory(), config.ppo(), &error)) << error;
+      EXPECT_TRUE(learner::ValidateTrajectory(e.trajectory(), config.ppo(), kPaperObservationSize, &error)) << error;
     }
   }
   for (const auto& path : Seeds("worker_message")) {

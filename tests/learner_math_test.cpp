@@ -110,6 +110,25 @@ TEST(Observation, IsBuiltFromTheStateWithThetaAsCosSin) {
   EXPECT_FLOAT_EQ(o[6], 0.3f);
   EXPECT_EQ(kObservationNames[4], "cos_theta");
   EXPECT_EQ(kObservationNames[5], "sin_theta");
+  EXPECT_EQ(Observe(pb::PAPER_STATE, s, Disturbance(1, 2, 3)), o);  // the paper's ignores the disturbance
+}
+
+// The disturbance comes in the body frame: at theta = 90 deg a lab force along +x is along -y of the body.
+TEST(Observation, AddsTheDisturbanceInTheBodyFrame) {
+  State s;
+  s << 0.5, -0.25, 0.1, -0.2, std::numbers::pi / 2, 0.3;
+  const Observation o = Observe(pb::STATE_AND_DISTURBANCE, s, Disturbance(0.2, 0.0, -0.05));
+  ASSERT_EQ(o.size(), 10);
+  EXPECT_EQ(o.head(7), FromState(s));
+  EXPECT_NEAR(o[7], 0.0f, 1e-7);
+  EXPECT_FLOAT_EQ(o[8], -0.2f);
+  EXPECT_FLOAT_EQ(o[9], -0.05f);
+  s[kTheta] = 0.7;
+  const Observation p = Observe(pb::STATE_AND_DISTURBANCE, s, Disturbance(0.3, -0.1, 0));
+  EXPECT_NEAR(std::hypot(p[7], p[8]), std::hypot(0.3, 0.1), 1e-6);  // a rotation keeps the magnitude
+  EXPECT_NEAR(std::cos(0.7) * p[7] - std::sin(0.7) * p[8], 0.3, 1e-6);  // and rotating back gives the lab force
+  EXPECT_EQ(ObservationNames(pb::STATE_AND_DISTURBANCE).back(), "disturbance_m");
+  EXPECT_EQ(ObservationSize(pb::OBSERVATION_UNSPECIFIED), 7);
 }
 
 TEST(RunningNormalizer, MergedBatchesGiveTheStatisticsOfAllData) {
@@ -151,7 +170,7 @@ TEST(RunningNormalizer, LeavesCosAndSinUnscaledAndClipsAtTen) {
 
 TEST(RunningNormalizer, IsTheIdentityBeforeAnyData) {
   RunningNormalizer norm;
-  Observation raw;
+  Observation raw(kPaperObservationSize);
   raw << 1, 2, 3, 4, 0.5f, -0.5f, 7;
   EXPECT_EQ(norm.Normalize(raw), raw);
 }

@@ -273,7 +273,7 @@ TEST(Policy, RejectsSnapshotsWithWrongShapesNonFiniteWeightsOrAnotherFormat) {
   const pb::PolicySnapshot good = learner.Snapshot();
   Policy policy;
   ASSERT_TRUE(policy.Load(good).ok());
-  const Eigen::Vector3f before = policy.Mean(Observation::Ones());
+  const Eigen::Vector3f before = policy.Mean(Observation::Ones(kPaperObservationSize));
 
   pb::PolicySnapshot s = good;
   s.mutable_layers(1)->mutable_weight()->RemoveLast();
@@ -312,7 +312,7 @@ TEST(Policy, RejectsSnapshotsWithWrongShapesNonFiniteWeightsOrAnotherFormat) {
   EXPECT_NE(st.message().find("observation_fields"), std::string::npos) << st.message();
 
   // A refused snapshot leaves the loaded policy in place.
-  EXPECT_EQ(policy.Mean(Observation::Ones()), before);
+  EXPECT_EQ(policy.Mean(Observation::Ones(kPaperObservationSize)), before);
 }
 
 TEST(Policy, IsInertUntilLoaded) {

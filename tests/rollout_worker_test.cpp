@@ -19,7 +19,7 @@ TEST(RolloutWorker, ReportsAWellFormedTrajectoryTaggedWithThePolicyVersion) {
   ASSERT_TRUE(worker.SetPolicy(FreshPolicy(config)).ok());
   const pb::Trajectory t = worker.RunTrainingEpisode(17);
   std::string error;
-  EXPECT_TRUE(learner::ValidateTrajectory(t, config.ppo(), &error)) << error;
+  EXPECT_TRUE(learner::ValidateTrajectory(t, config.ppo(), kPaperObservationSize, &error)) << error;
   EXPECT_EQ(t.worker(), 3u);
   EXPECT_EQ(t.episode_index(), 17u);
   EXPECT_EQ(t.policy_version(), worker.policy_version());
@@ -78,8 +78,8 @@ TEST(RolloutWorker, TestEpisodesUseTheMeanAction) {
   const pb::Trajectory t = worker.RunTrainingEpisode(8);
   int off_mean = 0;
   for (int k = 0; k < t.reward_size(); ++k) {
-    Observation obs;
-    for (int i = 0; i < kObservationSize; ++i) obs[i] = t.observation(kObservationSize * k + i);
+    Observation obs(kPaperObservationSize);
+    for (int i = 0; i < kPaperObservationSize; ++i) obs[i] = t.observation(kPaperObservationSize * k + i);
     const Eigen::Vector3f mean = reference.Mean(obs);
     for (int i = 0; i < 3; ++i) off_mean += std::abs(t.action(3 * k + i) - mean[i]) > 1e-3f;
   }

@@ -256,7 +256,7 @@ double JsonNumber(const std::string& json, const std::string& key) {
 }
 
 // The table `zerog eval --controller mpc --episodes N --seed S` prints is what those episodes did: the same N test
-// episodes (seed stream: eval.cpp's test worker index 2^21) run here through the library.
+// episodes (seed stream: eval.cpp's test worker index 2^21), each to its time limit, run here through the library.
 TEST(ZerogEval, MpcBaselineTableOnRandomEpisodes) {
   const std::string dir = TempDir("eval_mpc");
   struct Case {
@@ -272,21 +272,51 @@ TEST(ZerogEval, MpcBaselineTableOnRandomEpisodes) {
     EXPECT_EQ(JsonNumber(r.out, "episodes"), 20) << r.out;
     EpisodeRunner runner(config);
     const Controller mpc = MpcController(config);
-    int ok = 0;
+    int reached = 0, held = 0;
     double mean_position = 0, nozzle = 0;
     for (int i = 0; i < 20; ++i) {
-      const EpisodeResult e = runner.Run(SampleConditions(config, EpisodeSeed(3, 1u << 21, i), false), mpc, false);
-      ok += e.success;
+      EpisodeConditions cond = SampleConditions(config, EpisodeSeed(3, 1u << 21, i), false);
+      cond.end_on_success = false;
+      const EpisodeResult e = runner.Run(cond, mpc, false);
+      reached += e.reached;
+      held += e.held;
       mean_position += e.final_position_error_m / 20;
       nozzle += e.nozzle_seconds / 20;
     }
-    EXPECT_NEAR(JsonNumber(r.out, "success_rate"), ok / 20.0, 1e-4) << path << ": " << r.out;
+    EXPECT_NEAR(JsonNumber(r.out, "success_rate"), reached / 20.0, 1e-4) << path << ": " << r.out;
+    EXPECT_NEAR(JsonNumber(r.out, "held_success_rate"), held / 20.0, 1e-4) << path << ": " << r.out;
     EXPECT_NEAR(JsonNumber(r.out, "mean_final_position_error_m"), mean_position, 1e-4) << r.out;
     EXPECT_NEAR(JsonNumber(r.out, "mean_nozzle_seconds"), nozzle, 0.01) << r.out;
-    if (path != testing::PaperConfigPath()) {  // with its model right, the MPC stabilizes every test start
+    if (path != testing::PaperConfigPath()) {  // with its model right, the MPC stabilizes and holds every test start
       EXPECT_EQ(JsonNumber(r.out, "success_rate"), 1.0) << r.out;
+      EXPECT_EQ(JsonNumber(r.out, "held_success_rate"), 1.0) << r.out;
     }
   }
+}
+
+// Held is stricter than reached, and the runner's verdicts are what the trajectory shows.
+TEST(EpisodeRunnerHeld, HeldMeansReachedAndThenInRangeToTheEnd) {
+  auto config = testing::NominalConfig();
+  EpisodeRunner runner(config);
+  EpisodeConditions cond = SampleConditions(config, 11, false);
+  cond.end_on_success = false;
+  cond.time_limit_s = 40;
+  const EpisodeResult held = runner.Run(cond, MpcController(config), true);
+  ASSERT_TRUE(held.reached);
+  EXPECT_TRUE(held.held);
+  // Pushed hard after it stabilized: it reached, but left the range.
+  cond.pushes = {{held.reach_time_s + 1.0, {0.3, 0.0}, 0.0}};
+  const EpisodeResult pushed = runner.Run(cond, MpcController(config), true);
+  EXPECT_TRUE(pushed.reached);
+  EXPECT_FALSE(pushed.held);
+  double worst_after = 0;
+  for (const StepRecord& s : pushed.steps)
+    if (s.time_s >= pushed.reach_time_s) worst_after = std::max(worst_after, s.state.head<2>().norm());
+  EXPECT_GT(worst_after, config.success().position_m());
+  // Never controlled: never reached, so never held.
+  const EpisodeResult drift = runner.Run(cond, ZeroController(), false);
+  EXPECT_FALSE(drift.reached);
+  EXPECT_FALSE(drift.held);
 }
 
 TEST(ZerogEval, CorruptOrMissingPolicyIsAClearError) {

@@ -13,8 +13,9 @@ RolloutWorker::RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t w
 Status RolloutWorker::SetPolicy(const pb::PolicySnapshot& snapshot) { return policy_.Load(snapshot); }
 
 Controller RolloutWorker::PolicyController() {
-  return [this](const State& observed, const MpcSolution&, double) -> Action {
-    return policy_.Mean(FromState(observed)).cast<double>();
+  const pb::ObservationKind kind = config_.observation();
+  return [this, kind](const Sensed& sensed, const MpcSolution&, double) -> Action {
+    return policy_.Mean(Observe(kind, sensed.state, sensed.disturbance)).cast<double>();
   };
 }
 
@@ -36,12 +37,13 @@ pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
   const Eigen::Vector3f log_std = policy_.log_std();
   const Eigen::Vector3f std_dev = log_std.array().exp();
   const float log_norm = log_std.sum() + 1.5f * std::log(2.0f * std::numbers::pi_v<float>);
-  const Controller sample = [&](const State& observed, const MpcSolution&, double) -> Action {
-    const Observation obs = FromState(observed);
+  const pb::ObservationKind kind = config_.observation();
+  const Controller sample = [&](const Sensed& sensed, const MpcSolution&, double) -> Action {
+    const Observation obs = Observe(kind, sensed.state, sensed.disturbance);
     const Eigen::Vector3f mean = policy_.Mean(obs);
     const Eigen::Vector3f eps(normal(rng), normal(rng), normal(rng));
     const Eigen::Vector3f a = mean + std_dev.cwiseProduct(eps);
-    for (int i = 0; i < kObservationSize; ++i) t.add_observation(obs[i]);
+    for (float v : obs) t.add_observation(v);
     for (int i = 0; i < 3; ++i) t.add_action(a[i]);
     t.add_log_prob(-0.5f * eps.squaredNorm() - log_norm);
     return a.cast<double>();  // the runner clips to [-1, 1]
@@ -58,8 +60,7 @@ pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
   }
   t.set_success(r.success);
   t.set_truncated(!r.success);
-  const Observation last = FromState(r.final_state);
-  for (int i = 0; i < kObservationSize; ++i) t.add_final_observation(last[i]);
+  for (float v : Observe(kind, r.final_sensed.state, r.final_sensed.disturbance)) t.add_final_observation(v);
   t.set_duration_s(r.duration_s);
   t.set_final_position_error_m(r.final_position_error_m);
   t.set_final_attitude_error_deg(r.final_attitude_error_deg);

@@ -1,27 +1,28 @@
-// zerog eval: a policy (or the MPC baseline) on the paper's scripted experiment or on randomized test episodes.
-//   zerog eval POLICY --scenario paper-disturbance --out DIR [--config FILE] [--json]
+// zerog eval: a policy (or an MPC) on a scripted scenario or on randomized test episodes.
+//   zerog eval POLICY --scenario paper-disturbance|hold --out DIR [--config FILE] [--json]
+//   zerog eval POLICY --scenario hold --tilt-deg T [--tilt-dir-deg D] [--duration S] [--out DIR] [--json]
 //   zerog eval POLICY --episodes N [--seed S] [--config FILE] [--json]
-//   zerog eval --controller mpc --config FILE (--scenario ... --out DIR | --episodes N)
+//   zerog eval --controller mpc|offset-free-mpc --config FILE (--scenario ... | --episodes N)
 //   zerog eval --telemetry LOG --config FILE --scenario paper-disturbance --out DIR   (a flight, from zerog-edge's log)
-// The config defaults to config.pbtxt beside the policy (its run folder). --truth CALIBRATION: every episode runs on
-// that platform (mass, inertia, tilt, nozzle thrust) instead of one drawn from the config's ranges.
+// A policy runs under the config it was trained with (its snapshot's, else config.pbtxt beside it); --config FILE
+// then gives the episodes' uncertainty and success criteria, so that controllers meet the same episodes.
+// --truth CALIBRATION: every episode runs on that platform (mass, inertia, tilt, nozzle thrust) instead of one drawn
+// from the config's ranges (for hold, --tilt-deg replaces its tilt).
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <optional>
 #include <sstream>
-#include <thread>
 
 #include "common/calibration.h"
 #include "common/config.h"
 #include "common/episode.h"
 #include "common/files.h"
-#include "common/parallel.h"
 #include "common/policy.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
 #include "deploy/cli/args.h"
-#include "deploy/cli/plot.h"
+#include "deploy/cli/evaluation.h"
 #include "deploy/cli/scenario_report.h"
 #include "deploy/cli/train.h"
 #include "deploy/edge/telemetry_log.h"
@@ -31,82 +32,78 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// Test episodes use their own seed stream (worker index 2^21), apart from training and the learner's evaluation.
-constexpr std::uint64_t kTestWorker = 1u << 21;
-
-// Makes a controller per thread: a Policy is not thread-safe, so each thread gets its own copy.
-struct ControllerFactory {
-  bool use_mpc = false;
-  pb::PolicySnapshot snapshot;
-  pb::ExperimentConfig config;
-
-  Controller Make(std::shared_ptr<Policy>& holder) const {
-    if (use_mpc) return MpcController(config);
-    holder = std::make_shared<Policy>();
-    holder->Load(snapshot);
-    Policy* p = holder.get();
-    return [p](const State& observed, const MpcSolution&, double) -> Action {
-      return p->Mean(FromState(observed)).cast<double>();
-    };
-  }
-};
-
-int Scenario(const pb::ExperimentConfig& config, const ControllerFactory& factory, const std::string& name,
-             const std::string& dir, bool json, const std::optional<PlatformTruth>& truth) {
-  EpisodeConditions cond = ScenarioByName(name, config, config.seed());
+int Scenario(const Contender& contender, const std::string& name, const std::string& dir, bool json,
+             const std::optional<PlatformTruth>& truth) {
+  EpisodeConditions cond = ScenarioByName(name, contender.config, contender.config.seed());
   if (truth) cond.truth = *truth;
-  EpisodeRunner runner(config);
+  EpisodeRunner runner(contender.config);
   std::shared_ptr<Policy> holder;
-  const EpisodeResult r = runner.Run(cond, factory.Make(holder), /*record=*/true);
-  ReportScenario(r, cond, config, name, dir, json);
+  const EpisodeResult r = runner.Run(cond, contender.Make(holder), /*record=*/true);
+  ReportScenario(r, cond, contender.config, name, dir, json);
   return 0;
 }
 
-int Episodes(const pb::ExperimentConfig& config, const ControllerFactory& factory, int count, std::uint64_t seed,
-             bool json, const std::optional<PlatformTruth>& truth) {
-  std::vector<EpisodeResult> results(count);
-  const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
-  std::vector<EpisodeRunner> runners;
-  std::vector<std::shared_ptr<Policy>> holders(threads);
-  std::vector<Controller> controllers;
-  for (unsigned t = 0; t < threads; ++t) {
-    runners.emplace_back(config);
-    controllers.push_back(factory.Make(holders[t]));
+int Hold(const Contender& contender, const Args& args, bool json, const std::optional<PlatformTruth>& truth) {
+  const double tilt = args.GetNumber("tilt-deg", 0, 0, 5);
+  const double direction = args.GetNumber("tilt-dir-deg", 0, -360, 360);
+  const double duration = args.GetNumber("duration", 60, 1, 3600);
+  EpisodeConditions cond = HoldScenario(contender.config, tilt, direction, duration);
+  if (truth) {
+    const Eigen::Vector2d tilt_accel = cond.truth.tilt_accel_mps2;
+    cond.truth = *truth;
+    if (args.Get("tilt-deg")) cond.truth.tilt_accel_mps2 = tilt_accel;
   }
-  ParallelFor(count, threads, [&](unsigned t, int i) {
-    EpisodeConditions cond = SampleConditions(config, EpisodeSeed(seed, kTestWorker, i), false);
-    if (truth) cond.truth = *truth;
-    results[i] = runners[t].Run(cond, controllers[t], false);
-  });
-
-  int ok = 0;
-  std::vector<double> times;
-  double worst_pos = 0, worst_att = 0, mean_pos = 0, nozzle = 0;
-  for (const auto& r : results) {
-    ok += r.success;
-    if (r.success) times.push_back(r.stabilize_time_s);
-    worst_pos = std::max(worst_pos, r.final_position_error_m);
-    worst_att = std::max(worst_att, r.final_attitude_error_deg);
-    mean_pos += r.final_position_error_m / count;
-    nozzle += r.nozzle_seconds / count;
+  EpisodeRunner runner(contender.config);
+  std::shared_ptr<Policy> holder;
+  const EpisodeResult r = runner.Run(cond, contender.Make(holder), /*record=*/true);
+  const HoldStats h = HoldStatistics(r);
+  if (const auto dir = args.Get("out")) {
+    fs::create_directories(*dir);
+    WriteFileOrThrow((fs::path(*dir) / "trajectory.csv").string(), TrajectoryCsv(r));
   }
-  std::sort(times.begin(), times.end());
-  double mean_time = 0;
-  for (double t : times) mean_time += t / std::max<std::size_t>(1, times.size());
-  const double p95 = times.empty() ? -1 : times[std::min(times.size() - 1, times.size() * 95 / 100)];
-  const double rate = static_cast<double>(ok) / count;
   if (json) {
-    std::printf("{\"episodes\":%d,\"success_rate\":%.4f,\"mean_stabilize_time_s\":%.2f,\"p95_stabilize_time_s\":%.2f,"
+    std::printf("{\"scenario\":\"hold\",\"controller\":\"%s\",\"tilt_deg\":%g,\"tilt_dir_deg\":%g,\"duration_s\":%g,"
+                "\"steady_mean_position_error_m\":%.6f,\"steady_max_position_error_m\":%.6f,"
+                "\"steady_max_attitude_error_deg\":%.4f,\"nozzle_seconds\":%.3f}\n",
+                contender.name.c_str(), tilt, direction, duration, h.steady_mean_position_error_m,
+                h.steady_max_position_error_m, h.steady_max_attitude_error_deg, h.nozzle_seconds);
+  } else {
+    std::printf("station keeping, %s, floor tilt %g deg towards %g deg, %g s\n", contender.name.c_str(), tilt,
+                direction, duration);
+    std::printf("position error over the last half (m)   mean %.4f  max %.4f\n", h.steady_mean_position_error_m,
+                h.steady_max_position_error_m);
+    std::printf("attitude error over the last half (deg) max %.3f\n", h.steady_max_attitude_error_deg);
+    std::printf("nozzle-seconds                          %.2f\n", h.nozzle_seconds);
+  }
+  return 0;
+}
+
+int Episodes(const Contender& contender, int count, std::uint64_t seed, bool json,
+             const std::optional<PlatformTruth>& truth) {
+  const EpisodeStats s = RunEpisodes(contender, count, seed, [&](int, EpisodeConditions& c) {
+    if (truth) c.truth = *truth;
+  });
+  if (json) {
+    std::printf("{\"controller\":\"%s\",\"episodes\":%d,\"success_rate\":%.4f,\"held_success_rate\":%.4f,"
+                "\"mean_stabilize_time_s\":%.2f,\"p95_stabilize_time_s\":%.2f,"
                 "\"mean_final_position_error_m\":%.4f,\"worst_final_position_error_m\":%.4f,"
                 "\"worst_final_attitude_error_deg\":%.3f,\"mean_nozzle_seconds\":%.2f}\n",
-                count, rate, mean_time, p95, mean_pos, worst_pos, worst_att, nozzle);
+                contender.name.c_str(), count, s.success_rate(), s.held_success_rate(), s.mean_reach_time_s,
+                s.p95_reach_time_s, s.mean_final_position_error_m, s.worst_final_position_error_m,
+                s.worst_final_attitude_error_deg, s.mean_nozzle_seconds);
   } else {
-    std::printf("episodes                      %d (seed %llu, 100 s limit)\n", count, static_cast<unsigned long long>(seed));
-    std::printf("success rate                  %.1f %%\n", 100 * rate);
-    std::printf("time to stabilize (s)         mean %.1f  p95 %.1f\n", mean_time, p95);
-    std::printf("final position error (m)      mean %.4f  worst %.4f\n", mean_pos, worst_pos);
-    std::printf("final attitude error (deg)    worst %.2f\n", worst_att);
-    std::printf("nozzle-seconds per episode    %.2f\n", nozzle);
+    std::printf("controller                    %s\n", contender.name.c_str());
+    std::printf("episodes                      %d (seed %llu, %g s each)\n", count, static_cast<unsigned long long>(seed),
+                contender.config.success().test_time_limit_s());
+    std::printf("success rate (reached)        %.1f %%\n", 100 * s.success_rate());
+    std::printf("held success rate             %.1f %%  (reached, then within %g m and %g deg to the end)\n",
+                100 * s.held_success_rate(), contender.config.success().position_m(),
+                contender.config.success().attitude_deg());
+    std::printf("time to stabilize (s)         mean %.1f  p95 %.1f\n", s.mean_reach_time_s, s.p95_reach_time_s);
+    std::printf("final position error (m)      mean %.4f  worst %.4f\n", s.mean_final_position_error_m,
+                s.worst_final_position_error_m);
+    std::printf("final attitude error (deg)    worst %.2f\n", s.worst_final_attitude_error_deg);
+    std::printf("nozzle-seconds per episode    %.2f\n", s.mean_nozzle_seconds);
   }
   return 0;
 }
@@ -131,39 +128,50 @@ int EvalTelemetry(const Args& args, const std::string& log) {
 }  // namespace
 
 int Eval(const std::vector<std::string>& argv) {
-  const Args args(argv, {"config", "scenario", "out", "episodes", "seed", "controller", "truth", "telemetry"}, {"json"});
+  const Args args(argv,
+                  {"config", "scenario", "out", "episodes", "seed", "controller", "truth", "telemetry", "tilt-deg",
+                   "tilt-dir-deg", "duration"},
+                  {"json"});
   if (const auto log = args.Get("telemetry")) return EvalTelemetry(args, *log);
-  const std::string controller = args.GetChoice("controller", {"policy", "mpc"}, "policy");
-  ControllerFactory factory;
-  factory.use_mpc = controller == "mpc";
-  std::string config_path = args.GetOr("config", "");
-  if (!factory.use_mpc) {
-    if (args.positional().size() != 1) throw UsageError("expected one POLICY file (or --controller mpc)");
+  const std::string controller = args.GetChoice("controller", {"policy", "mpc", "offset-free-mpc"}, "policy");
+  std::optional<pb::ExperimentConfig> file;
+  if (const auto path = args.Get("config")) file = LoadConfig(*path);
+  Contender contender;
+  if (controller == "policy") {
+    if (args.positional().size() != 1) throw UsageError("expected one POLICY file (or --controller mpc|offset-free-mpc)");
     const std::string policy_path = args.positional()[0];
-    const Status s = ReadPolicy(policy_path, &factory.snapshot);
+    pb::PolicySnapshot snapshot;
+    const Status s = ReadPolicy(policy_path, &snapshot);
     if (!s.ok()) throw UsageError(s.message());
-    if (config_path.empty()) config_path = (fs::path(policy_path).parent_path() / "config.pbtxt").string();
-  } else if (!args.positional().empty()) {
-    throw UsageError("--controller mpc takes no POLICY");
+    pb::ExperimentConfig fallback;
+    if (!snapshot.has_training_config()) {
+      const std::string beside = (fs::path(policy_path).parent_path() / "config.pbtxt").string();
+      if (!file && !fs::exists(beside)) throw UsageError("missing --config (the policy has no training_config and no " + beside + ")");
+      fallback = fs::exists(beside) ? LoadConfig(beside) : *file;
+    }
+    contender = PolicyContender(snapshot, fallback, file);
+  } else {
+    if (!args.positional().empty()) throw UsageError("--controller " + controller + " takes no POLICY");
+    if (!file) throw UsageError("missing --config");
+    contender = MpcContender(*file, controller == "offset-free-mpc");
   }
-  if (config_path.empty()) throw UsageError("missing --config");
-  factory.config = LoadConfig(config_path);
   const bool json = args.Has("json");
   std::optional<PlatformTruth> truth;
-  if (const auto file = args.Get("truth")) {
+  if (const auto path = args.Get("truth")) {
     pb::Calibration c;
     std::string error;
-    if (!ReadCalibration(*file, &c, &error)) throw UsageError("--truth: " + error);
+    if (!ReadCalibration(*path, &c, &error)) throw UsageError("--truth: " + error);
     truth = TruthFromCalibration(c);
   }
   if (args.Get("scenario")) {
-    const std::string scenario = args.GetChoice("scenario", {"paper-disturbance"}, "paper-disturbance");
-    return Scenario(factory.config, factory, scenario, args.Require("out"), json, truth);
+    const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "hold"}, "paper-disturbance");
+    if (scenario == "hold") return Hold(contender, args, json, truth);
+    return Scenario(contender, scenario, args.Require("out"), json, truth);
   }
-  if (!args.Get("episodes")) throw UsageError("expected --scenario paper-disturbance --out DIR or --episodes N");
+  if (!args.Get("episodes")) throw UsageError("expected --scenario paper-disturbance|hold or --episodes N");
   const auto episodes = args.GetUint("episodes", 0);
   if (episodes < 1 || episodes > 1000000) throw UsageError("--episodes: expected 1..1000000");
-  return Episodes(factory.config, factory, static_cast<int>(episodes), args.GetUint("seed", 1), json, truth);
+  return Episodes(contender, static_cast<int>(episodes), args.GetUint("seed", 1), json, truth);
 }
 
 }  // namespace zerog::cli

@@ -41,7 +41,12 @@ constexpr const char* kUsage =
     "                                                1 learner + N worker processes over ZeroMQ\n"
     "            [--publish-domain D [--publish-every]]  and pushes the final policy to zerog-edge\n"
     "  eval      POLICY --scenario paper-disturbance --out DIR | POLICY --episodes N [--seed S]\n"
-    "            [--controller mpc] [--config FILE] [--truth CALIBRATION] [--json]  the policy (or MPC) on test episodes\n"
+    "            [--controller mpc|offset-free-mpc] [--config FILE] [--truth CALIBRATION] [--json]\n"
+    "                                                the policy (or an MPC) on test episodes: held and reached\n"
+    "  eval      POLICY --scenario hold --tilt-deg T [--tilt-dir-deg D] [--duration S] [--json]\n"
+    "                                                station keeping on a tilted floor: the steady offset\n"
+    "  robustness POLICY --out DIR [--episodes N] [--json]\n"
+    "                                                tilt x mass x nozzles matrix: policy, MPC, offset-free MPC\n"
     "  eval      --telemetry LOG --config FILE --scenario paper-disturbance --out DIR\n"
     "                                                the same report from zerog-edge's log of a flight\n"
     "  plot      compare RUN_A RUN_B [--out PNG]     training curves of two runs on one chart\n"
@@ -131,6 +136,7 @@ int Main(int argc, char** argv) {
     if (command == "train") return Train(rest);
     if (command == "plot") return Plot(rest);
     if (command == "eval") return Eval(rest);
+    if (command == "robustness") return Robustness(rest);
     if (command == "keygen") return Keygen(rest);
     if (command == "sysid") return Sysid(rest);
     if (command == "push") return Push(rest);
@@ -138,7 +144,7 @@ int Main(int argc, char** argv) {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, plot, keygen or push; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, robustness, plot, keygen or push; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {

@@ -19,6 +19,10 @@ int Train(const std::vector<std::string>& argv);
 //            [--truth CALIBRATION]
 int Eval(const std::vector<std::string>& argv);
 
+// zerog robustness POLICY --out DIR [--episodes N] [--seed S] [--json]: held success, steady offset and
+// nozzle-seconds of the policy, the paper's MPC and the offset-free MPC over tilt x mass x nozzle cells.
+int Robustness(const std::vector<std::string>& argv);
+
 // zerog plot compare RUN_A RUN_B [--out PNG]
 int Plot(const std::vector<std::string>& argv);
 

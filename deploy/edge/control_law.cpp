@@ -9,21 +9,24 @@ ControlLaw::ControlLaw(const pb::ExperimentConfig& config)
       pwpf_(config.pwpf()),
       limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {}
 
-bool ControlLaw::Tick(Policy& policy, const State& estimate, Action* action) {
+bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, Action* action) {
   // The same path as EpisodeRunner: the clipped mean, scaled by the wrench limits, allocated.
-  const Action a = policy.Mean(FromState(estimate)).cast<double>();
+  const Action a = policy.Mean(Observe(policy.observation_kind(), estimate, disturbance)).cast<double>();
   if (!a.allFinite()) {
     *action = a;
     duty_.setZero();
+    wrench_.setZero();
     return false;
   }
   *action = a.cwiseMax(-1.0).cwiseMin(1.0);
-  duty_ = layout_.Allocate(action->cwiseProduct(limits_));
+  wrench_ = action->cwiseProduct(limits_);
+  duty_ = layout_.Allocate(wrench_);
   return true;
 }
 
 void ControlLaw::Stop() {
   duty_.setZero();
+  wrench_.setZero();
   pwpf_.Reset();
 }
 

@@ -17,9 +17,11 @@ class ControlLaw {
  public:
   explicit ControlLaw(const pb::ExperimentConfig& config);
 
-  // Sets the duties for the next control period from the state estimate. False (and all duties zero) when the
-  // policy's output is not finite.
-  bool Tick(Policy& policy, const State& estimate, Action* action);
+  // Sets the duties for the next control period from the state and disturbance estimates. False (and all duties
+  // zero) when the policy's output is not finite.
+  bool Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, Action* action);
+  // The body-frame wrench the duties stand for (zero after Stop).
+  Wrench wrench() const { return wrench_; }
   // One modulation period; returns the valve mask (bit i = nozzle i open).
   std::uint8_t Modulate() { return pwpf_.Step(duty_); }
   // All valves closed and the modulators' memory cleared (after a safety stop).
@@ -31,6 +33,7 @@ class ControlLaw {
   PwpfModulator pwpf_;
   Wrench limits_;
   NozzleDuty duty_ = NozzleDuty::Zero();
+  Wrench wrench_ = Wrench::Zero();
 };
 
 }  // namespace zerog::edge

@@ -15,6 +15,7 @@
 #include <optional>
 #include <thread>
 
+#include "common/disturbance_estimator.h"
 #include "common/excitation.h"
 #include "common/policy.h"
 #include "deploy/edge/control_law.h"
@@ -168,6 +169,8 @@ struct PendingPolicy {
   std::mutex mutex;
   std::condition_variable activated;
   std::unique_ptr<Policy> policy;
+  // The disturbance estimator the policy was trained with (its equations and parameters come with it).
+  std::unique_ptr<DisturbanceEstimator> estimator;
   std::uint64_t version = 0;
 };
 
@@ -243,6 +246,9 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
       if (verdict.ok()) verdict = CheckFlightCompatibility(snapshot, options.config);
       auto candidate = std::make_unique<Policy>();
       if (verdict.ok()) verdict = candidate->Load(snapshot);
+      std::unique_ptr<DisturbanceEstimator> estimator;
+      const pb::ExperimentConfig& trained = snapshot.has_training_config() ? snapshot.training_config() : options.config;
+      if (verdict.ok() && trained.estimator().enabled()) estimator = std::make_unique<DisturbanceEstimator>(trained);
       if (!verdict.ok()) {
         ++report.policies_rejected;
         std::fprintf(stderr, "zerog-edge: policy version %llu rejected: %s; keeps flying version %llu\n",
@@ -257,6 +263,7 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
                    static_cast<unsigned long long>(m.version));
       std::unique_lock lock(pending.mutex);
       pending.policy = std::move(candidate);
+      pending.estimator = std::move(estimator);
       pending.version = m.version;
       pending.activated.wait(lock, [&] { return !pending.policy || stopping; });
       if (pending.policy) {
@@ -343,6 +350,8 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   std::uint64_t excitation_periods = 0;  // periods of the script flown: it starts at the first good tick
   PoseFilter filter(options.velocity_window_s);
   std::unique_ptr<Policy> policy;
+  std::unique_ptr<DisturbanceEstimator> estimator;  // with a policy trained on one
+  Disturbance disturbance = Disturbance::Zero();
   std::uint64_t version = 0;
 
   // The latest pose and what came of it.
@@ -428,6 +437,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     have_pose = true;
     last_pose_at = clock->Now();
     filter.Add(p.timestamp_s, p.x, p.y, p.theta);
+    if (estimator) estimator->AddPose(p.timestamp_s, p.x, p.y, p.theta);
     ++report.poses;
   };
   // Swap in a verified policy: between ticks, never inside one.
@@ -435,6 +445,8 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     std::lock_guard lock(pending.mutex);
     if (!pending.policy) return;
     policy = std::move(pending.policy);
+    estimator = std::move(pending.estimator);
+    disturbance.setZero();
     version = pending.version;
     active_version = version;
     pending.activated.notify_all();
@@ -461,7 +473,11 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     if (next_tick <= now && ((have_pose && last_pose_at >= next_tick) || now >= next_tick + tick_grace)) {
       const bool stale = !have_pose || now - last_pose_at > pose_timeout;
       swap_in_pending();
-      const bool have_estimate = have_pose && filter.Estimate(&estimate);
+      bool have_estimate = have_pose && filter.Estimate(&estimate);
+      if (estimator && estimator->ready() && have_estimate) {
+        estimate = estimator->state();
+        disturbance = estimator->disturbance();
+      }
       std::string verdict = "ok";
       if (!policy && !excitation) {
         verdict = "no policy";
@@ -475,13 +491,17 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
         // Patterns change only at ticks, one whole control period each.
         excitation_valves =
             excitation->Valves(static_cast<double>(excitation_periods++) * config.control_period_s(), estimate);
-      } else if (!law.Tick(*policy, estimate, &action)) {
+      } else if (!law.Tick(*policy, estimate, disturbance, &action)) {
         verdict = "non-finite output";
       }
       if (verdict != "ok") {
         law.Stop();
         excitation_valves = 0;
       }
+      // The estimator predicts with what the nozzles are told from now on, on the motion capture's clock.
+      if (estimator && have_pose)
+        estimator->Command(last_pose.timestamp_s + clock->PlatformSeconds(now) - clock->PlatformSeconds(last_pose_at),
+                           law.wrench());
       if (verdict != safety)
         std::fprintf(stderr, "zerog-edge: safety: %s%s\n", verdict.c_str(),
                      verdict == "ok" ? "" : " (all valves closed)");
@@ -516,6 +536,9 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
         if (stale && safety == "ok") {
           // Between ticks too: a stale pose closes the valves at once, not at the next tick.
           law.Stop();
+          if (estimator)
+            estimator->Command(last_pose.timestamp_s + clock->PlatformSeconds(now) - clock->PlatformSeconds(last_pose_at),
+                               Wrench::Zero());
           safety = "stale pose";
           std::fprintf(stderr, "zerog-edge: safety: stale pose (all valves closed)\n");
         }

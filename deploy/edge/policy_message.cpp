@@ -114,6 +114,9 @@ Status CheckFlightCompatibility(const pb::PolicySnapshot& s, const pb::Experimen
   }
   if (!differing.empty())
     return Status::Error("trained with a config this agent cannot fly as trained: " + differing);
+  if (SnapshotObservationKind(s) == pb::STATE_AND_DISTURBANCE && !s.training_config().estimator().enabled())
+    return Status::Error("observes a disturbance estimate, but its training_config has no estimator to compute it "
+                         "(expected training_config.estimator.enabled)");
   return Status::Ok();
 }
 

@@ -24,7 +24,7 @@ pb::PolicySnapshot PaperSizedPolicy() {
   s.clear_layers();
   std::mt19937 rng(1);
   std::normal_distribution<float> normal(0, 0.1f);
-  const int sizes[] = {kObservationSize, 128, 64, kActionSize};
+  const int sizes[] = {kPaperObservationSize, 128, 64, kActionSize};
   for (int n : sizes) s.add_layer_sizes(n);
   for (int l = 0; l < 3; ++l) {
     auto* layer = s.add_layers();
@@ -55,7 +55,7 @@ void BM_EdgeTickPolicyAndPwpf(benchmark::State& state) {
     filter.Add(t, 0.1 + 0.01 * t, -0.05, 0.02);
     t += 1.0 / 240;
     filter.Estimate(&estimate);
-    law.Tick(policy, estimate, &action);
+    law.Tick(policy, estimate, Disturbance::Zero(), &action);
     for (int k = 0; k < substeps; ++k) valves += law.Modulate();
   }
   benchmark::DoNotOptimize(valves);

@@ -57,8 +57,8 @@ void BM_PpoMinibatch(benchmark::State& state) {
   const int n = 4096;
   const int block = static_cast<int>(state.range(0));
   std::mt19937_64 rng(2);
-  ActorCritic net(block, -0.5f, rng, static_cast<unsigned>(state.range(1)));
-  Eigen::MatrixXf obs = Eigen::MatrixXf::Random(kObservationSize, n);
+  ActorCritic net(kPaperObservationSize, block, -0.5f, rng, static_cast<unsigned>(state.range(1)));
+  Eigen::MatrixXf obs = Eigen::MatrixXf::Random(kPaperObservationSize, n);
   Eigen::MatrixXf action = Eigen::MatrixXf::Random(kActionSize, n) * 0.5f;
   Eigen::MatrixXf advantage = Eigen::MatrixXf::Random(1, n);
   Eigen::MatrixXf target = Eigen::MatrixXf::Random(1, n);

@@ -26,13 +26,13 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     params.set_success_is_truncation(truncation);
     std::string error;
     const std::uint64_t max_steps = 600;  // the paper config: 60 s at 0.1 s
-    if (!learner::ValidatePeerTrajectory(t, params, max_steps, &error)) {
+    if (!learner::ValidatePeerTrajectory(t, params, max_steps, kPaperObservationSize, &error)) {
       if (error.empty()) fuzz::Broken("a refused trajectory without an error");
       continue;
     }
     const int steps = t.reward_size();
     if (static_cast<std::uint64_t>(steps) > max_steps) fuzz::Broken("an episode longer than the time limit accepted");
-    if (steps == 0 || t.observation_size() != kObservationSize * steps || t.action_size() != kActionSize * steps ||
+    if (steps == 0 || t.observation_size() != kPaperObservationSize * steps || t.action_size() != kActionSize * steps ||
         t.log_prob_size() != steps)
       fuzz::Broken("an accepted trajectory with inconsistent shapes");
     for (float v : t.reward())

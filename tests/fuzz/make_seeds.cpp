@@ -36,8 +36,8 @@ std::string Framed(pb::Envelope e) {
 pb::PolicySnapshot SmallPolicy(std::uint64_t version) {
   pb::PolicySnapshot s;
   s.set_format_version(kPolicyFormatVersion);
-  for (auto name : kObservationNames) s.add_observation_fields(std::string(name));
-  for (int n : {kObservationSize, 8, kActionSize}) s.add_layer_sizes(n);
+  for (auto name : ObservationNames(pb::PAPER_STATE)) s.add_observation_fields(std::string(name));
+  for (int n : {kPaperObservationSize, 8, kActionSize}) s.add_layer_sizes(n);
   for (int l = 0; l < 2; ++l) {
     auto* layer = s.add_layers();
     const int rows = s.layer_sizes(l + 1), cols = s.layer_sizes(l);
@@ -47,7 +47,7 @@ pb::PolicySnapshot SmallPolicy(std::uint64_t version) {
     for (int i = 0; i < rows; ++i) layer->add_bias(0.01f * i);
   }
   s.set_hidden_activation("tanh");
-  for (int i = 0; i < kObservationSize; ++i) {
+  for (int i = 0; i < kPaperObservationSize; ++i) {
     s.add_obs_mean(0);
     s.add_obs_std(1);
   }
@@ -84,13 +84,13 @@ int main() {
     pb::Trajectory cut = t;
     cut.clear_observation(), cut.clear_action(), cut.clear_log_prob(), cut.clear_reward(), cut.clear_final_observation();
     for (int k = 0; k < keep; ++k) {
-      for (int i = 0; i < kObservationSize; ++i) cut.add_observation(t.observation(k * kObservationSize + i));
+      for (int i = 0; i < kPaperObservationSize; ++i) cut.add_observation(t.observation(k * kPaperObservationSize + i));
       for (int i = 0; i < kActionSize; ++i) cut.add_action(t.action(k * kActionSize + i));
       cut.add_log_prob(t.log_prob(k));
       cut.add_reward(t.reward(k));
     }
     const int next = keep < t.reward_size() ? keep : keep - 1;
-    for (int i = 0; i < kObservationSize; ++i) cut.add_final_observation(t.observation(next * kObservationSize + i));
+    for (int i = 0; i < kPaperObservationSize; ++i) cut.add_final_observation(t.observation(next * kPaperObservationSize + i));
     cut.set_success(false);
     cut.set_truncated(true);
     pb::Envelope trajectory;
