@@ -10,6 +10,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <array>
 
 #include "common/state.h"
 #include "experiment.pb.h"
@@ -24,10 +25,13 @@ class DisturbanceEstimator {
   // Forgets everything: the next pose starts the filter again.
   void Reset();
   // The body-frame wrench commanded from time_s on (held until the next call). Poses before time_s predict with
-  // the previous command.
+  // the previous command; a pose interval that spans time_s is predicted in two pieces. A command dated at or
+  // before the last pose is in force from that pose on; one dated at or before a pending command replaces it
+  // (the later call wins). A non-finite time or wrench is ignored (counted in ignored_commands()).
   void Command(double time_s, const Wrench& wrench_body);
   // One pose (lab frame, m and rad) measured at time_s, later than the previous pose: predicts to time_s, then
-  // corrects. The first pose after a Reset initializes the filter at rest with no disturbance.
+  // corrects. The first pose after a Reset initializes the filter at rest with no disturbance. A pose not later
+  // than the previous one, or with a non-finite value, is ignored: the estimate stays as it was.
   void AddPose(double time_s, double x, double y, double theta);
 
   bool ready() const { return poses_ > 0; }
@@ -39,22 +43,36 @@ class DisturbanceEstimator {
   Disturbance disturbance_std() const;
   double last_pose_time_s() const { return last_time_s_; }
 
+  // Poses ignored so far (not later than the previous pose, or not finite), and commands ignored (not finite).
+  long ignored_poses() const { return ignored_poses_; }
+  long ignored_commands() const { return ignored_commands_; }
+
+  // Commands dated after the last pose that one pose interval can hold; a further one replaces the last.
+  static constexpr int kMaxPendingCommands = 16;
+
  private:
   using Vec3 = Eigen::Vector3d;
   using Mat3 = Eigen::Matrix3d;
   struct Axis {
-    double mass = 1, r = 0, q_rate = 0, q_drift = 0, p0_drift = 0;  // mass or inertia; variances
-    Vec3 z = Vec3::Zero();
+    double mass = 1, r = 0, q_rate = 0, q_drift = 0, p0_rate = 0, p0_drift = 0;  // mass or inertia; variances
+    Vec3 z = Vec3::Zero();  // [position, rate, disturbance]; theta unwrapped
     Mat3 p = Mat3::Zero();
   };
-  void Predict(double dt);
+  struct PendingCommand {
+    double time_s;
+    Wrench wrench_body;
+  };
+  // Advances every axis by dt under the command in force, rotated by the attitude (cos, sin) of the last pose.
+  void Predict(double dt, double cos_theta, double sin_theta);
+  void Correct(Axis& axis, double innovation);
 
   Axis axes_[3];
-  Wrench command_body_ = Wrench::Zero();       // in force from command_time_s_
-  Wrench pending_body_ = Wrench::Zero();       // a command that starts after the last pose
-  double pending_time_s_ = -1;
+  Wrench command_body_ = Wrench::Zero();  // in force at the last pose
+  std::array<PendingCommand, kMaxPendingCommands> pending_{};  // dated after the last pose, in time order
+  int pending_count_ = 0;
   double last_time_s_ = 0;
   long poses_ = 0;
+  long ignored_poses_ = 0, ignored_commands_ = 0;
 };
 
 }  // namespace zerog

@@ -7,7 +7,7 @@ set -euo pipefail
 packages=(
   build-essential cmake pkg-config
   libeigen3-dev
-  libzmq3-dev cppzmq-dev python3-zmq
+  libzmq3-dev cppzmq-dev python3-zmq python3-numpy
   libprotobuf-dev protobuf-compiler
   libceres-dev
   cyclonedds-dev cyclonedds-tools libssl-dev openssl

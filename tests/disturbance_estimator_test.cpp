@@ -1,0 +1,593 @@
+#include "common/disturbance_estimator.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <functional>
+#include <iomanip>
+#include <limits>
+#include <numeric>
+#include <random>
+#include <sstream>
+#include <vector>
+
+#include "common/platform.h"
+#include "common/pwpf.h"
+#include "common/thrusters.h"
+#include "tests/test_util.h"
+
+namespace zerog {
+namespace {
+
+constexpr double kPi = std::numbers::pi;
+
+// The nominal platform with the estimator on, at the lab's motion capture: 240 Hz, 1 mm and 0.1 deg; the noise
+// levels are the ones suggested for the lab (tilt found in 1-2 s, 1 mN of noise on it).
+pb::ExperimentConfig EstimatorConfig() {
+  auto config = testing::NominalConfig();
+  auto* e = config.mutable_estimator();
+  e->set_enabled(true);
+  e->set_pose_rate_hz(240);
+  e->set_position_noise_m(0.001);
+  e->set_attitude_noise_deg(0.1);
+  e->set_force_noise_n(0.02);
+  e->set_torque_noise_nm(0.002);
+  e->set_force_drift_n(0.005);
+  e->set_torque_drift_nm(0.0005);
+  e->set_initial_force_n(0.5);
+  e->set_initial_torque_nm(0.1);
+  return config;
+}
+
+Eigen::Vector2d Rotate(double theta, double fx, double fy) {
+  return {std::cos(theta) * fx - std::sin(theta) * fy, std::sin(theta) * fx + std::cos(theta) * fy};
+}
+
+// Noisy poses of a true state, as the motion capture reports them.
+class MotionCapture {
+ public:
+  // noisy = false: the exact pose (the filter still assumes the configured noise).
+  MotionCapture(const pb::ExperimentConfig& config, std::uint64_t seed, bool noisy = true)
+      : rng_(seed),
+        position_(0, noisy ? config.estimator().position_noise_m() : 0.0),
+        attitude_(0, noisy ? DegToRad(config.estimator().attitude_noise_deg()) : 0.0) {}
+  Eigen::Vector3d Pose(const State& s) {
+    return {s[kX] + position_(rng_), s[kY] + position_(rng_), WrapAngle(s[kTheta] + attitude_(rng_))};
+  }
+
+ private:
+  std::mt19937_64 rng_;
+  std::normal_distribution<double> position_, attitude_;
+};
+
+// The lab: the platform simulator driven through the real nozzle chain (allocation, then PWPF at pwpf.rate_hz
+// switching the valves), poses at estimator.pose_rate_hz with noise, starting pose_phase_s after the valves'
+// clock, and a controller that commands every control period from the estimate. Time runs on an integer
+// clock of 4 lcm(PWPF rate, pose rate) ticks per second, so that the three clocks' order is exact.
+class Lab {
+ public:
+  // The body-frame wrench the controller commands at a control time, from the estimator.
+  using Controller = std::function<Wrench(const DisturbanceEstimator&)>;
+  // Called after every pose with the pose's time, the true state and the pose (lab frame).
+  using Observer = std::function<void(double, const State&, const Eigen::Vector3d&)>;
+
+  Lab(const pb::ExperimentConfig& config, const PlatformTruth& truth, std::uint64_t seed, int pose_phase_ticks = 0)
+      : sim_(config, truth),
+        pwpf_(config.pwpf()),
+        layout_(config.thrusters()),
+        estimator_(config),
+        capture_(config, seed),
+        valve_rate_(static_cast<long>(config.pwpf().rate_hz())),
+        pose_rate_(static_cast<long>(config.estimator().pose_rate_hz())),
+        ticks_per_s_(4 * std::lcm(valve_rate_, pose_rate_)),
+        control_ticks_(std::lround(config.control_period_s() * ticks_per_s_)),
+        pose_phase_(pose_phase_ticks) {}
+
+  void Reset(const State& s) {
+    sim_.Reset(s);
+    pwpf_.Reset();
+    estimator_.Reset();
+    tick_ = 0;
+    duty_.setZero();
+  }
+
+  // Runs for duration_s from the current time.
+  void Run(double duration_s, const Controller& controller, const Observer& observer = {}) {
+    const long end = tick_ + std::lround(duration_s * ticks_per_s_);
+    const long valve_ticks = ticks_per_s_ / valve_rate_, pose_ticks = ticks_per_s_ / pose_rate_;
+    std::uint8_t valves = pwpf_.valves();
+    while (tick_ < end) {
+      if (tick_ % control_ticks_ == 0) {
+        const Wrench w = estimator_.ready() ? controller(estimator_) : Wrench::Zero();
+        estimator_.Command(Seconds(tick_), w);
+        duty_ = layout_.Allocate(w);
+      }
+      if (tick_ % valve_ticks == 0) valves = pwpf_.Step(duty_);
+      const long next_valve = (tick_ / valve_ticks + 1) * valve_ticks;
+      const long next_control = (tick_ / control_ticks_ + 1) * control_ticks_;
+      const long next_pose = NextPose(pose_ticks);
+      const long next = std::min({next_valve, next_control, next_pose, end});
+      sim_.HoldValves(valves, static_cast<double>(next - tick_) / ticks_per_s_);
+      tick_ = next;
+      if ((tick_ - pose_phase_) % pose_ticks == 0 && tick_ >= pose_phase_) {
+        const Eigen::Vector3d pose = capture_.Pose(sim_.state());
+        estimator_.AddPose(Seconds(tick_), pose[0], pose[1], pose[2]);
+        if (observer) observer(Seconds(tick_), sim_.state(), pose);
+      }
+    }
+  }
+
+  // A hand's push: lab-frame velocity and rate change now.
+  void Kick(const Eigen::Vector2d& dv_mps, double dw_radps) { sim_.Kick(dv_mps, dw_radps); }
+
+  const DisturbanceEstimator& estimator() const { return estimator_; }
+  const State& truth() const { return sim_.state(); }
+
+ private:
+  double Seconds(long tick) const { return static_cast<double>(tick) / ticks_per_s_; }
+  long NextPose(long pose_ticks) const {
+    if (tick_ < pose_phase_) return pose_phase_;
+    return pose_phase_ + ((tick_ - pose_phase_) / pose_ticks + 1) * pose_ticks;
+  }
+
+  PlatformSim sim_;
+  PwpfModulator pwpf_;
+  ThrusterLayout layout_;
+  DisturbanceEstimator estimator_;
+  MotionCapture capture_;
+  long valve_rate_, pose_rate_, ticks_per_s_, control_ticks_, pose_phase_;
+  long tick_ = 0;
+  NozzleDuty duty_ = NozzleDuty::Zero();
+};
+
+// Holds the platform at the origin with a PD law on the estimate (about 1 rad/s), clamped to the limits.
+Wrench HoldAtOrigin(const pb::ExperimentConfig& config, const DisturbanceEstimator& e) {
+  const State s = e.state();
+  const double m = config.platform().mass_kg(), j = config.platform().inertia_kgm2();
+  const double fx = -m * s[kX] - 1.4 * m * s[kVx], fy = -m * s[kY] - 1.4 * m * s[kVy];
+  const double torque = -j * s[kTheta] - 1.4 * j * s[kOmega];
+  const Eigen::Vector2d body = Rotate(-s[kTheta], fx, fy);
+  const double f = config.limits().force_n(), t = config.limits().torque_nm();
+  return {std::clamp(body.x(), -f, f), std::clamp(body.y(), -f, f), std::clamp(torque, -t, t)};
+}
+
+// The filter's own model as the truth: lab-frame force and torque held over each piece, integrated exactly.
+struct ModelTruth {
+  double mass, inertia;
+  Disturbance load = Disturbance::Zero();
+  State s = State::Zero();
+  // h seconds under the body-frame wrench, rotated by the attitude at the start (exact while omega = 0).
+  void Advance(double h, const Wrench& body) {
+    const Eigen::Vector2d f = Rotate(s[kTheta], body[0], body[1]);
+    const double ax = (f.x() + load[0]) / mass, ay = (f.y() + load[1]) / mass, alpha = (body[2] + load[2]) / inertia;
+    AdvanceSubstep(ax, ay, alpha, h, s[kX], s[kY], s[kVx], s[kVy], s[kTheta], s[kOmega]);
+  }
+};
+
+struct Summary {
+  double mean = 0, std = 0;
+};
+Summary Summarize(const std::vector<double>& v) {
+  Summary s;
+  for (double x : v) s.mean += x / v.size();
+  for (double x : v) s.std += (x - s.mean) * (x - s.mean) / v.size();
+  s.std = std::sqrt(s.std);
+  return s;
+}
+
+// --- Disturbances on the simulator -----------------------------------------------------------------------
+
+// 0.3 deg of tilt towards 40 deg, the platform held at the origin through the PWPF: the estimated force is the
+// slope's m g sin(beta), in its direction, once a few seconds of poses have come in.
+TEST(DisturbanceEstimator, FindsTheFloorTiltOnTheSimulatorThroughThePwpf) {
+  const auto config = EstimatorConfig();
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  const double beta = DegToRad(0.3), direction = DegToRad(40);
+  truth.tilt_accel_mps2 = kGravityMps2 * std::sin(beta) * Eigen::Vector2d(std::cos(direction), std::sin(direction));
+  const Eigen::Vector2d slope_force = truth.mass_kg * truth.tilt_accel_mps2;
+  Lab lab(config, truth, 11);
+  State s0 = State::Zero();
+  s0[kTheta] = DegToRad(20);
+  lab.Reset(s0);
+  const auto hold = [&](const DisturbanceEstimator& e) { return HoldAtOrigin(config, e); };
+  lab.Run(3.0, hold);
+  const Eigen::Vector2d at_3s = lab.estimator().disturbance().head<2>();
+  std::vector<double> fx, fy, magnitude, angle;
+  lab.Run(12.0, hold, [&](double, const State&, const Eigen::Vector3d&) {
+    const Disturbance d = lab.estimator().disturbance();
+    fx.push_back(d[0]);
+    fy.push_back(d[1]);
+    magnitude.push_back(d.head<2>().norm());
+    angle.push_back(std::atan2(d[1], d[0]));
+  });
+  const Summary mx = Summarize(fx), my = Summarize(fy), mm = Summarize(magnitude), ma = Summarize(angle);
+  std::cout << "slope force " << slope_force.norm() << " N at 40 deg; estimate at 3 s " << at_3s.norm() << " N at "
+            << RadToDeg(std::atan2(at_3s.y(), at_3s.x())) << " deg; from 3 to 15 s: |F| " << mm.mean << " N, std Fx "
+            << mx.std << " N, Fy " << my.std << " N, direction " << RadToDeg(ma.mean) << " deg\n";
+  EXPECT_NEAR(at_3s.norm(), slope_force.norm(), 0.05 * slope_force.norm());
+  EXPECT_NEAR(mm.mean, slope_force.norm(), 0.03 * slope_force.norm());
+  EXPECT_NEAR(RadToDeg(ma.mean), 40.0, 2.0);
+  EXPECT_LT(std::hypot(mx.std, my.std), 0.05 * slope_force.norm());
+  // The filter's own account of its uncertainty covers the spread it shows.
+  const Disturbance sd = lab.estimator().disturbance_std();
+  EXPECT_GT(sd[0], 0.5 * mx.std);
+}
+
+// No tilt, the platform held through the PWPF: whatever the nozzles are commanded, the estimate stays near zero.
+TEST(DisturbanceEstimator, CommandsThroughThePwpfAreNotTakenForADisturbance) {
+  const auto config = EstimatorConfig();
+  const PlatformTruth truth = PlatformTruth::Nominal(config);
+  Lab lab(config, truth, 12, /*pose_phase_ticks=*/31);  // poses off the control clock: every command splits
+  State s0 = State::Zero();
+  s0 << 0.3, -0.2, 0.05, 0.02, DegToRad(30), DegToRad(3);
+  lab.Reset(s0);
+  const auto hold = [&](const DisturbanceEstimator& e) { return HoldAtOrigin(config, e); };
+  lab.Run(3.0, hold);
+  double largest_force = 0, largest_torque = 0;
+  lab.Run(12.0, hold, [&](double, const State&, const Eigen::Vector3d&) {
+    const Disturbance d = lab.estimator().disturbance();
+    largest_force = std::max(largest_force, d.head<2>().norm());
+    largest_torque = std::max(largest_torque, std::abs(d[2]));
+  });
+  std::cout << "largest |F| " << largest_force << " N, |M| " << largest_torque << " N m from 3 to 15 s\n";
+  // A tenth of the 0.3 deg slope's force; a quarter of the weak nozzle's torque bias FindsAConstantTorqueBias finds.
+  EXPECT_LT(largest_force, 0.027);
+  EXPECT_LT(largest_torque, 0.005);
+}
+
+// The velocity estimate beside a finite difference of the same noisy poses, on the simulator.
+TEST(DisturbanceEstimator, EstimatesVelocitiesFarBetterThanDifferencingPoses) {
+  const auto config = EstimatorConfig();
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  truth.tilt_accel_mps2 = {0.004, -0.003};
+  Lab lab(config, truth, 13);
+  State s0 = State::Zero();
+  s0 << -0.4, 0.3, 0.08, -0.05, DegToRad(-60), DegToRad(4);
+  lab.Reset(s0);
+  const auto hold = [&](const DisturbanceEstimator& e) { return HoldAtOrigin(config, e); };
+  lab.Run(1.0, hold);
+  double filter_v = 0, filter_w = 0, diff_v = 0, diff_w = 0;
+  int n = 0;
+  double last_t = -1;
+  Eigen::Vector3d last_pose;
+  lab.Run(10.0, hold, [&](double t, const State& s, const Eigen::Vector3d& pose) {
+    const State e = lab.estimator().state();
+    if (last_t >= 0) {
+      const double dt = t - last_t;
+      const Eigen::Vector2d dv((pose[0] - last_pose[0]) / dt - s[kVx], (pose[1] - last_pose[1]) / dt - s[kVy]);
+      const double dw = WrapAngle(pose[2] - last_pose[2]) / dt - s[kOmega];
+      diff_v += dv.squaredNorm();
+      diff_w += dw * dw;
+      filter_v += Eigen::Vector2d(e[kVx] - s[kVx], e[kVy] - s[kVy]).squaredNorm();
+      filter_w += (e[kOmega] - s[kOmega]) * (e[kOmega] - s[kOmega]);
+      ++n;
+    }
+    last_t = t;
+    last_pose = pose;
+  });
+  const double rms_v = std::sqrt(filter_v / n), rms_w = std::sqrt(filter_w / n);
+  const double rms_dv = std::sqrt(diff_v / n), rms_dw = std::sqrt(diff_w / n);
+  std::cout << "velocity error rms: filter " << rms_v << " m/s, difference " << rms_dv << " m/s; rate: filter "
+            << RadToDeg(rms_w) << " deg/s, difference " << RadToDeg(rms_dw) << " deg/s\n";
+  EXPECT_LT(rms_v, 0.02 * rms_dv);
+  EXPECT_LT(rms_w, 0.02 * rms_dw);
+  // Well inside the success criteria (0.1 m/s, 1 deg/s): a twentieth and a fifth of them.
+  EXPECT_LT(rms_v, config.success().velocity_mps() / 20);
+  EXPECT_LT(RadToDeg(rms_w), config.success().rate_degps() / 5);
+}
+
+// --- Disturbances on the filter's own model -------------------------------------------------------------
+
+// Poses at 240 Hz of a model truth under a sequence of body-frame commands, each taking effect at its time.
+struct ModelRun {
+  std::vector<double> times;
+  std::vector<State> truth;
+  std::vector<State> estimate;
+  std::vector<Disturbance> load;
+  Disturbance load_std;  // the filter's own, at the end
+};
+
+// The largest |load| per axis from from_s on.
+Eigen::Vector3d LargestLoad(const ModelRun& run, double from_s) {
+  Eigen::Vector3d worst = Eigen::Vector3d::Zero();
+  for (std::size_t i = 0; i < run.times.size(); ++i)
+    if (run.times[i] >= from_s) worst = worst.cwiseMax(run.load[i].cwiseAbs());
+  return worst;
+}
+
+// Commands `command(k)` at k * period + command_phase_s; poses at j / 240 s. With dated_late, the estimator
+// is told each command at the first pose after it instead (the wrong timing, to show what it costs).
+ModelRun RunModel(const pb::ExperimentConfig& config, ModelTruth truth, double duration_s, double period_s,
+                  double command_phase_s, const std::function<Wrench(int)>& command, std::uint64_t seed,
+                  bool dated_late = false, bool noisy = true) {
+  DisturbanceEstimator est(config);
+  MotionCapture capture(config, seed, noisy);
+  ModelRun run;
+  const double pose_dt = 1.0 / config.estimator().pose_rate_hz();
+  int k = 0;
+  double t = 0;
+  Wrench in_force = Wrench::Zero();
+  for (int j = 0; j * pose_dt <= duration_s; ++j) {
+    const double pose_t = j * pose_dt;
+    // The truth advances to the pose through every command change before it.
+    while (k * period_s + command_phase_s <= pose_t) {
+      const double tc = k * period_s + command_phase_s;
+      truth.Advance(tc - t, in_force);
+      t = tc;
+      in_force = command(k);
+      est.Command(dated_late ? pose_t : tc, in_force);
+      ++k;
+    }
+    truth.Advance(pose_t - t, in_force);
+    t = pose_t;
+    const Eigen::Vector3d pose = capture.Pose(truth.s);
+    est.AddPose(pose_t, pose[0], pose[1], pose[2]);
+    run.times.push_back(pose_t);
+    run.truth.push_back(truth.s);
+    run.estimate.push_back(est.state());
+    run.load.push_back(est.disturbance());
+  }
+  run.load_std = est.disturbance_std();
+  return run;
+}
+
+ModelTruth NominalTruth(const pb::ExperimentConfig& config) {
+  return {config.platform().mass_kg(), config.platform().inertia_kgm2()};
+}
+
+TEST(DisturbanceEstimator, FindsAConstantTorqueBias) {
+  const auto config = EstimatorConfig();
+  ModelTruth truth = NominalTruth(config);
+  truth.load << 0.0, 0.0, 0.02;  // a weak nozzle's bias: 2 % of one nozzle's torque
+  // Torque commands that swing the attitude back and forth, changing every 0.1 s between poses.
+  const auto command = [](int k) { return Wrench(0, 0, 0.05 * std::sin(0.3 * k)); };
+  const ModelRun run = RunModel(config, truth, 10.0, 0.1, 0.0017, command, 21);
+  std::vector<double> late;
+  for (std::size_t i = 0; i < run.times.size(); ++i)
+    if (run.times[i] >= 4) late.push_back(run.load[i][2]);
+  const Summary m = Summarize(late);
+  std::cout << "torque bias 0.02 N m: estimate from 4 to 10 s " << m.mean << " +- " << m.std << " N m\n";
+  EXPECT_NEAR(m.mean, 0.02, 0.001);
+  EXPECT_LT(m.std, 0.001);
+  const Eigen::Vector3d worst = LargestLoad(run, 4);
+  EXPECT_LT(worst[0], 4 * run.load_std[0]);
+  EXPECT_LT(worst[1], 4 * run.load_std[1]);
+}
+
+// Large commands that change between poses, 1.7 ms after one. On exact poses of the filter's own model, the split
+// at the command's time explains every pose: the load stays zero to rounding, while the same commands dated at the
+// next pose leave a load. On noisy poses the load stays within the filter's own uncertainty.
+TEST(DisturbanceEstimator, ACommandBetweenPosesIsNotTakenForADisturbance) {
+  const auto config = EstimatorConfig();
+  ModelTruth truth = NominalTruth(config);
+  truth.s[kTheta] = DegToRad(30);
+  const auto sign = [](int k) { return k % 2 == 0 ? 1.0 : -1.0; };  // alternating: the platform stays near
+  const auto force = [&](int k) { return Wrench(0.8 * sign(k), -0.6 * sign(k), 0); };
+  const auto torque = [&](int k) { return Wrench(0, 0, 0.3 * sign(k)); };
+  for (const auto& command : {std::function<Wrench(int)>(force), std::function<Wrench(int)>(torque)}) {
+    const Eigen::Vector3d split = LargestLoad(RunModel(config, truth, 10.0, 0.1, 0.0017, command, 22, false, false), 0);
+    const Eigen::Vector3d late = LargestLoad(RunModel(config, truth, 10.0, 0.1, 0.0017, command, 22, true, false), 0);
+    std::cout << "exact poses, largest load: split at the command " << split.transpose() << "; dated at the next pose "
+              << late.transpose() << "\n";
+    EXPECT_LT(split.maxCoeff(), 1e-9) << split.transpose();
+    EXPECT_GT(late.maxCoeff(), 1e-4) << late.transpose();
+  }
+  const auto both = [&](int k) { return Wrench(force(k) + torque(k)); };
+  const ModelRun noisy = RunModel(config, truth, 10.0, 0.1, 0.0017, both, 22);
+  const Eigen::Vector3d worst = LargestLoad(noisy, 2);
+  std::cout << "noisy poses, largest load from 2 s: " << worst.transpose() << " (filter std "
+            << noisy.load_std.transpose() << ")\n";
+  EXPECT_TRUE((worst.array() < 4 * noisy.load_std.array()).all()) << worst.transpose();
+}
+
+// At theta = 90 deg a body-frame push along x moves the platform along lab y: the filter rotates the command by
+// its attitude estimate, so the push is explained by the command and not by a load (a command taken unrotated
+// would leave a 0.5 N load).
+TEST(DisturbanceEstimator, RotatesTheBodyFrameCommandIntoTheLabFrame) {
+  const auto config = EstimatorConfig();
+  ModelTruth truth = NominalTruth(config);
+  truth.s[kTheta] = kPi / 2;
+  const auto command = [](int) { return Wrench(0.5, 0, 0); };
+  const ModelRun exact = RunModel(config, truth, 4.0, 0.1, 0.0, command, 23, false, false);
+  const State& s = exact.truth.back();
+  ASSERT_GT(s[kVy], 0.3);  // the truth itself: pushed along +y
+  EXPECT_NEAR(s[kVx], 0, 1e-9);
+  EXPECT_LT(LargestLoad(exact, 0).maxCoeff(), 1e-9) << LargestLoad(exact, 0).transpose();
+  EXPECT_NEAR(exact.estimate.back()[kVy], s[kVy], 1e-9);
+  const ModelRun noisy = RunModel(config, truth, 4.0, 0.1, 0.0, command, 23);
+  const Eigen::Vector3d worst = LargestLoad(noisy, 1);
+  EXPECT_TRUE((worst.array() < 4 * noisy.load_std.array()).all()) << worst.transpose();
+  EXPECT_NEAR(noisy.estimate.back()[kVy], s[kVy], 0.005);
+  EXPECT_NEAR(noisy.estimate.back()[kVx], s[kVx], 0.005);
+}
+
+// Spinning at 1 rad/s through +-pi: the attitude estimate follows across the wrap and is reported in (-pi, pi].
+TEST(DisturbanceEstimator, FollowsTheAttitudeAcrossPlusMinusPi) {
+  const auto config = EstimatorConfig();
+  ModelTruth truth = NominalTruth(config);
+  truth.s[kTheta] = 3.0;
+  truth.s[kOmega] = 1.0;
+  DisturbanceEstimator est(config);
+  MotionCapture capture(config, 24);
+  double worst = 0, worst_rate = 0;
+  for (int j = 0; j <= 240 * 8; ++j) {
+    if (j > 0) truth.Advance(1.0 / 240, Wrench::Zero());
+    const Eigen::Vector3d pose = capture.Pose(truth.s);
+    est.AddPose(j / 240.0, pose[0], pose[1], pose[2]);
+    const State e = est.state();
+    ASSERT_GT(e[kTheta], -kPi);
+    ASSERT_LE(e[kTheta], kPi);
+    if (j >= 240 * 2) {
+      worst = std::max(worst, std::abs(WrapAngle(e[kTheta] - truth.s[kTheta])));
+      worst_rate = std::max(worst_rate, std::abs(e[kOmega] - truth.s[kOmega]));
+    }
+  }
+  EXPECT_LT(RadToDeg(worst), 0.2);
+  EXPECT_LT(RadToDeg(worst_rate), 1.0);
+  EXPECT_LT(std::abs(est.disturbance()[2]), 0.005);
+}
+
+// --- Bad input ------------------------------------------------------------------------------------------
+
+TEST(DisturbanceEstimator, IgnoresLateRepeatedAndNonFinitePoses) {
+  const auto config = EstimatorConfig();
+  DisturbanceEstimator est(config);
+  EXPECT_FALSE(est.ready());
+  est.Command(0, Wrench(0.2, 0.1, 0.01));
+  for (int j = 0; j < 100; ++j) est.AddPose(j / 240.0, 0.001 * j, -0.0005 * j, 0.002 * j);
+  ASSERT_TRUE(est.ready());
+  const State s = est.state();
+  const Disturbance d = est.disturbance(), sd = est.disturbance_std();
+  const double t = est.last_pose_time_s();
+  const double nan = std::numeric_limits<double>::quiet_NaN(), inf = std::numeric_limits<double>::infinity();
+  est.AddPose(t, 1, 1, 1);                  // the same time again
+  est.AddPose(t - 0.5, 1, 1, 1);            // earlier
+  est.AddPose(t + 0.01, nan, 0, 0);
+  est.AddPose(t + 0.01, 0, inf, 0);
+  est.AddPose(t + 0.01, 0, 0, -inf);
+  est.AddPose(nan, 0, 0, 0);
+  est.Command(t + 0.001, Wrench(nan, 0, 0));  // ignored too: the command before stays in force
+  est.Command(inf, Wrench(1, 0, 0));
+  EXPECT_EQ(est.ignored_poses(), 6);
+  EXPECT_EQ(est.ignored_commands(), 2);
+  EXPECT_EQ(est.state(), s);
+  EXPECT_EQ(est.disturbance(), d);
+  EXPECT_EQ(est.disturbance_std(), sd);
+  EXPECT_EQ(est.last_pose_time_s(), t);
+  // A filter that never saw the bad input agrees exactly with this one on the next good pose.
+  DisturbanceEstimator clean(config);
+  clean.Command(0, Wrench(0.2, 0.1, 0.01));
+  for (int j = 0; j < 100; ++j) clean.AddPose(j / 240.0, 0.001 * j, -0.0005 * j, 0.002 * j);
+  est.AddPose(t + 1 / 240.0, 0.1, -0.05, 0.2);
+  clean.AddPose(t + 1 / 240.0, 0.1, -0.05, 0.2);
+  EXPECT_EQ(est.state(), clean.state());
+  EXPECT_EQ(est.disturbance(), clean.disturbance());
+  EXPECT_TRUE(est.state().allFinite());
+  // Reset starts again from the next pose.
+  est.Reset();
+  EXPECT_FALSE(est.ready());
+  est.AddPose(0.5, 1, 2, 3);
+  EXPECT_EQ(est.state(), (State() << 1, 2, 0, 0, 3, 0).finished());
+  EXPECT_EQ(est.disturbance(), Disturbance::Zero());
+}
+
+TEST(DisturbanceEstimator, RefusesANonPositiveNoiseOrMassNamingTheField) {
+  auto config = EstimatorConfig();
+  config.mutable_estimator()->set_force_drift_n(0);
+  try {
+    DisturbanceEstimator est(config);
+    FAIL() << "accepted force_drift_n = 0";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("estimator.force_drift_n"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("expected a finite value > 0"), std::string::npos) << e.what();
+  }
+  config = EstimatorConfig();
+  config.mutable_platform()->set_inertia_kgm2(std::numeric_limits<double>::quiet_NaN());
+  try {
+    DisturbanceEstimator est(config);
+    FAIL() << "accepted inertia NaN";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("platform.inertia_kgm2"), std::string::npos) << e.what();
+  }
+}
+
+// --- An independent implementation ----------------------------------------------------------------------
+
+// tests/peers/estimator_reference.py implements the filter from protos/policy.proto's text with numpy (matrix
+// exponentials for F, G and Q instead of the closed form). Both run the same event stream: commands between
+// poses (several in one interval, one dated in the past), a pose gap, bad poses, a spin through +-pi, a reset.
+TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
+  const auto config = EstimatorConfig();
+  const std::string dir = testing::TempDir("estimator_reference");
+  std::ostringstream events;
+  events << std::setprecision(17);
+  const auto& e = config.estimator();
+  events << "param,platform.mass_kg," << config.platform().mass_kg() << "\n"
+         << "param,platform.inertia_kgm2," << config.platform().inertia_kgm2() << "\n"
+         << "param,estimator.position_noise_m," << e.position_noise_m() << "\n"
+         << "param,estimator.attitude_noise_deg," << e.attitude_noise_deg() << "\n"
+         << "param,estimator.force_noise_n," << e.force_noise_n() << "\n"
+         << "param,estimator.torque_noise_nm," << e.torque_noise_nm() << "\n"
+         << "param,estimator.force_drift_n," << e.force_drift_n() << "\n"
+         << "param,estimator.torque_drift_nm," << e.torque_drift_nm() << "\n"
+         << "param,estimator.initial_force_n," << e.initial_force_n() << "\n"
+         << "param,estimator.initial_torque_nm," << e.initial_torque_nm() << "\n";
+  DisturbanceEstimator est(config);
+  std::vector<std::array<double, 13>> ours;
+  const auto command = [&](double t, const Wrench& w) {
+    events << "command," << t << "," << w[0] << "," << w[1] << "," << w[2] << "\n";
+    est.Command(t, w);
+  };
+  const auto pose = [&](double t, double x, double y, double theta) {
+    events << "pose," << t << "," << x << "," << y << "," << theta << "\n";
+    est.AddPose(t, x, y, theta);
+    const State s = est.state();
+    const Disturbance d = est.disturbance(), sd = est.disturbance_std();
+    ours.push_back({t, s[0], s[1], s[2], s[3], s[4], s[5], d[0], d[1], d[2], sd[0], sd[1], sd[2]});
+  };
+  ModelTruth truth = NominalTruth(config);
+  truth.load << 0.15, -0.1, 0.01;
+  truth.s << 0.2, -0.1, 0.02, 0.01, 2.9, 0.6;
+  MotionCapture capture(config, 31);
+  std::mt19937_64 rng(32);
+  std::uniform_real_distribution<double> unit(-1, 1), gap(0, 1.0 / 240);
+  command(-0.05, Wrench(0.1, 0.2, 0.0));   // before the first pose: in force at it
+  command(0.0005, Wrench(-0.3, 0.1, 0.02));  // after the first pose, before the second
+  double t = 0;
+  for (int j = 0; j < 1500; ++j) {
+    const double pose_t = j / 240.0 + (j >= 700 ? 0.4 : 0.0);  // a 0.4 s gap in the poses
+    truth.Advance(pose_t - t, Wrench::Zero());
+    t = pose_t;
+    const Eigen::Vector3d p = capture.Pose(truth.s);
+    pose(pose_t, p[0], p[1], p[2]);
+    if (j % 10 == 3) command(pose_t + gap(rng), Wrench(unit(rng), unit(rng), 0.3 * unit(rng)));
+    if (j % 37 == 5) {  // two commands in one interval, then one dated before the last pose
+      command(pose_t + 0.001, Wrench(unit(rng), unit(rng), 0.3 * unit(rng)));
+      command(pose_t + 0.003, Wrench(unit(rng), unit(rng), 0.3 * unit(rng)));
+    }
+    if (j % 53 == 7) command(pose_t - 0.002, Wrench(unit(rng), unit(rng), 0.3 * unit(rng)));
+    if (j % 41 == 9) {  // the later call, dated earlier, replaces the pending one
+      command(pose_t + 0.002, Wrench(unit(rng), 0, 0));
+      command(pose_t + 0.001, Wrench(0, 0, 0.1));
+    }
+    if (j == 300) pose(pose_t, p[0], p[1], p[2]);                    // repeated
+    if (j == 301) pose(pose_t - 0.01, p[0], p[1], p[2]);             // late
+    if (j == 302) pose(pose_t + 0.001, std::nan(""), p[1], p[2]);    // not finite
+    if (j == 1000) {
+      events << "reset\n";
+      est.Reset();
+    }
+  }
+  const std::string events_path = testing::WriteText(dir, "events.csv", events.str());
+  const std::string out_path = dir + "/estimates.csv";
+  const auto result = testing::Shell("/usr/bin/python3 " + std::string(ZEROG_SOURCE_DIR) +
+                                     "/tests/peers/estimator_reference.py " + events_path + " > " + out_path);
+  ASSERT_EQ(result.code, 0) << result.out;
+  std::ifstream in(out_path);
+  std::string line;
+  std::size_t row = 0;
+  double worst = 0;
+  // Relative to the value, or to the quantity's scale where the value is smaller: 1 mm, 1 mm/s, 1 mrad, 1 mN.
+  const std::array<double, 13> floor = {1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3};
+  for (; std::getline(in, line); ++row) {
+    ASSERT_LT(row, ours.size()) << line;
+    std::stringstream fields(line);
+    std::string field;
+    for (int c = 0; c < 13; ++c) {
+      ASSERT_TRUE(std::getline(fields, field, ',')) << line;
+      const double theirs = std::stod(field), mine = ours[row][c];
+      double diff = std::abs(theirs - mine);
+      if (c == 5) diff = std::abs(WrapAngle(theirs - mine));
+      const double relative = diff / std::max(std::abs(theirs), floor[c]);
+      worst = std::max(worst, relative);
+      ASSERT_LT(relative, 1e-9) << "row " << row << " column " << c << ": ours " << mine << ", reference " << theirs;
+    }
+  }
+  EXPECT_EQ(row, ours.size());
+  std::cout << row << " estimates, largest relative difference " << worst << "\n";
+}
+
+}  // namespace
+}  // namespace zerog
