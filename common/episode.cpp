@@ -24,11 +24,11 @@ Controller ZeroController() {
 EpisodeRunner::EpisodeRunner(const pb::ExperimentConfig& config)
     : config_(config),
       mpc_(config),
-      estimator_(config),
       layout_(config.thrusters()),
       reward_(config),
       limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {
   if (config.estimator().enabled()) {
+    estimator_.emplace(config);
     poses_.period_s = 1.0 / config.estimator().pose_rate_hz();
     poses_.poses.reserve(static_cast<std::size_t>(config.control_period_s() * config.estimator().pose_rate_hz()) + 2);
   }
@@ -54,16 +54,16 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
     return Eigen::Vector3d(x, y, theta);
   };
   if (estimating) {
-    estimator_.Reset();
+    estimator_->Reset();
     const Eigen::Vector3d p = noisy(cond.initial[kX], cond.initial[kY], cond.initial[kTheta]);
-    estimator_.AddPose(0.0, p[0], p[1], p[2]);
+    estimator_->AddPose(0.0, p[0], p[1], p[2]);
     poses_.next_s = poses_.period_s;
   }
   auto sense = [&](const State& truth) {
     Sensed sensed;
     if (estimating) {
-      sensed.state = estimator_.state();
-      sensed.disturbance = estimator_.disturbance();
+      sensed.state = estimator_->state();
+      sensed.disturbance = estimator_->disturbance();
     } else {
       const Eigen::Vector3d p = noisy(truth[kX], truth[kY], truth[kTheta]);
       sensed.state = truth;
@@ -99,13 +99,13 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
       std::swap(duty, pending);
       std::swap(acting, pending_wrench);
     }
-    if (estimating) estimator_.Command(t, acting);
+    if (estimating) estimator_->Command(t, acting);
 
     const NozzleDuty open = sim.Step(duty, estimating ? &poses_ : nullptr);
     if (estimating)
       for (const PoseStream::Pose& pose : poses_.poses) {
         const Eigen::Vector3d p = noisy(pose.x, pose.y, pose.theta);
-        estimator_.AddPose(pose.time_s, p[0], p[1], p[2]);
+        estimator_->AddPose(pose.time_s, p[0], p[1], p[2]);
       }
     bool pushed = false;
     while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s < t + dt) {

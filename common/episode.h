@@ -7,6 +7,7 @@
 #pragma once
 
 #include <functional>
+#include <optional>
 #include <vector>
 
 #include "common/disturbance_estimator.h"
@@ -78,7 +79,7 @@ class EpisodeRunner {
  private:
   pb::ExperimentConfig config_;
   MpcReference mpc_;
-  DisturbanceEstimator estimator_;
+  std::optional<DisturbanceEstimator> estimator_;  // with config.estimator.enabled
   PoseStream poses_;
   ThrusterLayout layout_;
   Reward reward_;

@@ -337,15 +337,18 @@ TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
 
 // The trained policy of the paper config, trained once into the build's test cache (about 2 to 6 minutes on
 // this machine, a minute on 16 idle cores) and reused by later runs.
-std::string TrainedPolicy() {
-  const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/hil-run";
+// A default run of `config` (20,000 episodes), trained once per build folder.
+std::string TrainedPolicy(const std::string& config = PaperConfigPath(), const std::string& cache = "hil-run") {
+  const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/" + cache;
   const std::string policy = dir + "/policy.pb";
   if (!fs::exists(policy)) {
-    const auto run = Zerog("train --config " + PaperConfigPath() + " --out " + dir + " --episodes 20000");
+    const auto run = Zerog("train --config " + config + " --out " + dir + " --episodes 20000");
     EXPECT_EQ(run.code, 0) << run.out;
   }
   return policy;
 }
+
+std::string LabConfigPath() { return std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt"; }
 
 // Every push of summary.json: recovered, and the errors at the end of its window.
 struct Recovery {
@@ -426,6 +429,43 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   const std::string log = ReadText(dir + "/edge.csv");
   EXPECT_EQ(log.rfind("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,", 0), 0u);
   EXPECT_GT(std::count(log.begin(), log.end(), '\n'), 20000);  // 240 Hz for 100 s, less start-up
+}
+
+// The lab floor over DDS: a policy of the lab-floor config, its disturbance estimator run by the agent on the
+// motion capture's poses, flies the four pushes on a floor tilted 0.2 deg, which the paper's policy cannot hold.
+TEST(Edge, HardwareInTheLoopHoldsOnATiltedFloorWithTheEstimator) {
+  const std::uint32_t domain = 112;
+  const std::string dir = TempDir("edge_hil_lab");
+  const std::string policy = TrainedPolicy(LabConfigPath(), "hil-lab-run");
+  ASSERT_TRUE(fs::exists(policy));
+  std::string text = "mass_kg { value: 5.32 } inertia_kgm2 { value: 0.25 } tilt_x_deg { value: 0.2 } "
+                     "tilt_y_deg { value: 0 }";
+  for (int i = 0; i < kNozzleCount; ++i) text += " force_scale { value: 1 }";
+  const std::string truth = WriteText(dir, "tilted.pbtxt", text + "\n");
+  ChildProcess agent({ZEROG_EDGE_BIN, "--config", LabConfigPath(), "--domain", std::to_string(domain), "--log",
+                      dir + "/edge.csv", "--clock", "sim"},
+                     dir + "/edge.log");
+  const auto push = Zerog("push " + policy + " --domain " + std::to_string(domain) + " --timeout 30");
+  ASSERT_EQ(push.code, 0) << push.out << ReadText(dir + "/edge.log");
+  ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", LabConfigPath(), "--scenario", "paper-disturbance",
+                    "--truth", truth, "--domain", std::to_string(domain), "--lockstep", "--out", dir + "/truth"},
+                   dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(600), 0) << ReadText(dir + "/sim.log");  // a hang guard
+  EXPECT_EQ(agent.Stop(), 0);
+  std::printf("%s%s", ReadText(dir + "/sim.log").c_str(), ReadText(dir + "/edge.log").c_str());
+  const auto report = Zerog("eval --telemetry " + dir + "/edge.csv --config " + LabConfigPath() +
+                            " --scenario paper-disturbance --out " + dir + "/telemetry");
+  ASSERT_EQ(report.code, 0) << report.out;
+  std::printf("from the agent's telemetry:\n%s", report.out.c_str());
+  for (const std::string& source : {dir + "/truth", dir + "/telemetry"}) {
+    const auto pushes = Pushes(source + "/summary.json");
+    ASSERT_EQ(pushes.size(), 4u) << source;
+    for (std::size_t i = 0; i < pushes.size(); ++i) {
+      EXPECT_TRUE(pushes[i].recovered) << source << " push " << i + 1;
+      EXPECT_LE(pushes[i].position_m, 0.05) << source << " push " << i + 1;
+      EXPECT_LE(pushes[i].attitude_deg, 5.0) << source << " push " << i + 1;
+    }
+  }
 }
 
 // System identification over the whole chain: the agent flies the excitation against the platform simulator's

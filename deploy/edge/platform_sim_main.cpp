@@ -1,11 +1,13 @@
 // zerog-platform-sim: the platform and the motion capture on DDS (deploy/edge/platform_simulator.h).
 //   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid] [--seed N] [--domain D] [--speed K]
-//                      [--duration S] [--out DIR] [--security DIR --identity sim]
+//                      [--duration S] [--out DIR] [--truth CALIBRATION] [--security DIR --identity sim]
 //                      [--lockstep [--lockstep-clock per-pose|per-step] [--agent-silence S]]
+// --truth: the platform of a calibration text (mass, inertia, floor tilt, nozzle thrust) instead of the scenario's.
 // --lockstep: the clock master of a zerog-edge --clock sim (deploy/edge/lockstep.h), instead of the wall clock.
 #include <cstdio>
 #include <filesystem>
 
+#include "common/calibration.h"
 #include "common/config.h"
 #include "common/trajectory_csv.h"
 #include "deploy/cli/args.h"
@@ -18,7 +20,7 @@ namespace {
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   std::set<std::string> names = {"config", "scenario", "seed", "speed", "duration", "out", "pose-rate", "lockstep-clock",
-                                 "agent-silence"};
+                                 "agent-silence", "truth"};
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
   const zerog::cli::Args args(argv, names, {"lockstep"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
@@ -27,6 +29,12 @@ int Run(const std::vector<std::string>& argv) {
   const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random", "sysid"}, "paper-disturbance");
   o.seed = args.GetUint("seed", o.config.seed());
   o.conditions = zerog::ScenarioByName(scenario, o.config, o.seed);
+  if (const auto file = args.Get("truth")) {
+    zerog::pb::Calibration c;
+    std::string error;
+    if (!zerog::ReadCalibration(*file, &c, &error)) throw UsageError("--truth: " + error);
+    o.conditions.truth = zerog::TruthFromCalibration(c);
+  }
   o.dds = zerog::edge::DdsFromArgs(args, "sim");
   o.speed = args.GetNumber("speed", 1, 0.01, 100);
   o.duration_s = args.GetNumber("duration", 0, 0, 1e9);
