@@ -2,11 +2,15 @@
 //
 // The model's axes (x, y, theta) are decoupled in A, B, the diagonal weights, the input box and the walls, so
 // the 3N-input QP splits into three N-input QPs with state z = [position, rate] and one input w each:
-//   min sum_{k<N} qp p_{k+1}^2 + qv v_{k+1}^2 + r w_k^2,  |w_k| <= ub,  lo_k <= p_{k+1} <= hi_k (walls only).
+//   min sum_{k<N} qp p_{k+1}^2 + qv v_{k+1}^2 + r w_k^2,  lo <= w_k <= hi,  lo_k <= p_{k+1} <= hi_k (walls only).
+// The input box is [-ub, ub] for the plain MPC. The offset-free MPC solves the same problem in the net input
+// w = force + d (d: the estimated constant disturbance), whose box is [-ub, ub] shifted by d; so every bound check
+// reads the box as center +- half-width, and the symmetric case (center 0) does exactly the arithmetic it did before.
 // Per axis, in order of cost:
 //  1. Unconstrained: the finite-horizon Riccati gains give the plan from any step j on as a precomputed linear
 //     map of z_j (the "tail plans"). If the plan from z_0 is inside the box (and the walls) it is the answer:
-//     O(1) with a sufficient bound, else one vectorized O(N) check.
+//     O(1) with a sufficient bound (the plan's largest |w| within the box's inner radius half - |center|), else
+//     one vectorized O(N) check of max |w_k - center| <= half.
 //  2. Input box: primal-dual active set (Hintermueller, Ito, Kunisch 2002), started from where the clipped
 //     unconstrained feedback saturates (or, in SolveWarm, the previous active set shifted by a step). Each
 //     iteration solves the LQ problem with the active inputs fixed at their bounds: a Riccati recursion with
@@ -15,7 +19,10 @@
 //     its iterate to a primal active-set method (one change per iteration, same solve), which terminates.
 //  3. Walls (state bounds, rare): Goldfarb-Idnani dual active set on the dense condensed QP, whose Cholesky
 //     factor is precomputed. If full braking cannot keep the platform inside, the wall at each step is moved out
-//     to just past where full braking reaches, so the answer is to brake as hard as the box allows.
+//     to just past where full braking reaches, so the answer is to brake as hard as the box allows. When the box
+//     does not contain 0 (a disturbance beyond the input bound) the platform cannot stop, and walls on both sides
+//     can then bind in one horizon: if that relaxed QP is infeasible, the walls are moved out further, to just
+//     past a plan that brakes fully and then drifts as slowly as the box allows, which makes it feasible.
 // Every path ends on the exact KKT conditions (to 1e-10 relative), not on an approximate tolerance.
 //
 // Scratch: Solve() is const and thread-safe; it uses a thread_local workspace that grows to the largest horizon
@@ -47,7 +54,7 @@ struct Axis {
   int n = 0;
   double dt = 0, b1 = 0, b2 = 0;  // B = [dt^2 / (2 mass), dt / mass]
   double qp = 0, qv = 0, r = 0;   // SI weights
-  double ub = 0;                  // |w| <= ub
+  double ub = 0;                  // |w| <= ub for the plain MPC; the half-width of every solve's box
   double pos_bound = kInf;        // |p| <= pos_bound
   bool walls = false;
 
@@ -71,6 +78,12 @@ struct Axis {
 
   double gp(int k, int j) const { return b1 + (k - j) * dt * b2; }  // d p_{k+1} / d w_j for j <= k
 };
+
+// One solve's input box, lo <= w_k <= hi for every k, also as center +- half.
+struct Box {
+  double lo, hi, center, half;
+};
+Box ShiftedBox(double half, double center) { return {center - half, center + half, center, half}; }
 
 // Per-axis scratch, sized for a horizon.
 struct AxisScratch {
@@ -175,14 +188,14 @@ void BuildAxis(Axis& ax) {
   for (int k = 0; k < n; ++k) ax.gp_norm[k] = gpm.row(k).norm();
 }
 
-// Writes the unconstrained plan from z_j = (p, v) at step j into s.u[j..n) and returns its largest |w|.
-double TailPlan(const Axis& ax, int j, double p, double v, AxisScratch& s) {
+// Writes the unconstrained plan from z_j = (p, v) at step j into s.u[j..n) and returns its largest |w - center|.
+double TailPlan(const Axis& ax, int j, double p, double v, double center, AxisScratch& s) {
   // Eigen's packet max vectorizes the reduction that a std::max loop would leave serial.
   const int len = ax.n - j;
   const Eigen::Map<const Eigen::ArrayXd> t0(ax.t0.data() + ax.tail_at[j], len), t1(ax.t1.data() + ax.tail_at[j], len);
   Eigen::Map<Eigen::ArrayXd> u(s.u.data() + j, len);
   u = t0 * p + t1 * v;
-  return u.abs().maxCoeff();
+  return center == 0 ? u.abs().maxCoeff() : (u - center).abs().maxCoeff();
 }
 
 // p_{k+1} of the plan in s.u, into s.pos.
@@ -194,10 +207,10 @@ void Positions(const Axis& ax, double p, double v, AxisScratch& s) {
   }
 }
 
-// Solves the axis' LQ problem with the inputs where act != 0 fixed at act * ub. Fills u and, for fixed inputs,
-// grad = half the gradient of J with respect to that input. Returns the last fixed index (-1 if none) and sets
-// *tail_max to the largest |u_k| after it.
-int SolveFixed(const Axis& ax, double p0, double v0, AxisScratch& s, double* tail_max) {
+// Solves the axis' LQ problem with the inputs where act != 0 fixed at their bound (+1: box.hi, -1: box.lo). Fills
+// u and, for fixed inputs, grad = half the gradient of J with respect to that input. Returns the last fixed index
+// (-1 if none) and sets *tail_max to the largest |u_k - box.center| after it.
+int SolveFixed(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s, double* tail_max) {
   const int n = ax.n;
   const double dt = ax.dt, b1 = ax.b1, b2 = ax.b2;
   int last = -1;
@@ -230,7 +243,7 @@ int SolveFixed(const Axis& ax, double p0, double v0, AxisScratch& s, double* tai
       s1 = as1 - w1 * g;
       s2 = as2 - w2 * g;
     } else {
-      const double ubar = s.act[k] * ax.ub;
+      const double ubar = s.act[k] > 0 ? box.hi : box.lo;
       s1 = as1 + w1 * ubar;
       s2 = as2 + w2 * ubar;
     }
@@ -243,7 +256,7 @@ int SolveFixed(const Axis& ax, double p0, double v0, AxisScratch& s, double* tai
     if (s.act[k] == 0) {
       w = -(dot + s.bs[k]) * s.hinv[k];
     } else {
-      w = s.act[k] * ax.ub;
+      w = s.act[k] > 0 ? box.hi : box.lo;
       // grad = r w + b'(S z_{k+1} + s): the costate at k+1 is the cost-to-go's gradient.
       s.grad[k] = ax.r * w + dot + (b1 * s.sb1[k] + b2 * s.sb2[k]) * w + s.bs[k];
     }
@@ -251,34 +264,34 @@ int SolveFixed(const Axis& ax, double p0, double v0, AxisScratch& s, double* tai
     v = av + b2 * w;
     s.u[k] = w;
   }
-  *tail_max = last + 1 < n ? TailPlan(ax, last + 1, p, v, s) : 0;
+  *tail_max = last + 1 < n ? TailPlan(ax, last + 1, p, v, box.center, s) : 0;
   return last;
 }
 
 // Primal active set on the box from the iterate in s.u (fixed entries at their bounds). Terminates: every
 // iteration either adds a blocking bound or drops one with a wrong-sign multiplier at a new, lower cost.
-bool SolvePrimalActiveSet(const Axis& ax, double p0, double v0, AxisScratch& s, int* iterations) {
+bool SolvePrimalActiveSet(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s, int* iterations) {
   const int n = ax.n;
-  const double tol_u = 1e-10 * ax.ub;
+  const double tol_u = 1e-10 * box.half;
   for (int k = 0; k < n; ++k) {
-    s.w[k] = std::clamp(s.u[k], -ax.ub, ax.ub);
-    s.act[k] = s.w[k] >= ax.ub ? 1 : (s.w[k] <= -ax.ub ? -1 : 0);
+    s.w[k] = std::clamp(s.u[k], box.lo, box.hi);
+    s.act[k] = s.w[k] >= box.hi ? 1 : (s.w[k] <= box.lo ? -1 : 0);
   }
   const int cap = 8 * n + 20;
   for (int it = 0; it < cap; ++it) {
     double tail_max;
-    SolveFixed(ax, p0, v0, s, &tail_max);
+    SolveFixed(ax, box, p0, v0, s, &tail_max);
     ++*iterations;
     double alpha = 1;
     int block = -1;
     for (int k = 0; k < n; ++k) {
       if (s.act[k] != 0) continue;
       const double step = s.u[k] - s.w[k];
-      if (s.u[k] > ax.ub + tol_u && step > 0) {
-        const double a = (ax.ub - s.w[k]) / step;
+      if (s.u[k] > box.hi + tol_u && step > 0) {
+        const double a = (box.hi - s.w[k]) / step;
         if (a < alpha) alpha = a, block = k;
-      } else if (s.u[k] < -ax.ub - tol_u && step < 0) {
-        const double a = (-ax.ub - s.w[k]) / step;
+      } else if (s.u[k] < box.lo - tol_u && step < 0) {
+        const double a = (box.lo - s.w[k]) / step;
         if (a < alpha) alpha = a, block = k;
       }
     }
@@ -287,7 +300,7 @@ bool SolvePrimalActiveSet(const Axis& ax, double p0, double v0, AxisScratch& s, 
       for (int k = 0; k < n; ++k)
         if (s.act[k] == 0) s.w[k] += alpha * (s.u[k] - s.w[k]);
       s.act[block] = s.u[block] > 0 ? 1 : -1;
-      s.w[block] = s.act[block] * ax.ub;
+      s.w[block] = s.act[block] > 0 ? box.hi : box.lo;
       continue;
     }
     // Feasible stationary point of the working set: drop the most wrong-signed bound, if any.
@@ -306,26 +319,27 @@ bool SolvePrimalActiveSet(const Axis& ax, double p0, double v0, AxisScratch& s, 
 }
 
 // PDAS on the input box from the active set in s.act; true once it has settled (exact KKT).
-bool RunPdas(const Axis& ax, double p0, double v0, AxisScratch& s, int max_iterations, int* iterations) {
+bool RunPdas(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s, int max_iterations,
+             int* iterations) {
   const int n = ax.n;
-  const double tol_u = 1e-10 * ax.ub;
+  const double tol_u = 1e-10 * box.half;
   for (int it = 0; it < max_iterations; ++it) {
     double tail_max;
-    const int last = SolveFixed(ax, p0, v0, s, &tail_max);
+    const int last = SolveFixed(ax, box, p0, v0, s, &tail_max);
     ++*iterations;
     // Each index's update reads only its own old values, so it is done in place. Past the last fixed input
     // only violations can change anything, and tail_max says whether there are any.
-    const int end = tail_max > ax.ub + tol_u ? n : last + 1;
+    const int end = tail_max > box.half + tol_u ? n : last + 1;
     bool changed = false;
     for (int k = 0; k < end; ++k) {
       int8_t next;
       if (s.act[k] == 0) {
-        next = s.u[k] > ax.ub + tol_u ? 1 : (s.u[k] < -ax.ub - tol_u ? -1 : 0);
+        next = s.u[k] > box.hi + tol_u ? 1 : (s.u[k] < box.lo - tol_u ? -1 : 0);
       } else if (s.act[k] * s.grad[k] <= ax.grad_tol[k]) {
         next = s.act[k];  // multiplier has the right sign
       } else {
         const double y = s.u[k] - ax.newton_step[k] * s.grad[k];  // projected Newton step decides the side
-        next = y > ax.ub ? 1 : (y < -ax.ub ? -1 : 0);
+        next = y > box.hi ? 1 : (y < box.lo ? -1 : 0);
       }
       changed |= next != s.act[k];
       s.act[k] = next;
@@ -336,10 +350,11 @@ bool RunPdas(const Axis& ax, double p0, double v0, AxisScratch& s, int max_itera
 }
 
 // Dense Goldfarb-Idnani on one axis with the box and the walls [s.lo, s.hi] on p_{k+1}. Constraint id
-// 4k + t: t = 0: w_k <= ub, 1: w_k >= -ub, 2: p_{k+1} <= hi_k, 3: p_{k+1} >= lo_k; all written c'w + d >= 0.
+// 4k + t: t = 0: w_k <= box.hi, 1: w_k >= box.lo, 2: p_{k+1} <= hi_k, 3: p_{k+1} >= lo_k; all written c'w + d >= 0.
 class DenseQp {
  public:
-  DenseQp(const Axis& ax, double p0, double v0, AxisScratch& s) : ax_(ax), p0_(p0), v0_(v0), s_(s) {}
+  DenseQp(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s)
+      : ax_(ax), box_(box), p0_(p0), v0_(v0), s_(s) {}
 
   bool Solve(int* iterations, std::string* why) {
     const int n = ax_.n;
@@ -405,7 +420,7 @@ class DenseQp {
 
 
  private:
-  double Tolerance(int t) const { return t < 2 ? 1e-10 * ax_.ub : 1e-10; }
+  double Tolerance(int t) const { return t < 2 ? 1e-10 * box_.half : 1e-10; }
 
   void PlanPositions(const Eigen::Ref<const Eigen::VectorXd>& x) {
     double p = p0_, v = v0_;
@@ -419,8 +434,8 @@ class DenseQp {
   double Slack(int id, const Eigen::Ref<const Eigen::VectorXd>& x) const {
     const int k = id / 4;
     switch (id % 4) {
-      case 0: return ax_.ub - x[k];
-      case 1: return x[k] + ax_.ub;
+      case 0: return box_.hi - x[k];
+      case 1: return x[k] - box_.lo;
       case 2: return s_.hi[k] - s_.pos[k];
       default: return s_.pos[k] - s_.lo[k];
     }
@@ -493,6 +508,7 @@ class DenseQp {
   }
 
   const Axis& ax_;
+  const Box box_;
   double p0_, v0_;
   AxisScratch& s_;
   int q_ = 0;
@@ -502,19 +518,19 @@ class DenseQp {
 // about as long as the optimum does (the unconstrained plan's own violations are far shorter runs, which costs
 // PDAS one iteration per few steps of run length). Where the rollout stops clipping and the unconstrained tail
 // from there is inside the box, the rest is known without rolling on.
-void ClippedRolloutGuess(const Axis& ax, double p, double v, AxisScratch& s) {
+void ClippedRolloutGuess(const Axis& ax, const Box& box, double p, double v, AxisScratch& s) {
   const int n = ax.n;
-  const double tol_u = 1e-10 * ax.ub;
+  const double tol_u = 1e-10 * box.half;
   bool clipped_before = false;
   for (int k = 0; k < n; ++k) {
     double w = -(ax.kp[k] * p + ax.kv[k] * v);
-    const int8_t a = w > ax.ub ? 1 : (w < -ax.ub ? -1 : 0);
-    if (a == 0 && clipped_before && TailPlan(ax, k, p, v, s) <= ax.ub + tol_u) {
+    const int8_t a = w > box.hi ? 1 : (w < box.lo ? -1 : 0);
+    if (a == 0 && clipped_before && TailPlan(ax, k, p, v, box.center, s) <= box.half + tol_u) {
       std::fill(s.act.begin() + k, s.act.begin() + n, int8_t{0});
       return;
     }
     clipped_before = a != 0;
-    if (a != 0) w = a * ax.ub;
+    if (a != 0) w = a > 0 ? box.hi : box.lo;
     s.act[k] = a;
     p += ax.dt * v + ax.b1 * w;
     v += ax.b2 * w;
@@ -529,17 +545,18 @@ struct AxisResult {
 
 // Solves one axis. `warm` (size n or null) is the previous solve's final active set; on return s.act holds
 // this solve's.
-AxisResult SolveAxis(const Axis& ax, double p0, double v0, AxisScratch& s, const int8_t* warm, int* iterations,
-                     std::string* why) {
+AxisResult SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s, const int8_t* warm,
+                     int* iterations, std::string* why) {
   const int n = ax.n;
   const double ap = std::abs(p0), av = std::abs(v0);
   const bool walls_clear = !ax.walls || ax.m0_max * ap + ax.m1_max * av <= ax.pos_bound;
-  if (walls_clear && ax.l0_max * ap + ax.l1_max * av <= ax.ub) {
+  // The plan's |w_k| is at most l0_max |p0| + l1_max |v0|; inside [-r, r] with r = half - |center| it is in the box.
+  if (walls_clear && ax.l0_max * ap + ax.l1_max * av <= box.half - std::abs(box.center)) {
     std::fill(s.act.begin(), s.act.begin() + n, int8_t{0});
     return {-(ax.kp[0] * p0 + ax.kv[0] * v0), false, true};
   }
   AxisResult res;
-  if (TailPlan(ax, 0, p0, v0, s) <= ax.ub * (1 + 1e-10)) {
+  if (TailPlan(ax, 0, p0, v0, box.center, s) <= box.half * (1 + 1e-10)) {
     std::fill(s.act.begin(), s.act.begin() + n, int8_t{0});
   } else {
     // Receding horizon: the previous plan's step k + 1 is this plan's step k. That guess is near exact along a
@@ -548,16 +565,16 @@ AxisResult SolveAxis(const Axis& ax, double p0, double v0, AxisScratch& s, const
     if (warm != nullptr && std::any_of(warm, warm + n, [](int8_t a) { return a != 0; })) {
       std::copy(warm + 1, warm + n, s.act.begin());
       s.act[n - 1] = warm[n - 1];
-      settled = RunPdas(ax, p0, v0, s, kWarmPdasIterations, iterations);
+      settled = RunPdas(ax, box, p0, v0, s, kWarmPdasIterations, iterations);
     }
     if (!settled) {
-      ClippedRolloutGuess(ax, p0, v0, s);
-      settled = RunPdas(ax, p0, v0, s, kMaxPdasIterations, iterations) ||
-                SolvePrimalActiveSet(ax, p0, v0, s, iterations);
+      ClippedRolloutGuess(ax, box, p0, v0, s);
+      settled = RunPdas(ax, box, p0, v0, s, kMaxPdasIterations, iterations) ||
+                SolvePrimalActiveSet(ax, box, p0, v0, s, iterations);
     }
     if (!settled) {
       *why = "input-box active set did not converge";
-      for (int k = 0; k < n; ++k) s.u[k] = std::clamp(s.u[k], -ax.ub, ax.ub);
+      for (int k = 0; k < n; ++k) s.u[k] = std::clamp(s.u[k], box.lo, box.hi);
       return {s.u[0], true, false};
     }
     res.constrained = std::any_of(s.act.begin(), s.act.begin() + n, [](int8_t a) { return a != 0; });
@@ -574,18 +591,36 @@ AxisResult SolveAxis(const Axis& ax, double p0, double v0, AxisScratch& s, const
   std::fill(s.lo.begin(), s.lo.begin() + n, -ax.pos_bound);
   std::fill(s.hi.begin(), s.hi.begin() + n, ax.pos_bound);
   if (inside(s.lo.data(), s.hi.data())) return res;
-  // Where even full braking (every coefficient of p_{k+1} in w is positive) leaves the floor, move the wall.
+  // Where even full braking (every coefficient of p_{k+1} in w is positive, so all inputs at box.lo give the least
+  // p_{k+1} and all at box.hi the greatest) leaves the floor, move the wall.
   for (int k = 0; k < n; ++k) {
-    const double t = (k + 1) * ax.dt, coast = p0 + t * v0, brake = 0.5 * t * t * ax.ub * ax.b2 / ax.dt;
-    s.hi[k] = std::max(ax.pos_bound, coast - brake + kWallRelaxMarginM);
-    s.lo[k] = std::min(-ax.pos_bound, coast + brake - kWallRelaxMarginM);
+    const double t = (k + 1) * ax.dt, coast = p0 + t * v0, reach = 0.5 * t * t * ax.b2 / ax.dt;
+    s.hi[k] = std::max(ax.pos_bound, coast + reach * box.lo + kWallRelaxMarginM);
+    s.lo[k] = std::min(-ax.pos_bound, coast + reach * box.hi - kWallRelaxMarginM);
   }
   if (inside(s.lo.data(), s.hi.data())) return res;
-  DenseQp qp(ax, p0, v0, s);
-  const bool ok = qp.Solve(iterations, why);
+  DenseQp qp(ax, box, p0, v0, s);
+  std::string first_why;
+  bool ok = qp.Solve(iterations, &first_why);
+  if (!ok) {
+    // Only when the platform cannot stop (a box without 0) can walls on both sides bind in one horizon. Then the
+    // walls are moved out past a plan inside the box, which makes the QP feasible: brake as hard as the box allows
+    // while moving, and once the rate has turned, push with the least input against the drift.
+    double p = p0, v = v0;
+    for (int k = 0; k < n; ++k) {
+      const double w = v < 0 ? box.hi : (v > 0 ? box.lo : std::clamp(0.0, box.lo, box.hi));
+      p += ax.dt * v + ax.b1 * w;
+      v += ax.b2 * w;
+      s.hi[k] = std::max(s.hi[k], p + kWallRelaxMarginM);
+      s.lo[k] = std::min(s.lo[k], p - kWallRelaxMarginM);
+    }
+    ok = DenseQp(ax, box, p0, v0, s).Solve(iterations, why);
+    if (!ok) *why = first_why + "; with the walls moved past the braking plan: " + *why;
+  }
   const auto x = s.x.head(n);
-  for (int k = 0; k < n; ++k) s.act[k] = x[k] >= ax.ub * (1 - 1e-9) ? 1 : (x[k] <= -ax.ub * (1 - 1e-9) ? -1 : 0);
-  return {ok ? x[0] : std::clamp(res.u0, -ax.ub, ax.ub), true, ok};
+  const double tol_u = 1e-9 * box.half;
+  for (int k = 0; k < n; ++k) s.act[k] = x[k] >= box.hi - tol_u ? 1 : (x[k] <= box.lo + tol_u ? -1 : 0);
+  return {ok ? x[0] : std::clamp(res.u0, box.lo, box.hi), true, ok};
 }
 
 }  // namespace
@@ -596,9 +631,15 @@ struct MpcReference::Impl {
   Workspace warm_workspace;
   std::array<std::vector<int8_t>, kAxes> warm_act;
 
-  bool Solve(const State& s_in, MpcSolution* out, std::string* error, Workspace& ws, bool warm) {
+  // Plans the net input v = w + d in the box [-ub + d, ub + d] and reports w = v - d.
+  bool Solve(const State& s_in, const Disturbance& d, MpcSolution* out, std::string* error, Workspace& ws,
+             bool warm) {
     if (!s_in.allFinite()) {
       if (error) *error = "MpcReference: state is not finite";
+      return false;
+    }
+    if (!d.allFinite()) {
+      if (error) *error = "MpcReference: disturbance is not finite (expected lab-frame Fx, Fy in N and M in N m)";
       return false;
     }
     State s = s_in;
@@ -608,19 +649,27 @@ struct MpcReference::Impl {
     bool ok = true;
     std::string why;
     out->constrained = false;
+    out->disturbance_beyond_box = false;
     out->iterations = 0;
     for (int a = 0; a < kAxes; ++a) {
       auto& scratch = ws.axes[a];
-      const AxisResult r = SolveAxis(axes[a], s[kPos[a]], s[kVel[a]], scratch, warm ? warm_act[a].data() : nullptr,
-                                     &out->iterations, &why);
+      const Box box = ShiftedBox(axes[a].ub, d[a]);
+      out->disturbance_beyond_box |= std::abs(d[a]) >= axes[a].ub;
+      const AxisResult r = SolveAxis(axes[a], box, s[kPos[a]], s[kVel[a]], scratch,
+                                     warm ? warm_act[a].data() : nullptr, &out->iterations, &why);
       u[a] = r.u0;
       out->constrained |= r.constrained;
       ok &= r.ok;
       if (warm) std::copy(scratch.act.begin(), scratch.act.begin() + model.horizon, warm_act[a].begin());
     }
-    out->input_lab = u;
+    // The physical input, and the derivative under the net input (u here): the disturbance accelerates too.
+    Wrench w = u - d;
+    // u is inside [-ub + d, ub + d]; the subtraction's rounding must not take w out of [-ub, ub].
+    for (int a = 0; a < kAxes; ++a)
+      if (d[a] != 0) w[a] = std::clamp(w[a], -axes[a].ub, axes[a].ub);
+    out->input_lab = w;
     const double c = std::cos(s[kTheta]), sn = std::sin(s[kTheta]);
-    out->input_body << c * u[0] + sn * u[1], -sn * u[0] + c * u[1], u[2];
+    out->input_body << c * w[0] + sn * w[1], -sn * w[0] + c * w[1], w[2];
     out->derivative << s[kVx], s[kVy], u[0] * model.b(kVx, 0) / model.step_s, u[1] * model.b(kVy, 1) / model.step_s,
         s[kOmega], u[2] * model.b(kOmega, 2) / model.step_s;
     if (!ok && error) *error = "MpcReference: " + why;
@@ -709,13 +758,21 @@ MpcReference::MpcReference(MpcReference&&) noexcept = default;
 MpcReference& MpcReference::operator=(MpcReference&&) noexcept = default;
 
 bool MpcReference::Solve(const State& s, MpcSolution* out, std::string* error) const {
-  thread_local Workspace ws;
-  ws.Reserve(impl_->model.horizon, impl_->axes[0].walls);
-  return impl_->Solve(s, out, error, ws, /*warm=*/false);
+  return Solve(s, Disturbance::Zero(), out, error);
 }
 
 bool MpcReference::SolveWarm(const State& s, MpcSolution* out, std::string* error) {
-  return impl_->Solve(s, out, error, impl_->warm_workspace, /*warm=*/true);
+  return SolveWarm(s, Disturbance::Zero(), out, error);
+}
+
+bool MpcReference::Solve(const State& s, const Disturbance& d, MpcSolution* out, std::string* error) const {
+  thread_local Workspace ws;
+  ws.Reserve(impl_->model.horizon, impl_->axes[0].walls);
+  return impl_->Solve(s, d, out, error, ws, /*warm=*/false);
+}
+
+bool MpcReference::SolveWarm(const State& s, const Disturbance& d, MpcSolution* out, std::string* error) {
+  return impl_->Solve(s, d, out, error, impl_->warm_workspace, /*warm=*/true);
 }
 
 const MpcReference::Model& MpcReference::model() const { return impl_->model; }

@@ -8,6 +8,13 @@
 //   |x_{k+1}| <= floor_x/2 - radius, |y_{k+1}| <= floor_y/2 - radius.
 // With units SCALED, Omega acts on s_i / scale_i and rho on u_j / limit_j (limit = the box above); with SI_LITERAL
 // both act on SI values.
+//
+// Offset-free MPC (Pannocchia & Rawlings 2003), the overloads taking a Disturbance d (lab-frame Fx, Fy, M, the
+// estimate of a constant force and torque such as a floor tilt's): the model becomes s_{k+1} = A s_k + B (u_k + d)
+// and the input cost ||u_k + d||^2_rho, the deviation from the input -d that holds the platform still, so that the
+// closed loop settles at s_d exactly when d is right (a cost on u_k itself would leave an offset). The box on u_k is
+// the same. Where |d_j| >= limit_j no input cancels d on that axis: the plan is still the exact optimum (pushing
+// back as hard as the box allows), and MpcSolution::disturbance_beyond_box says so. d = 0 is the plain MPC.
 #pragma once
 
 #include <memory>
@@ -20,9 +27,10 @@ namespace zerog {
 
 struct MpcSolution {
   Wrench input_body;       // u*_0 rotated into the body frame by the current theta
-  Wrench input_lab;        // u*_0 as planned: lab-frame force, torque
-  State derivative;        // s' = A_c s + B_c u*_0 of the continuous nominal model
+  Wrench input_lab;        // u*_0 as planned: lab-frame force, torque (the physical input, without d)
+  State derivative;        // s' = A_c s + B_c (u*_0 + d) of the continuous nominal model (d = 0: plain MPC)
   bool constrained = false;  // true when some bound was active
+  bool disturbance_beyond_box = false;  // some |d_j| >= the input box's limit_j: the plan cannot cancel d there
   int iterations = 0;        // active-set iterations (0 on the unconstrained fast path)
 };
 
@@ -40,6 +48,11 @@ class MpcReference {
 
   // Same, warm-started from the previous active set of this object (not thread-safe; one per worker).
   bool SolveWarm(const State& s, MpcSolution* out, std::string* error = nullptr);
+
+  // The offset-free MPC: plans with the constant disturbance d (lab frame, SI) as a known input. With d = 0 the
+  // result is bit-identical to the overloads above. A non-finite d is reported like a non-finite state.
+  bool Solve(const State& s, const Disturbance& d, MpcSolution* out, std::string* error = nullptr) const;
+  bool SolveWarm(const State& s, const Disturbance& d, MpcSolution* out, std::string* error = nullptr);
 
   // The discrete model and bounds, for tests and the reference solve.
   struct Model {

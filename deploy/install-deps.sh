@@ -8,6 +8,7 @@ packages=(
   build-essential cmake pkg-config
   libeigen3-dev
   libzmq3-dev cppzmq-dev python3-zmq
+  python3-scipy
   libprotobuf-dev protobuf-compiler
   libceres-dev
   cyclonedds-dev cyclonedds-tools libssl-dev openssl

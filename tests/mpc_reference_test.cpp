@@ -6,9 +6,12 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <filesystem>
+#include <iostream>
 #include <limits>
 #include <numbers>
 #include <random>
+#include <sstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -116,6 +119,8 @@ void ZeroOrderHold(const pb::ExperimentConfig& config, Eigen::Matrix<double, 6, 
 }
 
 // The condensed QP of eq. (9) on the full coupled 6-state model: J = U'HU + 2 g'U + const over U = [u_0; ...].
+// With a disturbance d (the offset-free MPC) it is written in the physical input itself, as the model reads:
+// s_{k+1} = A s_k + B (u_k + d), stage cost ||s_{k+1}||^2_Q + ||u_k + d||^2_R, box |u_k| <= bound.
 struct DenseQp {
   int n = 0;                 // horizon
   MatrixXd phi, gamma;       // stacked s_{k+1} = phi s_0 + gamma U
@@ -123,13 +128,17 @@ struct DenseQp {
   VectorXd g;                // half linear term
   VectorXd lo, hi;           // input box
   Eigen::Vector2d wall;      // |x|, |y| bound
+  MatrixXd wall_lo, wall_hi; // n x 2: the walls per step, -wall and wall unless a test moves them
   Weights w;
   Eigen::Matrix<double, 6, 6> a, ac;
   Eigen::Matrix<double, 6, 3> b, bc;
   State s0;
+  Eigen::Vector3d d = Eigen::Vector3d::Zero();
+  VectorXd free;             // the stacked states with U = 0: phi s0 + gamma [d; d; ...]
 };
 
-DenseQp BuildDenseQp(const pb::ExperimentConfig& config, const State& s) {
+DenseQp BuildDenseQp(const pb::ExperimentConfig& config, const State& s,
+                     const Eigen::Vector3d& d = Eigen::Vector3d::Zero()) {
   DenseQp qp;
   const int n = static_cast<int>(config.mpc().horizon_steps());
   qp.n = n;
@@ -138,6 +147,7 @@ DenseQp BuildDenseQp(const pb::ExperimentConfig& config, const State& s) {
   ContinuousModel(config, &qp.ac, &qp.bc);
   qp.s0 = s;
   qp.s0[kTheta] = std::remainder(s[kTheta], 2 * std::numbers::pi);
+  qp.d = d;
   qp.phi = MatrixXd::Zero(6 * n, 6);
   qp.gamma = MatrixXd::Zero(6 * n, 3 * n);
   Eigen::Matrix<double, 6, 6> ak = qp.a;
@@ -159,12 +169,16 @@ DenseQp BuildDenseQp(const pb::ExperimentConfig& config, const State& s) {
   }
   qp.h = qp.gamma.transpose() * q.asDiagonal() * qp.gamma;
   qp.h.diagonal() += r;
-  qp.g = qp.gamma.transpose() * (q.asDiagonal() * (qp.phi * qp.s0));
+  const VectorXd dd = d.replicate(n, 1);
+  qp.free = qp.phi * qp.s0 + qp.gamma * dd;
+  qp.g = qp.gamma.transpose() * (q.asDiagonal() * qp.free) + r.cwiseProduct(dd);
   qp.lo = -qp.w.bound.replicate(n, 1);
   qp.hi = qp.w.bound.replicate(n, 1);
   const auto& mpc = config.mpc();
   const double radius = config.platform().radius_m();
   qp.wall << mpc.floor_x_m() / 2 - radius, mpc.floor_y_m() / 2 - radius;
+  qp.wall_hi = qp.wall.transpose().replicate(n, 1);
+  qp.wall_lo = -qp.wall_hi;
   return qp;
 }
 
@@ -234,16 +248,16 @@ VectorXd SolveBoxActiveSet(const DenseQp& qp, int* active_count) {
 // The walls as rows C U <= d: x_{k+1} <= wall_x, -x_{k+1} <= wall_x, and the same for y.
 void WallRows(const DenseQp& qp, MatrixXd* c, VectorXd* d) {
   const int n = qp.n;
-  const VectorXd free = qp.phi * qp.s0;
+  const VectorXd& free = qp.free;
   c->resize(4 * n, 3 * n);
   d->resize(4 * n);
   for (int k = 0; k < n; ++k)
     for (int axis = 0; axis < 2; ++axis) {
       const int row = 6 * k + axis;
       c->row(4 * k + 2 * axis) = qp.gamma.row(row);
-      (*d)[4 * k + 2 * axis] = qp.wall[axis] - free[row];
+      (*d)[4 * k + 2 * axis] = qp.wall_hi(k, axis) - free[row];
       c->row(4 * k + 2 * axis + 1) = -qp.gamma.row(row);
-      (*d)[4 * k + 2 * axis + 1] = qp.wall[axis] + free[row];
+      (*d)[4 * k + 2 * axis + 1] = -qp.wall_lo(k, axis) + free[row];
     }
 }
 
@@ -326,7 +340,7 @@ bool SolveWithWalls(const DenseQp& qp, VectorXd* u, VectorXd* wall_multipliers) 
     const double violation = (c * *u - d).maxCoeff(&most_violated);
     const double min_multiplier = multipliers.minCoeff(&most_negative);
     const double stationarity = (qp.h * *u + qp.g + c.transpose() * multipliers).lpNorm<Eigen::Infinity>();
-    if (stationarity > 1e-9 * g_scale) return false;
+    if (!u->allFinite() || !(stationarity <= 1e-9 * g_scale)) return false;  // an infeasible QP diverges to NaN
     if (min_multiplier < -1e-9 * g_scale) {
       active.erase(std::find(active.begin(), active.end(), static_cast<int>(most_negative)));
     } else if (violation > 1e-10) {
@@ -345,7 +359,7 @@ void ExpectMatches(const DenseQp& qp, const VectorXd& u_ref, const MpcSolution& 
   const Eigen::Vector3d u0 = u_ref.head<3>();
   for (int j = 0; j < 3; ++j)
     EXPECT_NEAR(sol.input_lab[j], u0[j], rel * qp.w.bound[j]) << "state " << index << " input " << j;
-  const State deriv = qp.ac * qp.s0 + qp.bc * u0;
+  const State deriv = qp.ac * qp.s0 + qp.bc * (u0 + qp.d);
   for (int i = 0; i < 6; ++i)
     EXPECT_NEAR(sol.derivative[i], deriv[i], rel * (std::abs(deriv[i]) + (qp.bc.row(i) * qp.w.bound).norm()))
         << "state " << index << " derivative " << i;
@@ -713,6 +727,388 @@ TEST(MpcReference, ReportsANonFiniteStateInsteadOfSolving) {
   std::string error;
   EXPECT_FALSE(mpc.Solve(s, &sol, &error));
   EXPECT_NE(error.find("not finite"), std::string::npos) << error;
+}
+
+// --- Offset-free MPC: the disturbance as a known input -----------------------------------------------------
+
+// A constant lab-frame force and torque of the size a floor tilt of a few milliradians gives (m g sin(beta)).
+const Disturbance kTiltForce(0.25, -0.15, 0.02);
+
+MpcSolution SolveOrFail(const MpcReference& mpc, const State& s, const Disturbance& d) {
+  MpcSolution sol;
+  std::string error;
+  EXPECT_TRUE(mpc.Solve(s, d, &sol, &error)) << error;
+  return sol;
+}
+
+void ExpectBitIdentical(const MpcSolution& a, const MpcSolution& b, int index) {
+  for (int j = 0; j < 3; ++j) {
+    EXPECT_EQ(a.input_lab[j], b.input_lab[j]) << "state " << index << " input " << j;
+    EXPECT_EQ(a.input_body[j], b.input_body[j]) << "state " << index << " input " << j;
+  }
+  for (int i = 0; i < 6; ++i) EXPECT_EQ(a.derivative[i], b.derivative[i]) << "state " << index << " derivative " << i;
+  EXPECT_EQ(a.constrained, b.constrained) << index;
+  EXPECT_EQ(a.iterations, b.iterations) << index;
+  EXPECT_FALSE(b.disturbance_beyond_box) << index;
+}
+
+TEST(MpcReference, OffsetFreeWithZeroDisturbanceIsBitIdenticalToThePlainMpc) {
+  const Disturbance zero = Disturbance::Zero();
+  for (const auto& config : {testing::PaperConfig(), StressConfig(), WallsConfig()}) {
+    const MpcReference mpc(config);
+    std::vector<State> states = TrainingStates(40, 20);
+    for (const State& s : StatesNearAWall(8, 21)) states.push_back(s);
+    for (const State& s : ClosedLoop(mpc, TrainingStates(1, 22)[0], 60)) states.push_back(s);
+    MpcReference warm_plain(config), warm_zero(config);
+    int index = 0, constrained = 0;
+    for (const State& s : states) {
+      MpcSolution plain, with_zero, warm_a, warm_b;
+      std::string error;
+      ASSERT_TRUE(mpc.Solve(s, &plain, &error)) << error;
+      ASSERT_TRUE(mpc.Solve(s, zero, &with_zero, &error)) << error;
+      ExpectBitIdentical(plain, with_zero, index);
+      ASSERT_TRUE(warm_plain.SolveWarm(s, &warm_a, &error)) << error;
+      ASSERT_TRUE(warm_zero.SolveWarm(s, zero, &warm_b, &error)) << error;
+      ExpectBitIdentical(warm_a, warm_b, index);
+      constrained += plain.constrained;
+      ++index;
+    }
+    EXPECT_GT(constrained, 0);  // the active-set paths are compared too, not only the fast path
+  }
+}
+
+// The paper config (inputs mostly free) and the stress config (box active in most solves), cold and warm
+// (SolveWarm along the same list, so its warm start is the previous state's active set).
+TEST(MpcReference, OffsetFreeMatchesDenseSolveWithADisturbance) {
+  for (const auto& config : {testing::PaperConfig(), StressConfig()}) {
+    const MpcReference mpc(config);
+    MpcReference warm(config);
+    int constrained = 0, index = 0;
+    for (const State& s : TrainingStates(20, 23)) {
+      const DenseQp qp = BuildDenseQp(config, s, kTiltForce);
+      int active = 0;
+      const VectorXd u = SolveBoxActiveSet(qp, &active);
+      ASSERT_TRUE(InsideBox(qp, u));
+      const MpcSolution sol = SolveOrFail(mpc, s, kTiltForce);
+      EXPECT_EQ(sol.constrained, active > 0) << index;
+      EXPECT_FALSE(sol.disturbance_beyond_box);
+      constrained += active > 0;
+      ExpectMatches(qp, u, sol, 1e-6, index);
+      MpcSolution warm_sol;
+      std::string error;
+      ASSERT_TRUE(warm.SolveWarm(s, kTiltForce, &warm_sol, &error)) << error;
+      ExpectMatches(qp, u, warm_sol, 1e-6, index++);
+    }
+    EXPECT_GE(constrained, 5);
+  }
+}
+
+// Shrunk toward the origin until the unconstrained plan (which holds -d near the origin) uses at most 90 % of the
+// box: the fast paths must take these, and agree with the dense solve.
+TEST(MpcReference, OffsetFreeMatchesDenseSolveWhenInputBoundsAreInactive) {
+  const auto config = testing::PaperConfig();
+  const MpcReference mpc(config);
+  int index = 0;
+  for (State s : TrainingStates(20, 24)) {
+    DenseQp qp = BuildDenseQp(config, s, kTiltForce);
+    for (int shrink = 0; shrink < 40; ++shrink) {
+      if ((SolveUnconstrained(qp).array() / qp.hi.array()).abs().maxCoeff() <= 0.9) break;
+      s *= 0.8;
+      qp = BuildDenseQp(config, s, kTiltForce);
+    }
+    const VectorXd u = SolveUnconstrained(qp);
+    ASSERT_LE((u.array() / qp.hi.array()).abs().maxCoeff(), 0.9) << index;
+    const MpcSolution sol = SolveOrFail(mpc, s, kTiltForce);
+    EXPECT_FALSE(sol.constrained) << index;
+    EXPECT_EQ(sol.iterations, 0) << index;
+    ExpectMatches(qp, u, sol, 1e-6, index++);
+  }
+}
+
+// A disturbance opposite the direction of travel toward a wall, and one along it.
+TEST(MpcReference, OffsetFreeMatchesDenseSolveWhenAWallIsActive) {
+  const auto config = WallsConfig();
+  const MpcReference mpc(config);
+  int wall_active = 0, index = 0;
+  for (const State& s : StatesNearAWall(8, 25)) {
+    for (const double sign : {1.0, -1.0}) {
+      const Disturbance d = sign * kTiltForce;
+      const DenseQp qp = BuildDenseQp(config, s, d);
+      VectorXd u, wall_multipliers;
+      ASSERT_TRUE(SolveWithWalls(qp, &u, &wall_multipliers)) << index;
+      ASSERT_TRUE(InsideBox(qp, u, 1e-9));
+      const bool active = wall_multipliers.maxCoeff() > 1e-6;
+      wall_active += active;
+      const MpcSolution sol = SolveOrFail(mpc, s, d);
+      if (active) {
+        EXPECT_TRUE(sol.constrained) << index;
+      }
+      ExpectMatches(qp, u, sol, 1e-6, index++);
+    }
+  }
+  EXPECT_GE(wall_active, 8);
+}
+
+// tests/peers/mpc_lsq_peer.py: SciPy's bounded least squares (BVLS) on the condensed QP, with its own model
+// (expm) and its own KKT check, run as a real process. Returns per state: w_0 and the number of active inputs.
+struct PeerAnswer {
+  Eigen::Vector3d w0;
+  int active = 0;
+};
+std::vector<PeerAnswer> SolveWithScipy(const pb::ExperimentConfig& config, const std::vector<State>& states,
+                                       const std::vector<Disturbance>& ds) {
+  const std::string dir = testing::TempDir("mpc_lsq");
+  const Weights w = WeightsOf(config);
+  std::ostringstream in;
+  in.precision(17);
+  in << config.platform().mass_kg() << ' ' << config.platform().inertia_kgm2() << ' ' << config.mpc().step_s() << ' '
+     << config.mpc().horizon_steps() << '\n'
+     << w.state.transpose() << '\n'
+     << w.input.transpose() << '\n'
+     << w.bound.transpose() << '\n'
+     << states.size() << '\n';
+  for (std::size_t i = 0; i < states.size(); ++i) {
+    State s = states[i];
+    s[kTheta] = std::remainder(s[kTheta], 2 * std::numbers::pi);
+    in << s.transpose() << ' ' << ds[i].transpose() << '\n';
+  }
+  const std::string in_path = testing::WriteText(dir, "in.txt", in.str()), out_path = dir + "/out.txt";
+  const auto run = testing::Shell("/usr/bin/python3 " + std::string(ZEROG_SOURCE_DIR) +
+                                  "/tests/peers/mpc_lsq_peer.py " + in_path + " " + out_path);
+  EXPECT_EQ(run.code, 0) << run.out;
+  std::istringstream out(testing::ReadText(out_path));
+  std::filesystem::remove_all(dir);
+  std::vector<PeerAnswer> answers;
+  for (std::size_t i = 0; i < states.size(); ++i) {
+    int status = 0;
+    double kkt = 1;
+    PeerAnswer a;
+    if (!(out >> status >> a.w0[0] >> a.w0[1] >> a.w0[2] >> a.active >> kkt)) {
+      ADD_FAILURE() << "peer answered " << answers.size() << " of " << states.size() << " states: " << run.out;
+      break;
+    }
+    EXPECT_GT(status, 0) << "state " << i;  // SciPy's own convergence
+    EXPECT_LT(kkt, 1e-9) << "state " << i;  // and the peer's KKT check of its answer
+    answers.push_back(a);
+  }
+  return answers;
+}
+
+TEST(MpcReference, OffsetFreeMatchesScipyBoundedLeastSquares) {
+  for (const auto& config : {testing::PaperConfig(), StressConfig()}) {
+    const MpcReference mpc(config);
+    const Eigen::Vector3d bound = WeightsOf(config).bound;
+    std::vector<State> states;
+    std::vector<Disturbance> ds;
+    // BVLS takes about a second per state where the box is partly active (the stress config): fewer of those.
+    const bool stress = config.mpc().input_weight(0) != testing::PaperConfig().mpc().input_weight(0);
+    for (const State& s : TrainingStates(stress ? 4 : 6, 26)) {
+      for (const Disturbance& d : {kTiltForce, Disturbance(-0.4, 0.3, -0.1), Disturbance(1.0, -2.0, 0.6)}) {
+        states.push_back(s);
+        ds.push_back(d);
+      }
+    }
+    const std::vector<PeerAnswer> peer = SolveWithScipy(config, states, ds);
+    ASSERT_EQ(peer.size(), states.size());
+    int constrained = 0, free = 0;
+    for (std::size_t i = 0; i < states.size(); ++i) {
+      const MpcSolution sol = SolveOrFail(mpc, states[i], ds[i]);
+      for (int j = 0; j < 3; ++j) EXPECT_NEAR(sol.input_lab[j], peer[i].w0[j], 1e-6 * bound[j]) << i << " " << j;
+      EXPECT_EQ(sol.constrained, peer[i].active > 0) << i;
+      constrained += peer[i].active > 0;
+      free += peer[i].active == 0;
+    }
+    EXPECT_GT(constrained, 0);
+    if (!stress) {
+      EXPECT_GT(free, 0);
+    }
+  }
+}
+
+// The nominal model pushed by a constant force: s_{k+1} = A s_k + B (u_k + d), u_k the MPC's physical input.
+std::vector<State> DisturbedLoop(const MpcReference& mpc, State s, const Disturbance& push, const Disturbance& d_plan,
+                                 int steps) {
+  std::vector<State> states{s};
+  for (int k = 0; k < steps; ++k) {
+    const MpcSolution sol = SolveOrFail(mpc, s, d_plan);
+    s = mpc.model().a * s + mpc.model().b * (sol.input_lab + push);
+    states.push_back(s);
+  }
+  return states;
+}
+
+TEST(MpcReference, OffsetFreeMpcSettlesAtZeroUnderAConstantForceWhereThePlainMpcDoesNot) {
+  const auto config = testing::PaperConfig();
+  const MpcReference mpc(config);
+  State s;
+  s << 0.6, -0.4, 0.05, 0.02, 0.3, 0;
+  const int steps = 3000;  // 300 s
+  const auto plain = DisturbedLoop(mpc, s, kTiltForce, Disturbance::Zero(), steps);
+  const auto offset_free = DisturbedLoop(mpc, s, kTiltForce, kTiltForce, steps);
+  const State& end_plain = plain.back();
+  const State& end_free = offset_free.back();
+  // Both have settled: the last 10 s moved neither by more than a nanometre (or nanoradian).
+  for (const auto* loop : {&plain, &offset_free})
+    EXPECT_LT(((*loop)[steps] - (*loop)[steps - 100]).cwiseAbs().maxCoeff(), 1e-9);
+  // The plain MPC holds where its feedback balances d: an offset along d on every axis.
+  const double offset[3] = {end_plain[kX], end_plain[kY], end_plain[kTheta]};
+  std::cout << "plain MPC's offset under d = " << kTiltForce.transpose() << ": x " << offset[0] << " m, y "
+            << offset[1] << " m, theta " << offset[2] << " rad\n";
+  for (int j = 0; j < 3; ++j) {
+    EXPECT_GT(std::abs(offset[j]), 1e-3) << j;
+    EXPECT_GT(offset[j] * kTiltForce[j], 0) << j;
+  }
+  // The offset-free one at the origin.
+  EXPECT_LT(end_free.cwiseAbs().maxCoeff(), 1e-6) << end_free.transpose();
+  // It holds the platform with the input that cancels d, and its derivative (with d in it) is the realized one.
+  const MpcSolution hold = SolveOrFail(mpc, end_free, kTiltForce);
+  EXPECT_NEAR((hold.input_lab + kTiltForce).norm(), 0, 1e-6);
+  EXPECT_LT(hold.derivative.cwiseAbs().maxCoeff(), 1e-6);
+}
+
+// The estimate ramps to the true force over the first 3 s, as an estimator's would; the warm solver follows the
+// same loop as the cold one, then fresh states.
+TEST(MpcReference, OffsetFreeSolveWarmMatchesSolveAlongAClosedLoop) {
+  const auto config = StressConfig();
+  const MpcReference cold(config);
+  MpcReference warm(config);
+  State s = TrainingStates(1, 27)[0];
+  int constrained = 0;
+  for (int k = 0; k < 150; ++k) {
+    const Disturbance d_hat = std::min(1.0, k / 30.0) * kTiltForce;
+    const MpcSolution a = SolveOrFail(cold, s, d_hat);
+    MpcSolution b;
+    std::string error;
+    ASSERT_TRUE(warm.SolveWarm(s, d_hat, &b, &error)) << error;
+    EXPECT_NEAR((a.input_lab - b.input_lab).norm(), 0, 1e-9) << k;
+    EXPECT_NEAR((a.derivative - b.derivative).norm(), 0, 1e-9) << k;
+    EXPECT_EQ(a.constrained, b.constrained) << k;
+    constrained += a.constrained;
+    s = cold.model().a * s + cold.model().b * (a.input_lab + kTiltForce);
+  }
+  EXPECT_GT(constrained, 10);
+  int index = 0;
+  for (const State& t : TrainingStates(20, 28)) {
+    const MpcSolution a = SolveOrFail(cold, t, -kTiltForce);
+    MpcSolution b;
+    std::string error;
+    ASSERT_TRUE(warm.SolveWarm(t, -kTiltForce, &b, &error)) << error;
+    EXPECT_NEAR((a.input_lab - b.input_lab).norm(), 0, 1e-9) << index++;
+  }
+}
+
+// |d| at or beyond the box: no input cancels it, the box in the net input no longer holds 0, and the plan is the
+// exact optimum of that QP (pushing back as the box allows), flagged, inside the physical box.
+TEST(MpcReference, OffsetFreeWithADisturbanceBeyondTheBoxPushesBackAsTheBoxAllows) {
+  const auto config = StressConfig();
+  const MpcReference mpc(config);
+  MpcReference warm(config);
+  const Eigen::Vector3d bound = mpc.model().input_bound;
+  int index = 0;
+  for (const Disturbance& d : {Disturbance(1.0, -2.0, 0.6), Disturbance(bound[0], 0, -bound[2]),
+                               Disturbance(50, -50, 10)}) {
+    for (const State& s : TrainingStates(6, 29)) {
+      const DenseQp qp = BuildDenseQp(config, s, d);
+      int active = 0;
+      const VectorXd u = SolveBoxActiveSet(qp, &active);
+      MpcSolution sol, warm_sol;
+      std::string error;
+      ASSERT_TRUE(mpc.Solve(s, d, &sol, &error)) << error;
+      ASSERT_TRUE(warm.SolveWarm(s, d, &warm_sol, &error)) << error;
+      EXPECT_TRUE(sol.disturbance_beyond_box) << index;
+      EXPECT_TRUE(sol.constrained) << index;
+      EXPECT_TRUE(sol.input_lab.allFinite() && sol.derivative.allFinite()) << index;
+      EXPECT_TRUE((sol.input_lab.cwiseAbs().array() <= bound.array()).all()) << sol.input_lab;
+      ExpectMatches(qp, u, sol, 1e-6, index);
+      ExpectMatches(qp, u, warm_sol, 1e-6, index++);
+    }
+  }
+  // Far beyond the box every axis pushes back fully against d.
+  const MpcSolution sol = SolveOrFail(mpc, State::Zero(), Disturbance(50, -50, 10));
+  EXPECT_LT((sol.input_lab - Eigen::Vector3d(-bound[0], bound[1], -bound[2])).norm(), 1e-12) << sol.input_lab;
+  // One axis beyond is flagged; all within is not.
+  EXPECT_TRUE(SolveOrFail(mpc, State::Zero(), Disturbance(0, 0, 1.1 * bound[2])).disturbance_beyond_box);
+  EXPECT_FALSE(SolveOrFail(mpc, State::Zero(), Disturbance(0.99 * bound[0], 0, 0)).disturbance_beyond_box);
+}
+
+// With walls, a disturbance beyond the box: the platform cannot stop, and within the 10 s horizon it reaches a
+// wall whatever it does. The walls move out to just past where pushing fully away from them reaches (computed here
+// from the dense model), which leaves the plan almost no freedom before that step: its first input on that axis
+// pushes away from the wall as hard as the box allows. (The dense reference cannot certify those QPs: the moved
+// walls sit 1 um from the box's vertex, where its KKT systems are singular.) Every solve succeeds, inside the box.
+// Here the wall that cannot be avoided is the one d drives the platform into; the next test has one behind d.
+TEST(MpcReference, OffsetFreeWithWallsAndADisturbanceBeyondTheBoxPushesAwayFromTheWallItCannotAvoid) {
+  const auto config = WallsConfig();
+  const MpcReference mpc(config);
+  const Eigen::Vector3d bound = mpc.model().input_bound;
+  int index = 0, checked = 0;
+  for (const State& s : StatesNearAWall(8, 30)) {
+    for (const double scale : {1.5, -1.5, 4.0, -4.0}) {
+      const Disturbance d = scale * bound.cwiseProduct(Eigen::Vector3d(1, 1, 0.5));
+      MpcSolution sol;
+      std::string error;
+      ASSERT_TRUE(mpc.Solve(s, d, &sol, &error)) << index << ": " << error;
+      EXPECT_TRUE(sol.disturbance_beyond_box);
+      EXPECT_TRUE(sol.constrained);
+      EXPECT_TRUE((sol.input_lab.cwiseAbs().array() <= bound.array()).all()) << sol.input_lab;
+      const DenseQp qp = BuildDenseQp(config, s, d);
+      const VectorXd all_low = qp.free - qp.gamma * bound.replicate(qp.n, 1);
+      const VectorXd all_high = qp.free + qp.gamma * bound.replicate(qp.n, 1);
+      for (int axis = 0; axis < 2; ++axis) {
+        bool past_high = false, past_low = false;  // even pushing fully away, it leaves the floor there
+        for (int k = 0; k < qp.n; ++k) {
+          past_high |= all_low[6 * k + axis] > qp.wall[axis];
+          past_low |= all_high[6 * k + axis] < -qp.wall[axis];
+        }
+        if (past_high == past_low) continue;  // both: the next test's case
+        const double away = past_high ? -bound[axis] : bound[axis];
+        EXPECT_NEAR(sol.input_lab[axis], away, 1e-3 * bound[axis]) << index << " axis " << axis;
+        ++checked;
+      }
+      ++index;
+    }
+  }
+  EXPECT_GE(checked, index);  // at least one axis of every state
+}
+
+// Heading for the -x wall, 4 cm away at 0.5 m/s, while d pushes toward +x with 4 times the box: even pushing with
+// d at full force the platform reaches the -x wall, and d then carries it into the +x wall within the horizon.
+// Walls on both sides bind; the plan brakes from the wall it is about to hit, as hard as the box allows.
+TEST(MpcReference, OffsetFreeBrakesFromTheNearWallWhenADisturbanceBeyondTheBoxDrivesItIntoBoth) {
+  const MpcReference mpc(WallsConfig());
+  const double ub = mpc.model().input_bound[0];
+  State s;
+  s << -2.15, 0, -0.5, 0, 0, 0;
+  const Disturbance d(4 * ub, 0, 0);
+  MpcSolution sol;
+  std::string error;
+  ASSERT_TRUE(mpc.Solve(s, d, &sol, &error)) << error;
+  EXPECT_TRUE(sol.disturbance_beyond_box);
+  EXPECT_TRUE(sol.constrained);
+  EXPECT_NEAR(sol.input_lab[0], ub, 1e-3 * ub);
+  EXPECT_LE(std::abs(sol.input_lab[0]), ub);
+  // The same state without the disturbance: only the -x wall, braking fully too.
+  ASSERT_TRUE(mpc.Solve(s, &sol, &error)) << error;
+  EXPECT_NEAR(sol.input_lab[0], ub, 1e-3 * ub);
+}
+
+TEST(MpcReference, ReportsANonFiniteDisturbanceInsteadOfSolving) {
+  const MpcReference mpc(testing::PaperConfig());
+  MpcReference warm(testing::PaperConfig());
+  const State s = State::Zero();
+  for (const double bad : {std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity()}) {
+    for (int j = 0; j < 3; ++j) {
+      Disturbance d = kTiltForce;
+      d[j] = bad;
+      MpcSolution sol;
+      std::string error;
+      EXPECT_FALSE(mpc.Solve(s, d, &sol, &error));
+      EXPECT_NE(error.find("disturbance is not finite"), std::string::npos) << error;
+      error.clear();
+      EXPECT_FALSE(warm.SolveWarm(s, d, &sol, &error));
+      EXPECT_NE(error.find("disturbance is not finite"), std::string::npos) << error;
+    }
+  }
 }
 
 }  // namespace

@@ -1,6 +1,8 @@
 // BM_MpcPaper: one MPC reference solve (eq. 9) at the paper config's weights, over states drawn from the
 // training distribution. BM_MpcConstrained: the same states with input_weight = [10, 10, 10], so that the input
-// bounds are active in most solves. One iteration = one solve.
+// bounds are active in most solves. BM_MpcOffsetFree / BM_MpcOffsetFreeConstrained: the same two, solved by the
+// offset-free MPC with a constant disturbance d = (0.25 N, -0.15 N, 0.02 N m) (the box in the net input is then
+// asymmetric). BM_MpcOffsetFreeZero: the offset-free overload with d = 0. One iteration = one solve.
 #include <benchmark/benchmark.h>
 
 #include <random>
@@ -23,14 +25,14 @@ std::vector<State> TrainingStates() {
   return states;
 }
 
-void RunSolves(benchmark::State& state, const pb::ExperimentConfig& config) {
+void RunSolves(benchmark::State& state, const pb::ExperimentConfig& config, const Disturbance* d = nullptr) {
   const MpcReference mpc(config);
   const std::vector<State> states = TrainingStates();
   MpcSolution sol;
   std::size_t k = 0;
   int64_t constrained = 0, iterations = 0, failed = 0;
   for (auto _ : state) {
-    failed += !mpc.Solve(states[k++ % kStates], &sol);
+    failed += d == nullptr ? !mpc.Solve(states[k++ % kStates], &sol) : !mpc.Solve(states[k++ % kStates], *d, &sol);
     benchmark::DoNotOptimize(sol);
     constrained += sol.constrained;
     iterations += sol.iterations;
@@ -52,6 +54,24 @@ void BM_MpcConstrained(benchmark::State& state) {
   RunSolves(state, config);
 }
 BENCHMARK(BM_MpcConstrained);
+
+const Disturbance kTiltForce(0.25, -0.15, 0.02);
+
+void BM_MpcOffsetFree(benchmark::State& state) { RunSolves(state, PaperConfig(), &kTiltForce); }
+BENCHMARK(BM_MpcOffsetFree);
+
+void BM_MpcOffsetFreeConstrained(benchmark::State& state) {
+  auto config = PaperConfig();
+  for (int j = 0; j < 3; ++j) config.mutable_mpc()->set_input_weight(j, 10);
+  RunSolves(state, config, &kTiltForce);
+}
+BENCHMARK(BM_MpcOffsetFreeConstrained);
+
+void BM_MpcOffsetFreeZero(benchmark::State& state) {
+  const Disturbance zero = Disturbance::Zero();
+  RunSolves(state, PaperConfig(), &zero);
+}
+BENCHMARK(BM_MpcOffsetFreeZero);
 
 }  // namespace
 }  // namespace zerog
