@@ -959,6 +959,7 @@ TEST(MpcReference, OffsetFreeMpcSettlesAtZeroUnderAConstantForceWhereThePlainMpc
     EXPECT_GT(offset[j] * kTiltForce[j], 0) << j;
   }
   // The offset-free one at the origin.
+  std::cout << "offset-free MPC's largest |state| after 300 s: " << end_free.cwiseAbs().maxCoeff() << "\n";
   EXPECT_LT(end_free.cwiseAbs().maxCoeff(), 1e-6) << end_free.transpose();
   // It holds the platform with the input that cancels d, and its derivative (with d in it) is the realized one.
   const MpcSolution hold = SolveOrFail(mpc, end_free, kTiltForce);
