@@ -7,7 +7,7 @@ set -euo pipefail
 packages=(
   build-essential cmake pkg-config
   libeigen3-dev
-  libzmq3-dev cppzmq-dev python3-zmq python3-numpy
+  libzmq3-dev cppzmq-dev python3-zmq python3-numpy python3-scipy
   libprotobuf-dev protobuf-compiler
   libceres-dev
   cyclonedds-dev cyclonedds-tools libssl-dev openssl
