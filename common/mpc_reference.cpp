@@ -5,7 +5,7 @@
 //   min sum_{k<N} qp p_{k+1}^2 + qv v_{k+1}^2 + r w_k^2,  lo <= w_k <= hi,  lo_k <= p_{k+1} <= hi_k (walls only).
 // The input box is [-ub, ub] for the plain MPC. The offset-free MPC solves the same problem in the net input
 // w = force + d (d: the estimated constant disturbance), whose box is [-ub, ub] shifted by d; so every bound check
-// reads the box as center +- half-width, and the symmetric case (center 0) does exactly the arithmetic it did before.
+// takes lo, hi (or center +- half-width) from the solve, and the symmetric case (center 0) makes the same decisions.
 // Per axis, in order of cost:
 //  1. Unconstrained: the finite-horizon Riccati gains give the plan from any step j on as a precomputed linear
 //     map of z_j (the "tail plans"). If the plan from z_0 is inside the box (and the walls) it is the answer:
