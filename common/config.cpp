@@ -168,6 +168,16 @@ void CheckEstimator(const pb::ExperimentConfig& config, Checker& c) {
     c.Positive("estimator.initial_force_n", e.initial_force_n());
     c.Positive("estimator.initial_torque_nm", e.initial_torque_nm());
   }
+  if (e.enabled()) {
+    c.NonNegative("estimator.integral_gain", e.integral_gain());
+    c.NonNegative("estimator.integral_torque_gain", e.integral_torque_gain());
+    c.NonNegative("estimator.integral_limit_n", e.integral_limit_n());
+    c.NonNegative("estimator.integral_limit_nm", e.integral_limit_nm());
+    c.NonNegative("estimator.integral_zone_m", e.integral_zone_m());
+    c.NonNegative("estimator.integral_zone_deg", e.integral_zone_deg());
+  }
+  if (e.feedforward() && !e.enabled())
+    c.Fail("estimator.feedforward", "true", "estimator.enabled (it cancels the estimator's disturbance)");
   if (config.mpc().offset_free() && !e.enabled())
     c.Fail("mpc.offset_free", "true", "estimator.enabled (the offset-free MPC plans with its disturbance)");
   const auto kind = config.observation();

@@ -41,6 +41,10 @@ DisturbanceEstimator::DisturbanceEstimator(const pb::ExperimentConfig& config) {
     axis.p0_rate = kInitialVelocityMps * kInitialVelocityMps;
     axis.p0_drift = e.initial_force_n() * e.initial_force_n();
   }
+  integral_gain_ = Eigen::Vector3d(e.integral_gain(), e.integral_gain(), e.integral_torque_gain());
+  integral_limit_ = Eigen::Vector3d(e.integral_limit_n(), e.integral_limit_n(), e.integral_limit_nm());
+  zone_m_ = e.integral_zone_m();
+  zone_rad_ = DegToRad(e.integral_zone_deg());
   Axis& turn = axes_[2];
   turn.mass = config.platform().inertia_kgm2();
   turn.r = DegToRad(e.attitude_noise_deg()) * DegToRad(e.attitude_noise_deg());
@@ -56,6 +60,7 @@ void DisturbanceEstimator::Reset() {
     axis.p.setZero();
   }
   command_body_.setZero();
+  correction_.setZero();
   pending_count_ = 0;
   last_time_s_ = 0;
   poses_ = 0;
@@ -106,6 +111,13 @@ void DisturbanceEstimator::AddPose(double time_s, double x, double y, double the
     Correct(axes_[0], x - axes_[0].z[0]);
     Correct(axes_[1], y - axes_[1].z[0]);
     Correct(axes_[2], WrapAngle(theta - axes_[2].z[0]));
+  }
+  if (ready()) {
+    // The integral correction, on the estimate (smoother than the pose), near the target only.
+    const double dt = time_s - last_time_s_;
+    const Vec3 at(axes_[0].z[0], axes_[1].z[0], WrapAngle(axes_[2].z[0]));
+    if (std::hypot(at[0], at[1]) <= zone_m_ && std::abs(at[2]) <= zone_rad_)
+      correction_ = (correction_ + integral_gain_.cwiseProduct(at) * dt).cwiseMax(-integral_limit_).cwiseMin(integral_limit_);
   }
   for (int i = applied; i < pending_count_; ++i) pending_[i - applied] = pending_[i];
   pending_count_ -= applied;

@@ -39,6 +39,9 @@ class DisturbanceEstimator {
   State state() const;
   // The estimated disturbance: lab-frame force (N) and torque (N m).
   Disturbance disturbance() const;
+  // What the controller cancels: the disturbance plus the integral correction (EstimatorParams.integral_gain).
+  Disturbance load() const { return disturbance() + correction_; }
+  const Disturbance& correction() const { return correction_; }
   // Standard deviations of the estimate's disturbance (N, N, N m), from the filter's covariance.
   Disturbance disturbance_std() const;
   double last_pose_time_s() const { return last_time_s_; }
@@ -72,6 +75,9 @@ class DisturbanceEstimator {
   int pending_count_ = 0;
   double last_time_s_ = 0;
   long poses_ = 0;
+  Disturbance correction_ = Disturbance::Zero();
+  Eigen::Vector3d integral_gain_ = Eigen::Vector3d::Zero(), integral_limit_ = Eigen::Vector3d::Zero();
+  double zone_m_ = 0, zone_rad_ = 0;
   long ignored_poses_ = 0, ignored_commands_ = 0;
 };
 

@@ -63,7 +63,7 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
     Sensed sensed;
     if (estimating) {
       sensed.state = estimator_->state();
-      sensed.disturbance = estimator_->disturbance();
+      sensed.disturbance = estimator_->load();
     } else {
       const Eigen::Vector3d p = noisy(truth[kX], truth[kY], truth[kTheta]);
       sensed.state = truth;

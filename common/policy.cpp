@@ -140,6 +140,8 @@ Status Policy::Load(const pb::PolicySnapshot& s) {
   }
   layers_ = std::move(layers);
   kind_ = SnapshotObservationKind(s);
+  feedforward_ = s.has_training_config() && s.training_config().estimator().enabled() &&
+                 s.training_config().estimator().feedforward();
   obs_mean_ = Eigen::Map<const Eigen::VectorXf>(s.obs_mean().data(), s.obs_mean_size());
   obs_std_ = Eigen::Map<const Eigen::VectorXf>(s.obs_std().data(), s.obs_std_size());
   input_ = Eigen::VectorXf::Zero(s.obs_mean_size());
@@ -165,8 +167,16 @@ Eigen::Vector3f Policy::Mean(const Observation& raw) {
   return *h;
 }
 
+Eigen::Vector3d Policy::Feedforward(const State& s, const Disturbance& d) const {
+  if (!feedforward_) return Eigen::Vector3d::Zero();
+  const double c = std::cos(s[kTheta]), sn = std::sin(s[kTheta]);
+  const Eigen::Vector3d body(c * d[0] + sn * d[1], -sn * d[0] + c * d[1], d[2]);
+  return -body.cwiseQuotient(action_scale_.cast<double>());
+}
+
 Eigen::Vector3d Policy::Act(const State& state, const Disturbance& disturbance) {
-  return Mean(Observe(kind_, state, disturbance)).cast<double>().cwiseMax(-1.0).cwiseMin(1.0);
+  const Eigen::Vector3d a = Mean(Observe(kind_, state, disturbance)).cast<double>() + Feedforward(state, disturbance);
+  return a.cwiseMax(-1.0).cwiseMin(1.0);
 }
 
 Eigen::Vector3d Policy::Wrench(const State& state, const Disturbance& disturbance) {

@@ -57,6 +57,10 @@ class Policy {
   // Act(...) * action_scale: body-frame [Fx, Fy, M] in N, N, N m.
   Eigen::Vector3d Wrench(const State& state, const Disturbance& disturbance = Disturbance::Zero());
 
+  // What the policy adds to its action when its training_config has estimator.feedforward: minus the disturbance
+  // in the body frame, over action_scale (the clip to [-1, 1] comes after the sum); zero otherwise.
+  Eigen::Vector3d Feedforward(const State& state, const Disturbance& disturbance) const;
+
   pb::ObservationKind observation_kind() const { return kind_; }
   const Eigen::Vector3f& log_std() const { return log_std_; }
   const Eigen::Vector3f& action_scale() const { return action_scale_; }
@@ -70,6 +74,7 @@ class Policy {
   };
   std::vector<Layer> layers_;
   pb::ObservationKind kind_ = pb::PAPER_STATE;
+  bool feedforward_ = false;
   Observation obs_mean_ = Observation::Zero(kPaperObservationSize);
   Observation obs_std_ = Observation::Ones(kPaperObservationSize);
   float obs_clip_ = 10.0f;

@@ -15,7 +15,8 @@ Status RolloutWorker::SetPolicy(const pb::PolicySnapshot& snapshot) { return pol
 Controller RolloutWorker::PolicyController() {
   const pb::ObservationKind kind = config_.observation();
   return [this, kind](const Sensed& sensed, const MpcSolution&, double) -> Action {
-    return policy_.Mean(Observe(kind, sensed.state, sensed.disturbance)).cast<double>();
+    return policy_.Mean(Observe(kind, sensed.state, sensed.disturbance)).cast<double>() +
+           policy_.Feedforward(sensed.state, sensed.disturbance);
   };
 }
 
@@ -46,7 +47,8 @@ pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
     for (float v : obs) t.add_observation(v);
     for (int i = 0; i < 3; ++i) t.add_action(a[i]);
     t.add_log_prob(-0.5f * eps.squaredNorm() - log_norm);
-    return a.cast<double>();  // the runner clips to [-1, 1]
+    // The runner clips to [-1, 1]; the log-probability is of the policy's own sample.
+    return a.cast<double>() + policy_.Feedforward(sensed.state, sensed.disturbance);
   };
   const EpisodeResult r = runner_.Run(conditions, sample, /*record=*/true);
 

@@ -46,7 +46,7 @@ int Scenario(const Contender& contender, const std::string& name, const std::str
 int Hold(const Contender& contender, const Args& args, bool json, const std::optional<PlatformTruth>& truth) {
   const double tilt = args.GetNumber("tilt-deg", 0, 0, 5);
   const double direction = args.GetNumber("tilt-dir-deg", 0, -360, 360);
-  const double duration = args.GetNumber("duration", 60, 1, 3600);
+  const double duration = args.GetNumber("duration", contender.config.success().test_time_limit_s(), 1, 3600);
   EpisodeConditions cond = HoldScenario(contender.config, tilt, direction, duration);
   if (truth) {
     const Eigen::Vector2d tilt_accel = cond.truth.tilt_accel_mps2;

@@ -21,7 +21,8 @@ Controller Contender::Make(std::shared_ptr<Policy>& holder) const {
   holder->Load(snapshot);
   Policy* p = holder.get();
   return [p](const Sensed& sensed, const MpcSolution&, double) -> Action {
-    return p->Mean(Observe(p->observation_kind(), sensed.state, sensed.disturbance)).cast<double>();
+    return p->Mean(Observe(p->observation_kind(), sensed.state, sensed.disturbance)).cast<double>() +
+           p->Feedforward(sensed.state, sensed.disturbance);
   };
 }
 

@@ -476,7 +476,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       bool have_estimate = have_pose && filter.Estimate(&estimate);
       if (estimator && estimator->ready() && have_estimate) {
         estimate = estimator->state();
-        disturbance = estimator->disturbance();
+        disturbance = estimator->load();
       }
       std::string verdict = "ok";
       if (!policy && !excitation) {
