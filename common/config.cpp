@@ -167,8 +167,6 @@ void CheckEstimator(const pb::ExperimentConfig& config, Checker& c) {
     c.Positive("estimator.torque_drift_nm", e.torque_drift_nm());
     c.Positive("estimator.initial_force_n", e.initial_force_n());
     c.Positive("estimator.initial_torque_nm", e.initial_torque_nm());
-  }
-  if (e.enabled()) {
     c.NonNegative("estimator.integral_gain", e.integral_gain());
     c.NonNegative("estimator.integral_torque_gain", e.integral_torque_gain());
     c.NonNegative("estimator.integral_limit_n", e.integral_limit_n());

@@ -83,6 +83,7 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
   bool stabilized_at_end = false;
   double late_error_sum = 0;
   int late_steps = 0;
+  bool awaiting_reach = true, left_range = false;  // for held
   for (int k = 0; k < max_steps; ++k) {
     const double t = k * dt;
     const State s = sim.state();
@@ -130,17 +131,20 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
     }
     const bool stabilized = IsStabilized(next, config_.success());
     if (stabilized && !result.reached) {
-      result.reached = result.held = true;
+      result.reached = true;
       result.reach_time_s = t + dt;
     }
-    if (result.reached && (next.head<2>().norm() > range_m || std::abs(WrapAngle(next[kTheta])) > range_rad))
-      result.held = false;
+    if (pushed) awaiting_reach = true;
+    if (stabilized && awaiting_reach) awaiting_reach = false;
+    else if (!awaiting_reach && (next.head<2>().norm() > range_m || std::abs(WrapAngle(next[kTheta])) > range_rad))
+      left_range = true;
     if (stabilized && result.stabilize_time_s < 0) result.stabilize_time_s = t + dt;
     if (!stabilized) result.stabilize_time_s = -1;
     stabilized_at_end = stabilized;
     if (stabilized && cond.end_on_success) break;
   }
   result.success = stabilized_at_end;
+  result.held = !awaiting_reach && !left_range;
   result.duration_s = result.step_count * dt;
   result.final_state = sim.state();
   // The final observation bootstraps the value; without the estimator it has always been the true state.

@@ -44,7 +44,9 @@ struct EpisodeResult {
   std::vector<StepRecord> steps;  // filled when recording
   bool success = false;           // ended on success (or, for a scripted scenario, stabilized at the end)
   bool reached = false;           // met the stabilization condition at some step
-  // Reached, and from then on to the end within the range (success.position_m, success.attitude_deg).
+  // Met the condition after the last push, and from then on to the end stayed within the range
+  // (success.position_m, success.attitude_deg). A push starts a new recovery, as in the paper's experiment;
+  // leaving the range without one is final.
   bool held = false;
   double reach_time_s = -1;       // when it first met the condition; -1 if never
   double stabilize_time_s = -1;   // since when the criteria hold without a break to the end; -1 if they don't

@@ -79,6 +79,9 @@ TEST(LabFloorConfig, EstimatorAndObservationAreCheckedTogether) {
   std::string error;
   config.mutable_estimator()->set_enabled(false);
   EXPECT_FALSE(ValidateConfig(config, &error));
+  EXPECT_NE(error.find("estimator.feedforward"), std::string::npos) << error;
+  config.mutable_estimator()->set_feedforward(false);
+  EXPECT_FALSE(ValidateConfig(config, &error));
   EXPECT_NE(error.find("mpc.offset_free"), std::string::npos) << error;
   config.mutable_mpc()->set_offset_free(false);
   EXPECT_FALSE(ValidateConfig(config, &error));

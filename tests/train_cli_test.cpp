@@ -294,25 +294,50 @@ TEST(ZerogEval, MpcBaselineTableOnRandomEpisodes) {
   }
 }
 
-// Held is stricter than reached, and the runner's verdicts are what the trajectory shows.
-TEST(EpisodeRunnerHeld, HeldMeansReachedAndThenInRangeToTheEnd) {
+// Held is stricter than reached: after the last push the episode must reach the condition again and then stay in
+// the range to the end; leaving the range without a push is final. The verdicts are what the trajectory shows.
+TEST(EpisodeRunnerHeld, HeldMeansReachedAfterTheLastPushAndThenInRangeToTheEnd) {
   auto config = testing::NominalConfig();
   EpisodeRunner runner(config);
   EpisodeConditions cond = SampleConditions(config, 11, false);
   cond.end_on_success = false;
   cond.time_limit_s = 40;
-  const EpisodeResult held = runner.Run(cond, MpcController(config), true);
+  const Controller mpc = MpcController(config);
+  const EpisodeResult held = runner.Run(cond, mpc, true);
   ASSERT_TRUE(held.reached);
   EXPECT_TRUE(held.held);
-  // Pushed hard after it stabilized: it reached, but left the range.
-  cond.pushes = {{held.reach_time_s + 1.0, {0.3, 0.0}, 0.0}};
-  const EpisodeResult pushed = runner.Run(cond, MpcController(config), true);
-  EXPECT_TRUE(pushed.reached);
-  EXPECT_FALSE(pushed.held);
-  double worst_after = 0;
-  for (const StepRecord& s : pushed.steps)
-    if (s.time_s >= pushed.reach_time_s) worst_after = std::max(worst_after, s.state.head<2>().norm());
-  EXPECT_GT(worst_after, config.success().position_m());
+  const double range_m = config.success().position_m();
+  auto worst_after = [](const EpisodeResult& r, double from_s) {
+    double worst = 0;
+    for (const StepRecord& s : r.steps)
+      if (s.time_s >= from_s) worst = std::max(worst, s.state.head<2>().norm());
+    return worst;
+  };
+
+  // Pushed hard after it stabilized: it leaves the range, comes back and holds to the end.
+  EpisodeConditions pushed_cond = cond;
+  pushed_cond.pushes = {{held.reach_time_s + 1.0, {0.3, 0.0}, 0.0}};
+  const EpisodeResult pushed = runner.Run(pushed_cond, mpc, true);
+  EXPECT_GT(worst_after(pushed, held.reach_time_s + 1.0), range_m);
+  EXPECT_TRUE(pushed.success);
+  EXPECT_TRUE(pushed.held);
+
+  // The same push 1 s before the end: no time to come back.
+  pushed_cond.pushes = {{cond.time_limit_s - 1.0, {0.3, 0.0}, 0.0}};
+  const EpisodeResult late = runner.Run(pushed_cond, mpc, true);
+  EXPECT_TRUE(late.reached);
+  EXPECT_FALSE(late.held);
+
+  // No push, but the controller lets go 1 s after it reached: it drifts out of the range, which is final.
+  const double let_go_s = held.reach_time_s + 1.0;
+  const Controller letting_go = [&](const Sensed& s, const MpcSolution& m, double t) -> Action {
+    return t < let_go_s ? mpc(s, m, t) : Action(0.3, 0.0, 0.0);
+  };
+  const EpisodeResult lost = runner.Run(cond, letting_go, true);
+  EXPECT_TRUE(lost.reached);
+  EXPECT_GT(worst_after(lost, let_go_s), range_m);
+  EXPECT_FALSE(lost.held);
+
   // Never controlled: never reached, so never held.
   const EpisodeResult drift = runner.Run(cond, ZeroController(), false);
   EXPECT_FALSE(drift.reached);
