@@ -39,8 +39,8 @@ fuzz: fuzz-deps
 	@FUZZ_RUNS=$(FUZZ_RUNS) bash tests/fuzz/run.sh $(FUZZ_BUILD) $(FUZZ_SECONDS) $(FUZZ_TARGETS)
 
 # make test-sanitize: the whole suite built with AddressSanitizer and UndefinedBehaviorSanitizer in its own build
-# folder; any report fails the test (child processes are sanitized too). The HIL test's trained policy is taken
-# from $(BUILD)'s test cache when make test left one there (training it under ASan would take far longer).
+# folder; any report fails the test (child processes are sanitized too). The HIL tests' trained policies are taken
+# from $(BUILD)'s test cache when make test left them there (training under ASan would take far longer).
 # SANITIZE_CTEST_ARGS passes on to ctest (e.g. -R Config).
 SANITIZE_BUILD ?= build-sanitize
 SANITIZE_CTEST_ARGS ?=
@@ -54,8 +54,9 @@ test-sanitize: deps
 	@cmake -S . -B $(SANITIZE_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g -DNDEBUG" \
 	  -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -g -DNDEBUG" -DZEROG_SANITIZE=ON >/dev/null
 	@$(SANITIZE_ENV) cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target zerog-tests
-	@if [ -f $(BUILD)/test-cache/hil-run/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/hil-run/policy.pb ]; then \
-	  mkdir -p $(SANITIZE_BUILD)/test-cache/hil-run && cp $(BUILD)/test-cache/hil-run/policy.pb $(SANITIZE_BUILD)/test-cache/hil-run/; fi
+	@for run in hil-run hil-lab-run; do \
+	  if [ -f $(BUILD)/test-cache/$$run/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/$$run/policy.pb ]; then \
+	    mkdir -p $(SANITIZE_BUILD)/test-cache/$$run && cp $(BUILD)/test-cache/$$run/policy.pb $(SANITIZE_BUILD)/test-cache/$$run/; fi; done
 	$(SANITIZE_ENV) ctest --test-dir $(SANITIZE_BUILD) --output-on-failure -j $(JOBS) $(SANITIZE_CTEST_ARGS)
 
 clean:
