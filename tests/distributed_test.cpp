@@ -451,37 +451,71 @@ TEST(DistributedStragglers, AWorkerThatRefusesAPolicyTellsTheLearnerAndItsEpisod
 
 // Every bound a worker's message can cross, crossed by a pyzmq peer beside a real worker: each is answered
 // with a Reject naming it, and the run completes with the in-process policy.
-TEST(DistributedBounds, APeerPastEveryBoundIsRejectedAndTheRunGoesOn) {
-  const std::string dir = TempDir("dist_bounds");
+// One bound per test: a pyzmq peer beside a real worker sends one message past it and gets the Reject that names
+// it; the run goes on to the policy of an in-process run. Every peer ends with a Decline of 2^64 - 1 episodes,
+// the bound on counts: the learner intersects it with what the peer owes and re-runs those elsewhere.
+struct PeerBound {
+  std::string name;      // the peer's case
+  std::string counter;   // the learner's counter that the message adds to
+  // The learner's answer, given the longest episode the time limit allows.
+  std::function<std::string(long steps)> answer;
+};
+
+void PrintTo(const PeerBound& bound, std::ostream* os) { *os << bound.name; }
+
+class DistributedPeerBounds : public ::testing::TestWithParam<PeerBound> {};
+
+TEST_P(DistributedPeerBounds, ThePeersMessageIsRejectedWithTheBoundAndTheRunGoesOn) {
+  const PeerBound& bound = GetParam();
+  const std::string dir = TempDir("dist_bound_" + bound.name);
   const std::string config = TinyConfig(dir);
   const pb::ExperimentConfig loaded = LoadConfig(config);
   const long steps = std::lround(loaded.success().train_time_limit_s() / loaded.control_period_s());
   const std::uint64_t reference = InProcessChecksum(dir, config, 30);
   // Without backup tasks (and with a long worker timeout) the first batch needs the peer's episodes until its
-  // final Decline: the run is still on while it crosses every bound. It then heartbeats that it holds nothing.
+  // final Decline: the run is still on while it crosses the bound. It then heartbeats that it holds nothing.
   Cluster c = StartCluster(dir, config, 30, 0,
                            {"--max-message-mib", "1", "--max-workers", "2", "--wait-workers", "2", "--backup-factor", "0",
                             "--worker-timeout", "10"});
   c.workers.push_back(StartWorker(c.endpoint, dir + "/worker0.log"));
-  auto peer = StartPeer({"bounds", c.endpoint, "bad-peer", std::to_string(steps + 1), std::to_string(1536 * 1024)},
-                        dir + "/peer.log");
+  auto peer = StartPeer(
+      {"bounds", c.endpoint, "bad-peer", std::to_string(steps + 1), std::to_string(1536 * 1024), bound.name},
+      dir + "/peer.log");
   ASSERT_EQ(peer->Wait(60), 0) << peer->log();
   const std::string out = peer->log();
-  for (const std::string& line :
-       {std::string("long-id OUT_OF_BOUNDS Hello.worker_id is 300 bytes and Hello.host 9, expected at most 255 each"),
-        std::string("long-host OUT_OF_BOUNDS Hello.worker_id is 8 bytes and Hello.host 1000, expected at most 255"),
-        std::string("too-many-workers OUT_OF_BOUNDS already 2 workers, expected at most 2 (--max-workers)"),
-        "too-many-steps INVALID_TRAJECTORY " + std::to_string(steps + 1) + " steps, more than the time limit allows (" +
-            std::to_string(steps) + " = success.train_time_limit_s / control_period_s)",
-        std::string("oversized OVERSIZED message larger than 1048576 bytes"), std::string("garbage MALFORMED not a zerog.pb.Envelope"), std::string("done")})
-    EXPECT_NE(out.find(line), std::string::npos) << line << "\n" << out;
+  const std::string expected = bound.name + " " + bound.answer(steps);
+  EXPECT_NE(out.find(expected), std::string::npos) << expected << "\n" << out;
+  EXPECT_NE(out.find("done"), std::string::npos) << out;
   ExpectCleanEnd(c);
   const std::string log = c.learner->log();
   EXPECT_NE(log.find("worker bad-peer declined episodes 0 +18446744073709551615 of policy version 0"),
             std::string::npos) << log;
-  EXPECT_EQ(CounterValue(log, "out of bounds"), 3u) << log;
+  EXPECT_EQ(CounterValue(log, bound.counter), 1u) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
+
+INSTANTIATE_TEST_SUITE_P(
+    EveryBound, DistributedPeerBounds,
+    ::testing::Values(
+        PeerBound{"long-id", "out of bounds",
+                  [](long) { return "OUT_OF_BOUNDS Hello.worker_id is 300 bytes and Hello.host 9, expected at most 255 each"; }},
+        PeerBound{"long-host", "out of bounds",
+                  [](long) { return "OUT_OF_BOUNDS Hello.worker_id is 8 bytes and Hello.host 1000, expected at most 255"; }},
+        PeerBound{"too-many-workers", "out of bounds",
+                  [](long) { return "OUT_OF_BOUNDS already 2 workers, expected at most 2 (--max-workers)"; }},
+        PeerBound{"too-many-steps", "invalid trajectories",
+                  [](long steps) {
+                    return "INVALID_TRAJECTORY " + std::to_string(steps + 1) +
+                           " steps, more than the time limit allows (" + std::to_string(steps) +
+                           " = success.train_time_limit_s / control_period_s)";
+                  }},
+        PeerBound{"oversized", "oversized", [](long) { return "OVERSIZED message larger than 1048576 bytes"; }},
+        PeerBound{"garbage", "malformed", [](long) { return "MALFORMED not a zerog.pb.Envelope"; }}),
+    [](const ::testing::TestParamInfo<PeerBound>& info) {
+      std::string name;
+      for (char ch : info.param.name) name += ch == '-' ? '_' : ch;
+      return name;
+    });
 
 TEST(DistributedBounds, LearnerOptionsAndConfigsOutsideTheBoundsAreOneLineAndExitCode2) {
   const std::string dir = TempDir("dist_bound_args");

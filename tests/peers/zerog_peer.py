@@ -6,9 +6,11 @@ messages it needs are hand-encoded, so it depends on nothing of zerog's.
                                         and never a Trajectory (a stuck worker)
   zerog_peer.py idle ENDPOINT ID        the same, but its heartbeats say honestly that it holds nothing
                                         (a worker that dropped its episodes without telling)
-  zerog_peer.py bounds ENDPOINT ID STEPS OVERSIZE_BYTES
-                                        sends one message past each bound, prints what the learner answered
-                                        ("CASE REASON DETAIL"), then behaves like idle
+  zerog_peer.py bounds ENDPOINT ID STEPS OVERSIZE_BYTES [CASE]
+                                        sends one message past each bound (or only CASE's: long-id, long-host,
+                                        too-many-workers, too-many-steps, oversized, garbage), prints what the
+                                        learner answered ("CASE REASON DETAIL"), then a Decline of 2^64 - 1
+                                        episodes (the bound on counts), then behaves like idle
 
 Every mode runs until the learner's Shutdown and then prints "assigned N episodes".
 """
@@ -186,13 +188,24 @@ def serve(s, seen, honest):
             last_beat = time.monotonic()
 
 
-def bounds(endpoint, worker_id, steps, oversize):
+BOUND_CASES = ("long-id", "long-host", "too-many-workers", "too-many-steps", "oversized", "garbage")
+
+
+def bounds(endpoint, worker_id, steps, oversize, only=None):
+    if only is not None and only not in BOUND_CASES:
+        print("unknown case %r, expected one of %s" % (only, ", ".join(BOUND_CASES)), file=sys.stderr)
+        return 2
     context = zmq.Context()
     s = socket(context, endpoint, worker_id)
 
     seen = Seen()
 
+    def wanted(case):
+        return only is None or only == case
+
     def answer(case, message):
+        if not wanted(case):
+            return
         s.send(message)
         number, fields = await_body(s, {9}, 10, seen)
         if number != 9:
@@ -212,13 +225,13 @@ def bounds(endpoint, worker_id, steps, oversize):
         print("no Assignment", flush=True)
         return 1
     version, episode = first(fields, 1), first(fields, 2)
-    # One more worker than --max-workers allows.
-    extra = socket(context, endpoint, worker_id + "-extra")
-    extra.send(hello(worker_id + "-extra"))
-    number, fields = await_body(extra, {3, 9}, 10)
-    print("too-many-workers %s %s" % (REJECT_REASONS.get(first(fields, 1), "?") if number == 9 else "NO_REJECT",
-                                      first(fields, 2, b"").decode()), flush=True)
-    extra.close()
+    if wanted("too-many-workers"):  # one more worker than --max-workers allows
+        extra = socket(context, endpoint, worker_id + "-extra")
+        extra.send(hello(worker_id + "-extra"))
+        number, fields = await_body(extra, {3, 9}, 10)
+        print("too-many-workers %s %s" % (REJECT_REASONS.get(first(fields, 1), "?") if number == 9 else "NO_REJECT",
+                                          first(fields, 2, b"").decode()), flush=True)
+        extra.close()
     answer("too-many-steps", trajectory(version, episode, steps))
     answer("oversized", envelope(2, field_bytes(1, b"y" * oversize)))
     answer("garbage", b"\xff\xff\xff garbage")
@@ -234,7 +247,7 @@ def main(argv):
     if mode in ("silent", "idle"):
         return stay_silent(argv[2], argv[3], honest=(mode == "idle"))
     if mode == "bounds":
-        return bounds(argv[2], argv[3], int(argv[4]), int(argv[5]))
+        return bounds(argv[2], argv[3], int(argv[4]), int(argv[5]), argv[6] if len(argv) > 6 else None)
     print(__doc__, file=sys.stderr)
     return 2
 
