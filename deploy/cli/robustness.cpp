@@ -76,12 +76,15 @@ bool Heatmap(const std::vector<Row>& rows, const std::string& controller, const 
   int x = 0;
   for (double m : kMassChanges)
     for (Nozzles n : kNozzleCases) {
-      char label[64];
-      std::snprintf(label, sizeof label, "%s'm %+.0f%%\\n%s' %d", x ? ", " : "", 100 * m, NozzleName(n), x);
+      // Tic labels are formats to gnuplot: every % is written %%.
+      std::string name = NozzleName(n);
+      for (std::size_t at = name.find('%'); at != std::string::npos; at = name.find('%', at + 2)) name.insert(at, "%");
+      char label[96];
+      std::snprintf(label, sizeof label, "%s\"m %+.0f%%%%\\n%s\" %d", x ? ", " : "", 100 * m, name.c_str(), x);
       g << label;
       ++x;
     }
-  g << ")\nset xlabel 'mass and inertia, nozzles'\n"
+  g << ")\nset bmargin 5\nset xlabel 'mass and inertia, nozzles' offset 0,-1\n"
     << "plot '" << data << "' matrix with image notitle, '' matrix using 1:2:(sprintf('%.0f', $3)) with labels "
     << "notitle\n";
   return RunGnuplot(g.str(), error);
