@@ -499,7 +499,15 @@ TEST(DisturbanceEstimator, RefusesANonPositiveNoiseOrMassNamingTheField) {
 // exponentials for F, G and Q instead of the closed form). Both run the same event stream: commands between
 // poses (several in one interval, one dated in the past), a pose gap, bad poses, a spin through +-pi, a reset.
 TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
-  const auto config = EstimatorConfig();
+  auto config = EstimatorConfig();
+  // The integral correction too: a zone that the drifting, spinning truth enters and leaves, a limit it reaches.
+  auto* integral = config.mutable_estimator();
+  integral->set_integral_gain(0.1);
+  integral->set_integral_torque_gain(0.05);
+  integral->set_integral_limit_n(0.2);
+  integral->set_integral_limit_nm(0.01);
+  integral->set_integral_zone_m(0.8);
+  integral->set_integral_zone_deg(90);
   const std::string dir = testing::TempDir("estimator_reference");
   std::ostringstream events;
   events << std::setprecision(17);
@@ -513,9 +521,15 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
          << "param,estimator.force_drift_n," << e.force_drift_n() << "\n"
          << "param,estimator.torque_drift_nm," << e.torque_drift_nm() << "\n"
          << "param,estimator.initial_force_n," << e.initial_force_n() << "\n"
-         << "param,estimator.initial_torque_nm," << e.initial_torque_nm() << "\n";
+         << "param,estimator.initial_torque_nm," << e.initial_torque_nm() << "\n"
+         << "param,estimator.integral_gain," << e.integral_gain() << "\n"
+         << "param,estimator.integral_torque_gain," << e.integral_torque_gain() << "\n"
+         << "param,estimator.integral_limit_n," << e.integral_limit_n() << "\n"
+         << "param,estimator.integral_limit_nm," << e.integral_limit_nm() << "\n"
+         << "param,estimator.integral_zone_m," << e.integral_zone_m() << "\n"
+         << "param,estimator.integral_zone_deg," << e.integral_zone_deg() << "\n";
   DisturbanceEstimator est(config);
-  std::vector<std::array<double, 13>> ours;
+  std::vector<std::array<double, 16>> ours;
   const auto command = [&](double t, const Wrench& w) {
     events << "command," << t << "," << w[0] << "," << w[1] << "," << w[2] << "\n";
     est.Command(t, w);
@@ -524,8 +538,9 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
     events << "pose," << t << "," << x << "," << y << "," << theta << "\n";
     est.AddPose(t, x, y, theta);
     const State s = est.state();
-    const Disturbance d = est.disturbance(), sd = est.disturbance_std();
-    ours.push_back({t, s[0], s[1], s[2], s[3], s[4], s[5], d[0], d[1], d[2], sd[0], sd[1], sd[2]});
+    const Disturbance d = est.disturbance(), sd = est.disturbance_std(), load = est.load();
+    ours.push_back({t, s[0], s[1], s[2], s[3], s[4], s[5], d[0], d[1], d[2], sd[0], sd[1], sd[2], load[0], load[1],
+                    load[2]});
   };
   ModelTruth truth = NominalTruth(config);
   truth.load << 0.15, -0.1, 0.01;
@@ -560,6 +575,17 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
       est.Reset();
     }
   }
+  // The stream exercises the correction: the torque's reaches its limit; the force's grows and is then held
+  // below its limit once the platform has left the zone.
+  double largest_torque = 0;
+  int held_rows = 0;
+  for (std::size_t i = 1; i < ours.size(); ++i) {
+    largest_torque = std::max(largest_torque, std::abs(ours[i][15] - ours[i][9]));
+    const double cx = ours[i][13] - ours[i][7], previous = ours[i - 1][13] - ours[i - 1][7];
+    if (cx != 0 && std::abs(cx - previous) < 1e-15 && std::abs(cx) < integral->integral_limit_n()) ++held_rows;
+  }
+  EXPECT_NEAR(largest_torque, integral->integral_limit_nm(), 1e-12);
+  EXPECT_GT(held_rows, 100) << "rows with the force correction held outside the zone";
   const std::string events_path = testing::WriteText(dir, "events.csv", events.str());
   const std::string out_path = dir + "/estimates.csv";
   const auto result = testing::Shell("/usr/bin/python3 " + std::string(ZEROG_SOURCE_DIR) +
@@ -570,12 +596,14 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
   std::size_t row = 0;
   double worst = 0;
   // Relative to the value, or to the quantity's scale where the value is smaller: 1 mm, 1 mm/s, 1 mrad, 1 mN.
-  const std::array<double, 13> floor = {1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3};
+  std::array<double, 16> floor;
+  floor.fill(1e-3);
+  floor[0] = 1;
   for (; std::getline(in, line); ++row) {
     ASSERT_LT(row, ours.size()) << line;
     std::stringstream fields(line);
     std::string field;
-    for (int c = 0; c < 13; ++c) {
+    for (int c = 0; c < 16; ++c) {
       ASSERT_TRUE(std::getline(fields, field, ',')) << line;
       const double theirs = std::stod(field), mine = ours[row][c];
       double diff = std::abs(theirs - mine);

@@ -91,6 +91,11 @@ class Estimator:
         self.axes = [force(), force(),
                      Axis(j, e("attitude_noise_deg") * math.pi / 180, e("torque_noise_nm") ** 2,
                           e("torque_drift_nm") ** 2, math.pi / 18, e("initial_torque_nm"))]
+        # The integral correction c (absent parameters are 0: no correction).
+        i = lambda name: params.get("estimator." + name, 0.0)
+        self.gain = np.array([i("integral_gain"), i("integral_gain"), i("integral_torque_gain")])
+        self.limit = np.array([i("integral_limit_n"), i("integral_limit_n"), i("integral_limit_nm")])
+        self.zone_m, self.zone_rad = i("integral_zone_m"), i("integral_zone_deg") * math.pi / 180
         self.reset()
 
     def reset(self):
@@ -98,6 +103,7 @@ class Estimator:
         self.t0 = 0.0
         self.command = np.zeros(3)
         self.pending = []  # (t_c, wrench), not yet in force, in time order
+        self.c = np.zeros(3)
 
     def add_command(self, t, wrench):
         if not (math.isfinite(t) and all(math.isfinite(v) for v in wrench)):
@@ -139,12 +145,16 @@ class Estimator:
         for i, (axis, value) in enumerate(zip(self.axes, pose)):
             y = value - axis.z[0]
             axis.correct(wrap(y) if i == 2 else y)
+        at = np.array([self.axes[0].z[0], self.axes[1].z[0], wrap(self.axes[2].z[0])])
+        if math.hypot(at[0], at[1]) <= self.zone_m and abs(at[2]) <= self.zone_rad:
+            self.c = np.clip(self.c + self.gain * at * (t - self.t0), -self.limit, self.limit)
         self.t0 = t
 
     def row(self):
         x, y, th = self.axes
-        return [x.z[0], y.z[0], x.z[1], y.z[1], wrap(th.z[0]), th.z[1], x.z[2], y.z[2], th.z[2],
-                math.sqrt(x.P[2, 2]), math.sqrt(y.P[2, 2]), math.sqrt(th.P[2, 2])]
+        d = np.array([x.z[2], y.z[2], th.z[2]])
+        return [x.z[0], y.z[0], x.z[1], y.z[1], wrap(th.z[0]), th.z[1], *d,
+                math.sqrt(x.P[2, 2]), math.sqrt(y.P[2, 2]), math.sqrt(th.P[2, 2]), *(d + self.c)]
 
 
 def main():
