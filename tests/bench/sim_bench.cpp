@@ -1,10 +1,12 @@
 // BM_SimStep: one 0.1 s control step of the platform with 8 nozzles through their PWPF modulators at the
-// default modulation rate (one iteration = one step).
+// default modulation rate (one iteration = one step). BM_EstimatorPose: one motion-capture pose through the
+// disturbance estimator, with a command every 24 poses as at 240 Hz and 10 Hz.
 #include <benchmark/benchmark.h>
 
 #include <random>
 
 #include "common/config.h"
+#include "common/disturbance_estimator.h"
 #include "common/platform.h"
 #include "common/thrusters.h"
 #include "common/uncertainty.h"
@@ -61,6 +63,28 @@ void BM_SimStepWithValveDelays(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_SimStepWithValveDelays);
+
+// The lab config's estimator on a noisy, slowly moving pose stream (one iteration = one pose).
+void BM_EstimatorPose(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt");
+  DisturbanceEstimator estimator(config);
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> noise(0, 0.001);
+  std::uniform_real_distribution<double> u(-1, 1);
+  const double dt = 1.0 / config.estimator().pose_rate_hz();
+  long k = 0;
+  for (auto _ : state) {
+    const double t = k * dt;
+    if (k % 24 == 0) estimator.Command(t, Wrench(0.3 * u(rng), 0.3 * u(rng), 0.05 * u(rng)));
+    estimator.AddPose(t, 0.01 * std::sin(0.3 * t) + noise(rng), noise(rng), 0.002 * std::cos(0.2 * t) + noise(rng));
+    benchmark::DoNotOptimize(estimator.load());
+    if (++k == 240 * 600) {  // every 10 minutes of poses, from the start again
+      estimator.Reset();
+      k = 0;
+    }
+  }
+}
+BENCHMARK(BM_EstimatorPose);
 
 }  // namespace
 }  // namespace zerog
