@@ -368,6 +368,25 @@ std::vector<Recovery> Pushes(const std::string& summary_json) {
   return out;
 }
 
+// The zerog eval report of the agent's telemetry log, then both it and the simulator's truth: four pushes, each
+// recovered and within the range at the end of its window.
+void ExpectFourPushesRecovered(const std::string& dir, const std::string& config) {
+  const auto report = Zerog("eval --telemetry " + dir + "/edge.csv --config " + config +
+                            " --scenario paper-disturbance --out " + dir + "/telemetry");
+  ASSERT_EQ(report.code, 0) << report.out;
+  std::printf("from the agent's telemetry:\n%s", report.out.c_str());
+  for (const std::string& source : {dir + "/truth", dir + "/telemetry"}) {
+    const auto pushes = Pushes(source + "/summary.json");
+    ASSERT_EQ(pushes.size(), 4u) << source;
+    for (std::size_t i = 0; i < pushes.size(); ++i) {
+      EXPECT_TRUE(pushes[i].recovered) << source << " push " << i + 1;
+      EXPECT_LE(pushes[i].position_m, 0.05) << source << " push " << i + 1;
+      EXPECT_LE(pushes[i].attitude_deg, 5.0) << source << " push " << i + 1;
+    }
+    EXPECT_TRUE(fs::exists(source + "/errors.png") && fs::exists(source + "/nozzles.png")) << source;
+  }
+}
+
 TEST(Edge, LeavingTheSafeAreaClosesAllValvesAndLatches) {
   const std::uint32_t domain = 106;
   const std::string dir = TempDir("edge_area");
@@ -411,20 +430,7 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   EXPECT_EQ(agent.Stop(), 0);
   std::printf("%s%s", ReadText(dir + "/sim.log").c_str(), ReadText(dir + "/edge.log").c_str());
   // The same report as zerog eval, from what the agent logged.
-  const auto report = Zerog("eval --telemetry " + dir + "/edge.csv --config " + PaperConfigPath() +
-                            " --scenario paper-disturbance --out " + dir + "/telemetry");
-  ASSERT_EQ(report.code, 0) << report.out;
-  std::printf("from the agent's telemetry:\n%s", report.out.c_str());
-  for (const std::string& source : {dir + "/truth", dir + "/telemetry"}) {
-    const auto pushes = Pushes(source + "/summary.json");
-    ASSERT_EQ(pushes.size(), 4u) << source;
-    for (std::size_t i = 0; i < pushes.size(); ++i) {
-      EXPECT_TRUE(pushes[i].recovered) << source << " push " << i + 1;
-      EXPECT_LE(pushes[i].position_m, 0.05) << source << " push " << i + 1;
-      EXPECT_LE(pushes[i].attitude_deg, 5.0) << source << " push " << i + 1;
-    }
-    EXPECT_TRUE(fs::exists(source + "/errors.png") && fs::exists(source + "/nozzles.png")) << source;
-  }
+  ExpectFourPushesRecovered(dir, PaperConfigPath());
   // The log's contract with system identification: the pose as received and the nozzles' open fractions.
   const std::string log = ReadText(dir + "/edge.csv");
   EXPECT_EQ(log.rfind("time_s,x,y,theta,n0,n1,n2,n3,n4,n5,n6,n7,", 0), 0u);
@@ -453,19 +459,7 @@ TEST(Edge, HardwareInTheLoopHoldsOnATiltedFloorWithTheEstimator) {
   ASSERT_EQ(sim.Wait(600), 0) << ReadText(dir + "/sim.log");  // a hang guard
   EXPECT_EQ(agent.Stop(), 0);
   std::printf("%s%s", ReadText(dir + "/sim.log").c_str(), ReadText(dir + "/edge.log").c_str());
-  const auto report = Zerog("eval --telemetry " + dir + "/edge.csv --config " + LabConfigPath() +
-                            " --scenario paper-disturbance --out " + dir + "/telemetry");
-  ASSERT_EQ(report.code, 0) << report.out;
-  std::printf("from the agent's telemetry:\n%s", report.out.c_str());
-  for (const std::string& source : {dir + "/truth", dir + "/telemetry"}) {
-    const auto pushes = Pushes(source + "/summary.json");
-    ASSERT_EQ(pushes.size(), 4u) << source;
-    for (std::size_t i = 0; i < pushes.size(); ++i) {
-      EXPECT_TRUE(pushes[i].recovered) << source << " push " << i + 1;
-      EXPECT_LE(pushes[i].position_m, 0.05) << source << " push " << i + 1;
-      EXPECT_LE(pushes[i].attitude_deg, 5.0) << source << " push " << i + 1;
-    }
-  }
+  ExpectFourPushesRecovered(dir, LabConfigPath());
 }
 
 // System identification over the whole chain: the agent flies the excitation against the platform simulator's
