@@ -27,17 +27,17 @@ struct Sensed {
 };
 
 struct StepRecord {
-  double time_s = 0;          // at the start of the step
-  State state;                // true state at the start of the step
-  State observed;             // what the controller saw (Sensed::state)
-  Disturbance disturbance;    // and the disturbance it was told
-  Action action;              // normalized action the controller chose
-  Wrench wrench_body;         // the wrench it stands for (before allocation)
-  NozzleDuty nozzle_open;     // fraction of the step each nozzle was open
-  State mpc_derivative;       // s'_ref
-  State realized_derivative;  // s' over the step
+  double time_s = 0;                              // at the start of the step
+  State state = State::Zero();                    // true state at the start of the step
+  State observed = State::Zero();                 // what the controller saw (Sensed::state)
+  Disturbance disturbance = Disturbance::Zero();  // and the disturbance it was told
+  Action action = Action::Zero();                 // normalized action the controller chose
+  Wrench wrench_body = Wrench::Zero();            // the wrench it stands for (before allocation)
+  NozzleDuty nozzle_open = NozzleDuty::Zero();    // fraction of the step each nozzle was open
+  State mpc_derivative = State::Zero();           // s'_ref
+  State realized_derivative = State::Zero();      // s' over the step
   RewardTerms reward;
-  bool pushed = false;        // a push happened during this step
+  bool pushed = false;                            // a push happened during this step
 };
 
 struct EpisodeResult {

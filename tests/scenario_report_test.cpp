@@ -56,6 +56,15 @@ TEST_F(Recovery, BackAndHeldIsRecoveredWithTheTimeToReturn) {
   EXPECT_NEAR(p[1].position_error_m, 0.01, 1e-12);
 }
 
+TEST_F(Recovery, PushesScriptedAfterTheEndOfAShortenedFlightAreLeftOut) {
+  cond_.pushes.push_back(Push{5.0, Eigen::Vector2d(0.2, 0), 0});  // at the flight's end: it never happened
+  cond_.pushes.push_back(Push{8.0, Eigen::Vector2d(0.2, 0), 0});
+  const auto p = Recoveries(FirstPushThen([](double) { return Offset(0.01); }), cond_, criteria_);
+  ASSERT_EQ(p.size(), 2u);
+  EXPECT_TRUE(p[1].recovered);
+  EXPECT_DOUBLE_EQ(p[1].window_end_s, 5.0);  // the second push's window runs to the end of the flight
+}
+
 TEST_F(Recovery, ARateBlipAtTheEndOfTheWindowIsStillWithinTheRange) {
   // 1.2 deg/s (over the 1 deg/s criterion) at the last step before the second push: still in the range.
   const auto r = FirstPushThen([](double t) { return Offset(0.01, t > 2.85 && t < 2.95 ? 1.2 : 0.0); });

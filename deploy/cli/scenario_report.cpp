@@ -27,9 +27,12 @@ bool WithinErrorRange(const State& s, const pb::SuccessCriteria& c) {
 std::vector<PushRecovery> Recoveries(const EpisodeResult& r, const EpisodeConditions& cond,
                                      const pb::SuccessCriteria& criteria) {
   std::vector<PushRecovery> out;
-  for (std::size_t i = 0; i < cond.pushes.size(); ++i) {
+  // A push scripted for after the flight's end (a shortened --duration) never happened.
+  std::size_t count = 0;
+  while (count < cond.pushes.size() && cond.pushes[count].time_s < r.duration_s) ++count;
+  for (std::size_t i = 0; i < count; ++i) {
     const double start = cond.pushes[i].time_s;
-    const bool last_window = i + 1 == cond.pushes.size();
+    const bool last_window = i + 1 == count;
     const double end = last_window ? r.duration_s + 1 : cond.pushes[i + 1].time_s;
     std::vector<std::pair<double, const State*>> window;
     for (const StepRecord& s : r.steps)
