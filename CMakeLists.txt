@@ -30,6 +30,19 @@ endif()
 if(ZEROG_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
+  # GCC 12.2 miscompiles a loop of ours when -fsanitize=shift and -fsanitize=bounds instrument it together
+  # (tests/sanitize/gcc12_ubsan_shift_bounds_repro.cpp): where the reproducer fails, keep bounds, drop shift.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    try_run(ZEROG_UBSAN_RUN ZEROG_UBSAN_COMPILED ${CMAKE_BINARY_DIR}/ubsan-check
+            ${CMAKE_SOURCE_DIR}/tests/sanitize/gcc12_ubsan_shift_bounds_repro.cpp
+            COMPILE_DEFINITIONS -O1 -fsanitize=address,undefined -fno-sanitize-recover=undefined
+            LINK_OPTIONS -fsanitize=address,undefined RUN_OUTPUT_VARIABLE ZEROG_UBSAN_OUTPUT)
+    if(ZEROG_UBSAN_COMPILED AND NOT ZEROG_UBSAN_RUN EQUAL 0)
+      message(STATUS "This GCC miscompiles tests/sanitize/gcc12_ubsan_shift_bounds_repro.cpp under "
+                     "-fsanitize=shift,bounds: building with -fno-sanitize=shift")
+      add_compile_options(-fno-sanitize=shift)
+    endif()
+  endif()
 endif()
 
 # GCC 12.2 at -O2 miscompiles a bit-counting loop (tests/sanitize/gcc12_vrp_repro.cpp): run the reproducer with
