@@ -2,6 +2,9 @@
 // (slurmctld, slurmd, munged: deploy/slurm/local-cluster.sh), submits with sbatch --wait, and stops the
 // daemons at its end. Needs root, as slurmd does; skipped otherwise.
 #include <signal.h>
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -57,6 +60,19 @@ std::set<int> JoinedPids(const std::string& log) {
   return pids;
 }
 
+// A TCP port that nobody listens on at 127.0.0.1 now: bind to port 0 and read what the kernel chose.
+int FreeTcpPort() {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  socklen_t length = sizeof address;
+  const bool ok = fd >= 0 && ::bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof address) == 0 &&
+                  ::getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length) == 0;
+  if (fd >= 0) ::close(fd);
+  return ok ? ntohs(address.sin_port) : 20000 + ::getpid() % 20000;
+}
+
 class SlurmCluster : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -83,11 +99,14 @@ class SlurmCluster : public ::testing::Test {
     unsetenv("SLURM_CONF");
   }
 
-  // sbatch from the repository root (train.sbatch's paths are relative to the submit folder); the job id.
+  // sbatch from the repository root (train.sbatch's paths are relative to the submit folder); the job id. The
+  // learner's port is a free one: every private cluster numbers its jobs from 1, and train.sbatch's default port
+  // follows the job id, so two suites on one machine would both ask for 20001.
   std::string SubmitJob(const std::string& sbatch_args, const std::string& script_args) {
     std::filesystem::remove(dir_ + "/job.out");  // the log is this job's alone
-    const auto submitted = Shell("cd " + std::string(ZEROG_SOURCE_DIR) + " && sbatch --parsable --overcommit -o " +
-                                 dir_ + "/job.out " + sbatch_args + " " + kScripts + "/train.sbatch " + script_args);
+    const auto submitted = Shell("cd " + std::string(ZEROG_SOURCE_DIR) + " && ZEROG_PORT=" +
+                                 std::to_string(FreeTcpPort()) + " sbatch --parsable --overcommit -o " + dir_ +
+                                 "/job.out " + sbatch_args + " " + kScripts + "/train.sbatch " + script_args);
     EXPECT_EQ(submitted.code, 0) << submitted.out;
     return submitted.out.substr(0, submitted.out.find_first_of(";\n"));
   }
