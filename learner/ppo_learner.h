@@ -1,4 +1,4 @@
-// The PPO learner (design.md, "PPO learner"): clipped surrogate and value MSE (eqs. 3-5), GAE advantages
+// The PPO learner: clipped surrogate and value MSE (eqs. 3-5), GAE advantages
 // (lambda = 1: eq. 2), Adam, running observation normalization and adaptive KL step control.
 //
 //   inputs:  batches of pb::Trajectory (protos/trajectory.proto), via Update()

@@ -30,7 +30,7 @@ TEST(IsStabilized, AppliesEveryCriterion) {
   EXPECT_FALSE(IsStabilized(s, c));
 }
 
-// design.md: the MPC itself, through allocation, PWPF and the valves, must stabilize the nominal platform
+// The MPC itself, through allocation, PWPF and the valves, must stabilize the nominal platform
 // from the training distribution within the 60 s training limit.
 TEST(EpisodeRunner, MpcThroughTheNozzleChainStabilizesNominalStartsWithin60s) {
   const auto config = NominalConfig();

@@ -52,7 +52,7 @@ pb::ExperimentConfig WallsConfig() {
   return config;
 }
 
-// Uniform draws from the training distribution (design.md): |x|, |y| <= 1 m, |v| <= 0.1 m/s, |theta| <= 45 deg,
+// Uniform draws from the training distribution (deploy/configs/paper.pbtxt): |x|, |y| <= 1 m, |v| <= 0.1 m/s, |theta| <= 45 deg,
 // |omega| <= 5 deg/s.
 std::vector<State> TrainingStates(int count, unsigned seed) {
   std::mt19937_64 rng(seed);
@@ -677,7 +677,7 @@ TEST(MpcReference, SolveWarmReleasesBoundsWithSmallWrongSignMultipliers) {
   }
 }
 
-// design.md: read in SI units the paper's weights ask for about 8 mN from 1 m away (an independent numpy solve).
+// Read in SI units the paper's weights ask for about 8 mN from 1 m away (an independent numpy solve).
 // For a double integrator the infinite-horizon LQR asks for sqrt(q_x / r) newtons per metre whatever the mass;
 // the 10 s horizon asks for less when it is shorter than the closed loop's time constant (SI: about 13 s), and
 // about as much when it is longer (SCALED: a few seconds), unless that is more than the box.

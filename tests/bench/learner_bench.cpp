@@ -1,4 +1,4 @@
-// Learner kernels: the deployed actor at batch 1 and one PPO minibatch step (targets in design.md:
+// Learner kernels: the deployed actor at batch 1 and one PPO minibatch step (targets in the README, "Benchmarks":
 // <= 1 us per actor evaluation, >= 300,000 samples/s per minibatch step on one core).
 #include <benchmark/benchmark.h>
 
