@@ -54,9 +54,9 @@ test-sanitize: deps
 	@cmake -S . -B $(SANITIZE_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g -DNDEBUG" \
 	  -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -g -DNDEBUG" -DZEROG_SANITIZE=ON >/dev/null
 	@$(SANITIZE_ENV) cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target zerog-tests
-	@for run in hil-run hil-lab-run; do \
-	  if [ -f $(BUILD)/test-cache/$$run/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/$$run/policy.pb ]; then \
-	    mkdir -p $(SANITIZE_BUILD)/test-cache/$$run && cp $(BUILD)/test-cache/$$run/policy.pb $(SANITIZE_BUILD)/test-cache/$$run/; fi; done
+	@for dir in $(BUILD)/test-cache/hil-*; do run=$$(basename $$dir); \
+	  if [ -f $$dir/policy.pb ] && [ ! -f $(SANITIZE_BUILD)/test-cache/$$run/policy.pb ]; then \
+	    mkdir -p $(SANITIZE_BUILD)/test-cache/$$run && cp $$dir/policy.pb $(SANITIZE_BUILD)/test-cache/$$run/; fi; done
 	$(SANITIZE_ENV) ctest --test-dir $(SANITIZE_BUILD) --output-on-failure -j $(JOBS) $(SANITIZE_CTEST_ARGS)
 
 clean:

@@ -273,6 +273,7 @@ bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
   c.Positive("success.rate_degps", s.rate_degps());
   c.Positive("success.train_time_limit_s", s.train_time_limit_s());
   c.Positive("success.test_time_limit_s", s.test_time_limit_s());
+  c.InRange("success.train_hold_s", s.train_hold_s(), 0, s.train_time_limit_s());
 
   CheckPpo(config.ppo(), c);
 

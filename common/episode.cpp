@@ -84,6 +84,7 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
   double late_error_sum = 0;
   int late_steps = 0;
   bool awaiting_reach = true, left_range = false;  // for held
+  double recovered_s = 0;                          // when it last met the criteria after a push (or the start)
   for (int k = 0; k < max_steps; ++k) {
     const double t = k * dt;
     const State s = sim.state();
@@ -133,17 +134,29 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
     if (stabilized && !result.reached) {
       result.reached = true;
       result.reach_time_s = t + dt;
+      result.reach_speed_mps = next.segment<2>(kVx).norm();
     }
     if (pushed) awaiting_reach = true;
-    if (stabilized && awaiting_reach) awaiting_reach = false;
-    else if (!awaiting_reach && (next.head<2>().norm() > range_m || std::abs(WrapAngle(next[kTheta])) > range_rad))
+    if (stabilized && awaiting_reach) {
+      awaiting_reach = false;
+      recovered_s = t + dt;
+    } else if (!awaiting_reach && !left_range &&
+               (next.head<2>().norm() > range_m || std::abs(WrapAngle(next[kTheta])) > range_rad)) {
       left_range = true;
+      result.exit_time_s = t + dt;
+    }
     if (stabilized && result.stabilize_time_s < 0) result.stabilize_time_s = t + dt;
     if (!stabilized) result.stabilize_time_s = -1;
     stabilized_at_end = stabilized;
-    if (stabilized && cond.end_on_success) break;
+    if (left_range && cond.exit_ends) {
+      result.exited = true;
+      break;
+    }
+    // Within the range since it met the criteria, for hold_s (0: at once), and meeting them now.
+    if (cond.end_on_success && stabilized && !left_range && !awaiting_reach && t + dt - recovered_s >= cond.hold_s - 1e-9)
+      break;
   }
-  result.success = stabilized_at_end;
+  result.success = stabilized_at_end && !result.exited;
   result.held = !awaiting_reach && !left_range;
   result.duration_s = result.step_count * dt;
   result.final_state = sim.state();

@@ -48,7 +48,10 @@ struct EpisodeResult {
   // (success.position_m, success.attitude_deg). A push starts a new recovery, as in the paper's experiment;
   // leaving the range without one is final.
   bool held = false;
+  bool exited = false;            // ended by leaving the range (EpisodeConditions::exit_ends)
   double reach_time_s = -1;       // when it first met the condition; -1 if never
+  double reach_speed_mps = -1;    // its speed then
+  double exit_time_s = -1;        // when it left the range for good (what made it not held); -1 if it did not
   double stabilize_time_s = -1;   // since when the criteria hold without a break to the end; -1 if they don't
   double duration_s = 0;
   State final_state;

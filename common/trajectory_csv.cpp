@@ -7,7 +7,7 @@ namespace zerog {
 std::string TrajectoryCsv(const EpisodeResult& result) {
   std::string out =
       "time_s,x,y,vx,vy,theta,omega,Fx,Fy,M,n0,n1,n2,n3,n4,n5,n6,n7,"
-      "r_derivative,r_action,r_attitude_bonus,r_position_bonus,r_total,pushed\n";
+      "r_derivative,r_action,r_attitude_bonus,r_position_bonus,r_total,pushed,load_Fx,load_Fy,load_M\n";
   char buf[64];
   const auto put = [&](double v) {
     std::snprintf(buf, sizeof buf, "%.9g,", v);
@@ -23,7 +23,9 @@ std::string TrajectoryCsv(const EpisodeResult& result) {
     put(s.reward.attitude_bonus);
     put(s.reward.position_bonus);
     put(s.reward.total);
-    out += s.pushed ? "1\n" : "0\n";
+    out += s.pushed ? "1," : "0,";
+    for (int i = 0; i < 3; ++i) put(s.disturbance[i]);
+    out.back() = '\n';
   }
   return out;
 }

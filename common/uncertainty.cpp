@@ -58,6 +58,10 @@ EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint
   c.truth = PlatformTruth::Nominal(config);
   c.time_limit_s = training ? config.success().train_time_limit_s() : config.success().test_time_limit_s();
   c.end_on_success = true;
+  if (training) {
+    c.hold_s = config.success().train_hold_s();
+    c.exit_ends = config.success().train_exit_ends();
+  }
 
   const auto& i = u.initial();
   c.initial << draw.Symmetric(i.max_position_m()), draw.Symmetric(i.max_position_m()),

@@ -26,6 +26,8 @@ struct EpisodeConditions {
   bool actuation_delay = false;
   double time_limit_s = 0;
   bool end_on_success = true;   // training and random tests end on success; scripted scenarios run out
+  double hold_s = 0;             // success once held this long after meeting the criteria (success.train_hold_s)
+  bool exit_ends = false;        // leaving the range after meeting them ends the episode (success.train_exit_ends)
   std::uint64_t noise_seed = 0;  // seeds the pose noise of the episode
 };
 

@@ -146,14 +146,18 @@ void RunFolder::Start(const std::string& how) {
   start_ = last_record_ = Clock::now();
 }
 
-// Deterministic success rate of the current policy on the fixed evaluation episodes.
+// Deterministic success rate of the current policy on the fixed evaluation episodes: reached, or with
+// ppo.eval_held held to the time limit.
 double RunFolder::Evaluate() {
   for (auto& w : evaluators_) w.SetPolicy(learner_.Snapshot());
   const int count = static_cast<int>(config_.ppo().eval_episodes());
+  const bool held = config_.ppo().eval_held();
   std::atomic<int> successes{0};
   ParallelFor(count, static_cast<unsigned>(evaluators_.size()), [&](unsigned t, int i) {
-    const auto cond = SampleConditions(config_, EpisodeSeed(config_.seed(), kEvalWorker, i), /*training=*/false);
-    if (evaluators_[t].RunTestEpisode(cond, false).success) ++successes;
+    auto cond = SampleConditions(config_, EpisodeSeed(config_.seed(), kEvalWorker, i), /*training=*/false);
+    cond.end_on_success = !held;
+    const EpisodeResult r = evaluators_[t].RunTestEpisode(cond, false);
+    if (held ? r.held : r.success) ++successes;
   });
   return static_cast<double>(successes) / count;
 }

@@ -107,6 +107,11 @@ TEST(Config, PushWindowMustBeOrdered) {
   EXPECT_NE(e.find("uncertainty.pushes.latest_s: 30"), std::string::npos) << e;
 }
 
+TEST(Config, TrainingHoldMustFitTheTrainingTimeLimit) {
+  const std::string e = ParseError("test_time_limit_s: 100", "test_time_limit_s: 100 train_hold_s: 90");
+  EXPECT_NE(e.find("success.train_hold_s: 90"), std::string::npos) << e;
+}
+
 TEST(Config, MissingFileNamesThePath) {
   try {
     LoadConfig("/nonexistent/zerog.pbtxt");

@@ -337,9 +337,12 @@ TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
 
 // The trained policy of the paper config, trained once into the build's test cache (about 2 to 6 minutes on
 // this machine, a minute on 16 idle cores) and reused by later runs.
-// A default run of `config` (20,000 episodes), trained once per build folder.
+// A default run of `config` (20,000 episodes), trained once per build folder and config text: an edited config
+// trains again.
 std::string TrainedPolicy(const std::string& config = PaperConfigPath(), const std::string& cache = "hil-run") {
-  const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/" + cache;
+  char key[32];
+  std::snprintf(key, sizeof key, "-%016zx", std::hash<std::string>{}(ReadText(config)));
+  const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/" + cache + key;
   const std::string policy = dir + "/policy.pb";
   if (!fs::exists(policy)) {
     const auto run = Zerog("train --config " + config + " --out " + dir + " --episodes 20000");

@@ -104,6 +104,38 @@ TEST(EpisodeRunner, ActuationDelayShiftsTheCommandByOneStep) {
   EXPECT_GT(delayed.steps[1].nozzle_open.sum(), 0.0);
 }
 
+// Training to hold: a platform that rests inside the range ends its episode only after train_hold_s there; one that
+// drifts out of the range after meeting the criteria ends it as a failure, when exit_ends asks for it.
+TEST(EpisodeRunner, TrainingToHoldEndsAfterTheHoldOrOnLeavingTheRange) {
+  const auto config = NominalConfig();
+  EpisodeRunner runner(config);
+  EpisodeConditions cond = SampleConditions(config, 3, true);
+  cond.pushes.clear();
+  cond.time_limit_s = 20;
+  cond.initial << 0.03, 0, 0, 0, 0, 0;  // at rest inside the 0.05 m range
+  EpisodeResult touch = runner.Run(cond, ZeroController(), false);
+  EXPECT_EQ(touch.step_count, 1);  // the paper's episodes end when they first meet the criteria
+  EXPECT_TRUE(touch.success);
+  cond.hold_s = 2;
+  const EpisodeResult hold = runner.Run(cond, ZeroController(), false);
+  EXPECT_EQ(hold.step_count, 21);  // met at 0.1 s, then 2 s within the range
+  EXPECT_TRUE(hold.success);
+  EXPECT_FALSE(hold.exited);
+  EXPECT_NEAR(hold.reach_time_s, 0.1, 1e-9);
+
+  cond.initial << 0.028, 0, 0.05, 0, 0, 0;  // meets the criteria, then drifts out at 0.05 m/s: past 0.05 m at 0.44 s
+  const EpisodeResult drift = runner.Run(cond, ZeroController(), false);
+  EXPECT_EQ(drift.step_count, 200);  // never held 2 s: to the time limit
+  EXPECT_FALSE(drift.held);
+  EXPECT_NEAR(drift.reach_speed_mps, 0.05, 1e-9);
+  EXPECT_NEAR(drift.exit_time_s, 0.5, 1e-9);
+  cond.exit_ends = true;
+  const EpisodeResult exited = runner.Run(cond, ZeroController(), false);
+  EXPECT_TRUE(exited.exited);
+  EXPECT_FALSE(exited.success);
+  EXPECT_EQ(exited.step_count, 5);
+}
+
 TEST(TrajectoryCsv, HasAHeaderAndOneRowPerStep) {
   const auto config = NominalConfig();
   EpisodeRunner runner(config);
@@ -115,7 +147,8 @@ TEST(TrajectoryCsv, HasAHeaderAndOneRowPerStep) {
   EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), 11);
   EXPECT_EQ(csv.rfind("time_s,x,y,vx,vy,theta,omega,Fx,Fy,M,n0", 0), 0u);
   const std::string first_row = csv.substr(csv.find('\n') + 1, csv.find('\n', csv.find('\n') + 1) - csv.find('\n') - 1);
-  EXPECT_EQ(std::count(first_row.begin(), first_row.end(), ','), 23);
+  EXPECT_EQ(std::count(first_row.begin(), first_row.end(), ','), 26);
+  EXPECT_NE(csv.find(",pushed,load_Fx,load_Fy,load_M\n"), std::string::npos);
 }
 
 }  // namespace

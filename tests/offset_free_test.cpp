@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <algorithm>
 #include <cstdlib>
 #include <filesystem>
 
@@ -175,10 +176,17 @@ TEST(ZerogTrainLab, APolicyThatObservesTheDisturbanceTrainsEvaluatesAndIsMeasure
   EXPECT_EQ(snapshot.layer_sizes(0), 10u);
   EXPECT_TRUE(snapshot.training_config().estimator().enabled());
 
-  const auto eval = Zerog("eval " + run + "/policy.pb --episodes 4 --seed 2 --json");
+  const auto eval = Zerog("eval " + run + "/policy.pb --episodes 4 --seed 2 --json --episodes-csv " + dir + "/ep.csv");
   ASSERT_EQ(eval.code, 0) << eval.out;
   EXPECT_EQ(JsonNumber(eval.out, "episodes"), 4) << eval.out;
   EXPECT_FALSE(std::isnan(JsonNumber(eval.out, "held_success_rate"))) << eval.out;
+  // A header and one row per episode: what it was and how it went.
+  const std::string table = ReadText(dir + "/ep.csv");
+  ASSERT_EQ(table.rfind("episode,tilt_deg,tilt_dir_deg,mass_scale,", 0), 0u) << table;
+  EXPECT_EQ(std::count(table.begin(), table.end(), '\n'), 5) << table;
+  const auto unwritable = Zerog("eval " + run + "/policy.pb --episodes 1 --episodes-csv " + dir + "/ep.csv/x.csv");
+  EXPECT_NE(unwritable.code, 0);
+  EXPECT_NE(unwritable.out.find("ep.csv"), std::string::npos) << unwritable.out;
   const auto hold = Zerog("eval " + run + "/policy.pb --scenario hold --tilt-deg 0.1 --duration 5 --json");
   ASSERT_EQ(hold.code, 0) << hold.out;
   EXPECT_FALSE(std::isnan(JsonNumber(hold.out, "steady_mean_position_error_m"))) << hold.out;

@@ -61,7 +61,7 @@ pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
     terms->set_position_bonus(terms->position_bonus() + s.reward.position_bonus);
   }
   t.set_success(r.success);
-  t.set_truncated(!r.success);
+  t.set_truncated(!r.success && !r.exited);  // leaving the range is a true end
   for (float v : Observe(kind, r.final_sensed.state, r.final_sensed.disturbance)) t.add_final_observation(v);
   t.set_duration_s(r.duration_s);
   t.set_final_position_error_m(r.final_position_error_m);

@@ -1,7 +1,7 @@
 // zerog eval: a policy (or an MPC) on a scripted scenario or on randomized test episodes.
 //   zerog eval POLICY --scenario paper-disturbance|hold --out DIR [--config FILE] [--json]
 //   zerog eval POLICY --scenario hold --tilt-deg T [--tilt-dir-deg D] [--duration S] [--out DIR] [--json]
-//   zerog eval POLICY --episodes N [--seed S] [--config FILE] [--json]
+//   zerog eval POLICY --episodes N [--seed S] [--config FILE] [--episodes-csv FILE] [--json]
 //   zerog eval --controller mpc|offset-free-mpc --config FILE (--scenario ... | --episodes N)
 //   zerog eval --telemetry LOG --config FILE --scenario paper-disturbance --out DIR   (a flight, from zerog-edge's log)
 // A policy runs under the config it was trained with (its snapshot's, else config.pbtxt beside it); --config FILE
@@ -79,10 +79,14 @@ int Hold(const Contender& contender, const Args& args, bool json, const std::opt
 }
 
 int Episodes(const Contender& contender, int count, std::uint64_t seed, bool json,
-             const std::optional<PlatformTruth>& truth) {
-  const EpisodeStats s = RunEpisodes(contender, count, seed, [&](int, EpisodeConditions& c) {
-    if (truth) c.truth = *truth;
-  });
+             const std::optional<PlatformTruth>& truth, const std::optional<std::string>& table_path) {
+  std::string table;
+  const EpisodeStats s = RunEpisodes(
+      contender, count, seed, [&](int, EpisodeConditions& c) {
+        if (truth) c.truth = *truth;
+      },
+      table_path ? &table : nullptr);
+  if (table_path) WriteFileOrThrow(*table_path, table);
   if (json) {
     std::printf("{\"controller\":\"%s\",\"episodes\":%d,\"success_rate\":%.4f,\"held_success_rate\":%.4f,"
                 "\"mean_stabilize_time_s\":%.2f,\"p95_stabilize_time_s\":%.2f,"
@@ -130,7 +134,7 @@ int EvalTelemetry(const Args& args, const std::string& log) {
 int Eval(const std::vector<std::string>& argv) {
   const Args args(argv,
                   {"config", "scenario", "out", "episodes", "seed", "controller", "truth", "telemetry", "tilt-deg",
-                   "tilt-dir-deg", "duration"},
+                   "tilt-dir-deg", "duration", "episodes-csv"},
                   {"json"});
   if (const auto log = args.Get("telemetry")) return EvalTelemetry(args, *log);
   const std::string controller = args.GetChoice("controller", {"policy", "mpc", "offset-free-mpc"}, "policy");
@@ -171,7 +175,8 @@ int Eval(const std::vector<std::string>& argv) {
   if (!args.Get("episodes")) throw UsageError("expected --scenario paper-disturbance|hold or --episodes N");
   const auto episodes = args.GetUint("episodes", 0);
   if (episodes < 1 || episodes > 1000000) throw UsageError("--episodes: expected 1..1000000");
-  return Episodes(contender, static_cast<int>(episodes), args.GetUint("seed", 1), json, truth);
+  return Episodes(contender, static_cast<int>(episodes), args.GetUint("seed", 1), json, truth,
+                  args.Get("episodes-csv"));
 }
 
 }  // namespace zerog::cli

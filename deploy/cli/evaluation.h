@@ -46,8 +46,9 @@ struct EpisodeStats {
 
 // `count` test episodes drawn from the contender's config (seeds from `seed`), each run to its time limit so
 // that holding is seen; `edit` may change episode i's conditions (a measured or a fixed platform).
+// With `table`, one CSV row per episode goes there (EpisodeTable's columns).
 EpisodeStats RunEpisodes(const Contender& contender, int count, std::uint64_t seed,
-                         const std::function<void(int, EpisodeConditions&)>& edit = {});
+                         const std::function<void(int, EpisodeConditions&)>& edit = {}, std::string* table = nullptr);
 
 struct HoldStats {
   double steady_mean_position_error_m = 0, steady_max_position_error_m = 0, steady_max_attitude_error_deg = 0;
