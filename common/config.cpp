@@ -173,6 +173,12 @@ void CheckEstimator(const pb::ExperimentConfig& config, Checker& c) {
     c.NonNegative("estimator.integral_limit_nm", e.integral_limit_nm());
     c.NonNegative("estimator.integral_zone_m", e.integral_zone_m());
     c.NonNegative("estimator.integral_zone_deg", e.integral_zone_deg());
+    c.NonNegative("estimator.jump_threshold", e.jump_threshold());
+    if (e.jump_threshold() > 0) {
+      c.NonNegative("estimator.jump_slack", e.jump_slack());
+      c.Positive("estimator.jump_rate_mps", e.jump_rate_mps());
+      c.Positive("estimator.jump_rate_degps", e.jump_rate_degps());
+    }
   }
   if (e.feedforward() && !e.enabled())
     c.Fail("estimator.feedforward", "true", "estimator.enabled (it cancels the estimator's disturbance)");

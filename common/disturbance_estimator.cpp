@@ -1,5 +1,6 @@
 #include "common/disturbance_estimator.h"
 
+#include <algorithm>
 #include <cmath>
 #include <numbers>
 #include <stdexcept>
@@ -45,6 +46,10 @@ DisturbanceEstimator::DisturbanceEstimator(const pb::ExperimentConfig& config) {
   integral_limit_ = Eigen::Vector3d(e.integral_limit_n(), e.integral_limit_n(), e.integral_limit_nm());
   zone_m_ = e.integral_zone_m();
   zone_rad_ = DegToRad(e.integral_zone_deg());
+  jump_slack_ = e.jump_slack();
+  jump_threshold_ = e.jump_threshold();
+  axes_[0].jump_rate = axes_[1].jump_rate = e.jump_rate_mps();
+  axes_[2].jump_rate = DegToRad(e.jump_rate_degps());
   Axis& turn = axes_[2];
   turn.mass = config.platform().inertia_kgm2();
   turn.r = DegToRad(e.attitude_noise_deg()) * DegToRad(e.attitude_noise_deg());
@@ -58,6 +63,7 @@ void DisturbanceEstimator::Reset() {
   for (Axis& axis : axes_) {
     axis.z.setZero();
     axis.p.setZero();
+    axis.rise = axis.fall = axis.before_rise = axis.before_fall = 0;
   }
   command_body_.setZero();
   correction_.setZero();
@@ -65,6 +71,7 @@ void DisturbanceEstimator::Reset() {
   last_time_s_ = 0;
   poses_ = 0;
   ignored_poses_ = ignored_commands_ = 0;
+  jumps_ = 0;
 }
 
 void DisturbanceEstimator::Command(double time_s, const Wrench& wrench_body) {
@@ -108,9 +115,12 @@ void DisturbanceEstimator::AddPose(double time_s, double x, double y, double the
       command_body_ = pending_[applied++].wrench_body;
     }
     Predict(time_s - from, c, s);
-    Correct(axes_[0], x - axes_[0].z[0]);
-    Correct(axes_[1], y - axes_[1].z[0]);
-    Correct(axes_[2], WrapAngle(theta - axes_[2].z[0]));
+    const double innovations[3] = {x - axes_[0].z[0], y - axes_[1].z[0], WrapAngle(theta - axes_[2].z[0])};
+    for (int a = 0; a < 3; ++a) {
+      const double normalized = innovations[a] / std::sqrt(axes_[a].p(0, 0) + axes_[a].r);
+      Correct(axes_[a], innovations[a]);
+      WatchForJump(axes_[a], normalized);
+    }
   }
   if (ready()) {
     // The integral correction, on the estimate (smoother than the pose), near the target only.
@@ -162,6 +172,20 @@ void DisturbanceEstimator::Correct(Axis& axis, double innovation) {
   i_kh.col(0) -= k;
   axis.z += k * innovation;
   axis.p = i_kh * axis.p * i_kh.transpose() + (axis.r * k) * k.transpose();
+}
+
+void DisturbanceEstimator::WatchForJump(Axis& axis, double normalized) {
+  if (jump_threshold_ <= 0) return;
+  axis.rise = std::max(0.0, axis.rise + normalized - jump_slack_);
+  axis.fall = std::max(0.0, axis.fall - normalized - jump_slack_);
+  if (axis.rise > jump_threshold_ || axis.fall > jump_threshold_) {
+    axis.z[2] = axis.rise > jump_threshold_ ? axis.before_rise : axis.before_fall;
+    axis.p(1, 1) += axis.jump_rate * axis.jump_rate;
+    axis.rise = axis.fall = 0;
+    ++jumps_;
+  }
+  if (axis.rise == 0) axis.before_rise = axis.z[2];
+  if (axis.fall == 0) axis.before_fall = axis.z[2];
 }
 
 State DisturbanceEstimator::state() const {

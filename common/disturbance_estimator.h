@@ -49,6 +49,8 @@ class DisturbanceEstimator {
   // Poses ignored so far (not later than the previous pose, or not finite), and commands ignored (not finite).
   long ignored_poses() const { return ignored_poses_; }
   long ignored_commands() const { return ignored_commands_; }
+  // Pushes seen so far (one per axis that jumped).
+  long jumps() const { return jumps_; }
 
   // Commands dated after the last pose that one pose interval can hold; a further one replaces the last.
   static constexpr int kMaxPendingCommands = 16;
@@ -60,6 +62,9 @@ class DisturbanceEstimator {
     double mass = 1, r = 0, q_rate = 0, q_drift = 0, p0_rate = 0, p0_drift = 0;  // mass or inertia; variances
     Vec3 z = Vec3::Zero();  // [position, rate, disturbance]; theta unwrapped
     Mat3 p = Mat3::Zero();
+    double jump_rate = 0;  // the rate's standard deviation added at a push (EstimatorParams.jump_*)
+    double rise = 0, fall = 0;  // the CUSUMs g+ and g- of the normalized innovation
+    double before_rise = 0, before_fall = 0;  // the disturbance when each was last 0
   };
   struct PendingCommand {
     double time_s;
@@ -68,6 +73,8 @@ class DisturbanceEstimator {
   // Advances every axis by dt under the command in force, rotated by the attitude (cos, sin) of the last pose.
   void Predict(double dt, double cos_theta, double sin_theta);
   void Correct(Axis& axis, double innovation);
+  // After a correction with this normalized innovation: a push (EstimatorParams.jump_*) or not.
+  void WatchForJump(Axis& axis, double normalized_innovation);
 
   Axis axes_[3];
   Wrench command_body_ = Wrench::Zero();  // in force at the last pose
@@ -78,6 +85,8 @@ class DisturbanceEstimator {
   Disturbance correction_ = Disturbance::Zero();
   Eigen::Vector3d integral_gain_ = Eigen::Vector3d::Zero(), integral_limit_ = Eigen::Vector3d::Zero();
   double zone_m_ = 0, zone_rad_ = 0;
+  double jump_slack_ = 0, jump_threshold_ = 0;
+  long jumps_ = 0;
   long ignored_poses_ = 0, ignored_commands_ = 0;
 };
 

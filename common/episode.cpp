@@ -137,7 +137,11 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
       result.reach_speed_mps = next.segment<2>(kVx).norm();
     }
     if (pushed) awaiting_reach = true;
-    if (stabilized && awaiting_reach) {
+    // After a push the recovery is reached once the criteria hold, from the next step on, with the platform no
+    // longer moving away from the target: a push too soft to break them still carries the platform on, and that
+    // is the push's excursion.
+    const bool moving_away = next_push > 0 && (pushed || next[kX] * next[kVx] + next[kY] * next[kVy] > 0);
+    if (stabilized && awaiting_reach && !moving_away) {
       awaiting_reach = false;
       recovered_s = t + dt;
     } else if (!awaiting_reach && !left_range &&

@@ -45,8 +45,9 @@ struct EpisodeResult {
   bool success = false;           // ended on success (or, for a scripted scenario, stabilized at the end)
   bool reached = false;           // met the stabilization condition at some step
   // Met the condition after the last push, and from then on to the end stayed within the range
-  // (success.position_m, success.attitude_deg). A push starts a new recovery, as in the paper's experiment;
-  // leaving the range without one is final.
+  // (success.position_m, success.attitude_deg). A push starts a new recovery, as in the paper's experiment, met
+  // once the condition holds while the platform no longer moves away from the target; leaving the range without
+  // a push is final.
   bool held = false;
   bool exited = false;            // ended by leaving the range (EpisodeConditions::exit_ends)
   double reach_time_s = -1;       // when it first met the condition; -1 if never

@@ -215,6 +215,47 @@ TEST(DisturbanceEstimator, FindsTheFloorTiltOnTheSimulatorThroughThePwpf) {
   EXPECT_GT(sd[0], 0.5 * mx.std);
 }
 
+// A hand's push on a tilted floor, held through the PWPF: without the jump test the filter reads the velocity
+// jump as a load and the controller then pushes the wrong way for seconds; with it the load stays what it was.
+TEST(DisturbanceEstimator, APushMovesTheVelocityNotTheLoad) {
+  auto config = EstimatorConfig();
+  PlatformTruth truth = PlatformTruth::Nominal(config);
+  truth.tilt_accel_mps2 = kGravityMps2 * std::sin(DegToRad(0.2)) * Eigen::Vector2d(1, 0);
+  const auto largest_change = [&](bool watch, long* jumps_before, long* jumps) {
+    auto c = config;
+    if (watch) {
+      c.mutable_estimator()->set_jump_slack(1);
+      c.mutable_estimator()->set_jump_threshold(8);
+      c.mutable_estimator()->set_jump_rate_mps(0.2);
+      c.mutable_estimator()->set_jump_rate_degps(20);
+    }
+    Lab lab(c, truth, 13);
+    lab.Reset(State::Zero());
+    const auto hold = [&](const DisturbanceEstimator& e) { return HoldAtOrigin(c, e); };
+    lab.Run(10.0, hold);
+    *jumps_before = lab.estimator().jumps();
+    const Disturbance before = lab.estimator().disturbance();
+    lab.Kick(Eigen::Vector2d(0.08, -0.05), DegToRad(8));
+    Eigen::Vector3d largest = Eigen::Vector3d::Zero();
+    lab.Run(3.0, hold, [&](double, const State&, const Eigen::Vector3d&) {
+      largest = largest.cwiseMax((lab.estimator().disturbance() - before).cwiseAbs());
+    });
+    *jumps = lab.estimator().jumps();
+    return largest;
+  };
+  long plain_before = 0, plain_jumps = 0, before = 0, jumps = 0;
+  const Eigen::Vector3d plain = largest_change(false, &plain_before, &plain_jumps);
+  const Eigen::Vector3d watched = largest_change(true, &before, &jumps);
+  std::cout << "largest change of the load in the 3 s after the push (N, N, N m): without the jump test "
+            << plain.transpose() << ", with it " << watched.transpose() << " (" << jumps << " jumps)\n";
+  EXPECT_EQ(plain_jumps, 0);
+  EXPECT_EQ(before, 0) << "no push in 10 s of holding through the PWPF";
+  EXPECT_GE(jumps, 3) << "x, y and theta each jumped";
+  EXPECT_GT(plain.head<2>().maxCoeff(), 0.05);
+  EXPECT_LT(watched.head<2>().maxCoeff(), plain.head<2>().maxCoeff() / 3);
+  EXPECT_LT(watched[2], plain[2] / 3);
+}
+
 // No tilt, the platform held through the PWPF: whatever the nozzles are commanded, the estimate stays near zero.
 TEST(DisturbanceEstimator, CommandsThroughThePwpfAreNotTakenForADisturbance) {
   const auto config = EstimatorConfig();
@@ -502,6 +543,10 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
   auto config = EstimatorConfig();
   // The integral correction too: a zone that the drifting, spinning truth enters and leaves, a limit it reaches.
   auto* integral = config.mutable_estimator();
+  integral->set_jump_slack(1);  // and the jump test, which the commands the truth does not follow trip often
+  integral->set_jump_threshold(8);
+  integral->set_jump_rate_mps(0.2);
+  integral->set_jump_rate_degps(20);
   integral->set_integral_gain(0.1);
   integral->set_integral_torque_gain(0.05);
   integral->set_integral_limit_n(0.2);
@@ -527,7 +572,11 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
          << "param,estimator.integral_limit_n," << e.integral_limit_n() << "\n"
          << "param,estimator.integral_limit_nm," << e.integral_limit_nm() << "\n"
          << "param,estimator.integral_zone_m," << e.integral_zone_m() << "\n"
-         << "param,estimator.integral_zone_deg," << e.integral_zone_deg() << "\n";
+         << "param,estimator.integral_zone_deg," << e.integral_zone_deg() << "\n"
+         << "param,estimator.jump_slack," << e.jump_slack() << "\n"
+         << "param,estimator.jump_threshold," << e.jump_threshold() << "\n"
+         << "param,estimator.jump_rate_mps," << e.jump_rate_mps() << "\n"
+         << "param,estimator.jump_rate_degps," << e.jump_rate_degps() << "\n";
   DisturbanceEstimator est(config);
   std::vector<std::array<double, 16>> ours;
   const auto command = [&](double t, const Wrench& w) {
@@ -551,6 +600,7 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
   command(-0.05, Wrench(0.1, 0.2, 0.0));   // before the first pose: in force at it
   command(0.0005, Wrench(-0.3, 0.1, 0.02));  // after the first pose, before the second
   double t = 0;
+  long jumps = 0;
   for (int j = 0; j < 1500; ++j) {
     const double pose_t = j / 240.0 + (j >= 700 ? 0.4 : 0.0);  // a 0.4 s gap in the poses
     truth.Advance(pose_t - t, Wrench::Zero());
@@ -572,6 +622,7 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
     if (j == 302) pose(pose_t + 0.001, std::nan(""), p[1], p[2]);    // not finite
     if (j == 1000) {
       events << "reset\n";
+      jumps += est.jumps();
       est.Reset();
     }
   }
@@ -586,6 +637,8 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
   }
   EXPECT_NEAR(largest_torque, integral->integral_limit_nm(), 1e-12);
   EXPECT_GT(held_rows, 100) << "rows with the force correction held outside the zone";
+  jumps += est.jumps();
+  EXPECT_GE(jumps, 5) << "the stream exercises the jump test";
   const std::string events_path = testing::WriteText(dir, "events.csv", events.str());
   const std::string out_path = dir + "/estimates.csv";
   const auto result = testing::Shell("/usr/bin/python3 " + std::string(ZEROG_SOURCE_DIR) +

@@ -136,6 +136,25 @@ TEST(EpisodeRunner, TrainingToHoldEndsAfterTheHoldOrOnLeavingTheRange) {
   EXPECT_EQ(exited.step_count, 5);
 }
 
+// A push too soft to break the criteria still carries the platform out of the range: that excursion is the push's,
+// and the recovery after it is what held judges.
+TEST(EpisodeRunner, ASoftPushStartsARecoveryToo) {
+  const auto config = NominalConfig();
+  EpisodeRunner runner(config);
+  EpisodeConditions cond = SampleConditions(config, 4, false);
+  cond.initial = State::Zero();
+  cond.time_limit_s = 60;
+  cond.end_on_success = false;
+  cond.pushes = {Push{10.0, Eigen::Vector2d(0.09, 0), 0}};  // below the 0.1 m/s of the criteria
+  const EpisodeResult r = runner.Run(cond, MpcController(config), true);
+  double farthest = 0;
+  for (const StepRecord& s : r.steps) farthest = std::max(farthest, s.state.head<2>().norm());
+  EXPECT_GT(farthest, config.success().position_m()) << "the push carries the platform out of the range";
+  EXPECT_TRUE(r.reached);
+  EXPECT_LT(r.final_position_error_m, config.success().position_m());
+  EXPECT_TRUE(r.held) << "exit at " << r.exit_time_s << " s";
+}
+
 TEST(TrajectoryCsv, HasAHeaderAndOneRowPerStep) {
   const auto config = NominalConfig();
   EpisodeRunner runner(config);

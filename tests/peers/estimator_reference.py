@@ -45,6 +45,7 @@ class Axis:
         self.p_init = np.diag([sigma**2, r0**2, d0**2])
         self.z = np.zeros(3)
         self.P = np.zeros((3, 3))
+        self.rise = self.fall = self.before_rise = self.before_fall = 0.0
 
     def discretize(self, h):
         # F and G: exp([[A, B], [0, 0]] h) = [[F, G], [0, 1]].
@@ -69,12 +70,28 @@ class Axis:
         self.P = f @ self.P @ f.T + q
 
     def correct(self, y):
+        """The correction; returns the normalized innovation y / sqrt(S)."""
         h = np.array([[1.0, 0.0, 0.0]])
         s = (h @ self.P @ h.T)[0, 0] + self.R
         k = (self.P @ h.T)[:, 0] / s
         self.z = self.z + k * y
         ikh = np.eye(3) - np.outer(k, h[0])
         self.P = ikh @ self.P @ ikh.T + self.R * np.outer(k, k)
+        return y / math.sqrt(s)
+
+    def watch_for_jump(self, n, slack, threshold, jump):
+        if threshold <= 0:
+            return
+        self.rise = max(0.0, self.rise + n - slack)
+        self.fall = max(0.0, self.fall - n - slack)
+        if self.rise > threshold or self.fall > threshold:
+            self.z[2] = self.before_rise if self.rise > threshold else self.before_fall
+            self.P[1, 1] += jump**2
+            self.rise = self.fall = 0.0
+        if self.rise == 0:
+            self.before_rise = self.z[2]
+        if self.fall == 0:
+            self.before_fall = self.z[2]
 
 
 def wrap(a):
@@ -96,6 +113,9 @@ class Estimator:
         self.gain = np.array([i("integral_gain"), i("integral_gain"), i("integral_torque_gain")])
         self.limit = np.array([i("integral_limit_n"), i("integral_limit_n"), i("integral_limit_nm")])
         self.zone_m, self.zone_rad = i("integral_zone_m"), i("integral_zone_deg") * math.pi / 180
+        # Pushes (absent parameters: no test).
+        self.jump_slack, self.jump_threshold = i("jump_slack"), i("jump_threshold")
+        self.jumps = [i("jump_rate_mps"), i("jump_rate_mps"), i("jump_rate_degps") * math.pi / 180]
         self.reset()
 
     def reset(self):
@@ -104,6 +124,8 @@ class Estimator:
         self.command = np.zeros(3)
         self.pending = []  # (t_c, wrench), not yet in force, in time order
         self.c = np.zeros(3)
+        for axis in self.axes:
+            axis.rise = axis.fall = axis.before_rise = axis.before_fall = 0.0
 
     def add_command(self, t, wrench):
         if not (math.isfinite(t) and all(math.isfinite(v) for v in wrench)):
@@ -144,7 +166,8 @@ class Estimator:
                 self.command = w
         for i, (axis, value) in enumerate(zip(self.axes, pose)):
             y = value - axis.z[0]
-            axis.correct(wrap(y) if i == 2 else y)
+            n = axis.correct(wrap(y) if i == 2 else y)
+            axis.watch_for_jump(n, self.jump_slack, self.jump_threshold, self.jumps[i])
         at = np.array([self.axes[0].z[0], self.axes[1].z[0], wrap(self.axes[2].z[0])])
         if math.hypot(at[0], at[1]) <= self.zone_m and abs(at[2]) <= self.zone_rad:
             self.c = np.clip(self.c + self.gain * at * (t - self.t0), -self.limit, self.limit)
