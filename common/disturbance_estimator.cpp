@@ -72,6 +72,7 @@ void DisturbanceEstimator::Reset() {
   poses_ = 0;
   ignored_poses_ = ignored_commands_ = 0;
   jumps_ = 0;
+  log_likelihood_ = 0;
 }
 
 void DisturbanceEstimator::Command(double time_s, const Wrench& wrench_body) {
@@ -116,8 +117,11 @@ void DisturbanceEstimator::AddPose(double time_s, double x, double y, double the
     }
     Predict(time_s - from, c, s);
     const double innovations[3] = {x - axes_[0].z[0], y - axes_[1].z[0], WrapAngle(theta - axes_[2].z[0])};
+    log_likelihood_ = 0;
     for (int a = 0; a < 3; ++a) {
-      const double normalized = innovations[a] / std::sqrt(axes_[a].p(0, 0) + axes_[a].r);
+      const double s = axes_[a].p(0, 0) + axes_[a].r;
+      const double normalized = innovations[a] / std::sqrt(s);
+      log_likelihood_ -= 0.5 * (normalized * normalized + std::log(2 * std::numbers::pi * s));
       Correct(axes_[a], innovations[a]);
       WatchForJump(axes_[a], normalized);
     }

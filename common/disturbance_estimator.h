@@ -45,6 +45,10 @@ class DisturbanceEstimator {
   // Standard deviations of the estimate's disturbance (N, N, N m), from the filter's covariance.
   Disturbance disturbance_std() const;
   double last_pose_time_s() const { return last_time_s_; }
+  // Poses taken since the Reset, and the log-likelihood of the last later one's innovations (sum over the axes of
+  // -(y^2 / S + ln(2 pi S)) / 2; 0 for a first pose).
+  long pose_count() const { return poses_; }
+  double log_likelihood() const { return log_likelihood_; }
 
   // Poses ignored so far (not later than the previous pose, or not finite), and commands ignored (not finite).
   long ignored_poses() const { return ignored_poses_; }
@@ -87,6 +91,7 @@ class DisturbanceEstimator {
   double zone_m_ = 0, zone_rad_ = 0;
   double jump_slack_ = 0, jump_threshold_ = 0;
   long jumps_ = 0;
+  double log_likelihood_ = 0;
   long ignored_poses_ = 0, ignored_commands_ = 0;
 };
 

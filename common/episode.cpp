@@ -28,7 +28,7 @@ EpisodeRunner::EpisodeRunner(const pb::ExperimentConfig& config)
       reward_(config),
       limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {
   if (config.estimator().enabled()) {
-    estimator_.emplace(config);
+    monitor_.emplace(config);
     poses_.period_s = 1.0 / config.estimator().pose_rate_hz();
     poses_.poses.reserve(static_cast<std::size_t>(config.control_period_s() * config.estimator().pose_rate_hz()) + 2);
   }
@@ -54,16 +54,16 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
     return Eigen::Vector3d(x, y, theta);
   };
   if (estimating) {
-    estimator_->Reset();
+    monitor_->Reset();
     const Eigen::Vector3d p = noisy(cond.initial[kX], cond.initial[kY], cond.initial[kTheta]);
-    estimator_->AddPose(0.0, p[0], p[1], p[2]);
+    monitor_->AddPose(0.0, p[0], p[1], p[2]);
     poses_.next_s = poses_.period_s;
   }
   auto sense = [&](const State& truth) {
     Sensed sensed;
     if (estimating) {
-      sensed.state = estimator_->state();
-      sensed.disturbance = estimator_->load();
+      sensed.state = monitor_->estimator().state();
+      sensed.disturbance = monitor_->estimator().load();
     } else {
       const Eigen::Vector3d p = noisy(truth[kX], truth[kY], truth[kTheta]);
       sensed.state = truth;
@@ -77,7 +77,6 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
   EpisodeResult result;
   if (record) result.steps.reserve(max_steps);
   NozzleDuty pending = NozzleDuty::Zero();  // the command of the previous step, for the actuation delay
-  Wrench pending_wrench = Wrench::Zero();
   std::size_t next_push = 0;
   MpcSolution mpc;
   bool stabilized_at_end = false;
@@ -95,20 +94,20 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
       mpc_.SolveWarm(sensed.state, &mpc);
     const Action action = controller(sensed, mpc, t).cwiseMax(-1.0).cwiseMin(1.0);
     Wrench wrench = action.cwiseProduct(limits_);
-    NozzleDuty duty = layout_.Allocate(wrench);
-    Wrench acting = wrench;  // what the nozzles are told to produce during this step
-    if (cond.actuation_delay) {
-      std::swap(duty, pending);
-      std::swap(acting, pending_wrench);
-    }
-    if (estimating) estimator_->Command(t, acting);
+    NozzleDuty duty = layout_.Allocate(wrench, estimating ? monitor_->failed_nozzle() : -1);
+    if (cond.actuation_delay) std::swap(duty, pending);
+    if (estimating) monitor_->Command(t, duty);  // what the nozzles are told during this step
 
     const NozzleDuty open = sim.Step(duty, estimating ? &poses_ : nullptr);
     if (estimating)
       for (const PoseStream::Pose& pose : poses_.poses) {
         const Eigen::Vector3d p = noisy(pose.x, pose.y, pose.theta);
-        estimator_->AddPose(pose.time_s, p[0], p[1], p[2]);
+        monitor_->AddPose(pose.time_s, p[0], p[1], p[2]);
       }
+    if (estimating && result.found_nozzle < 0 && monitor_->failed_nozzle() >= 0) {
+      result.found_nozzle = monitor_->failed_nozzle();
+      result.found_time_s = t + dt;
+    }
     bool pushed = false;
     while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s < t + dt) {
       sim.Kick(cond.pushes[next_push].dv_mps, cond.pushes[next_push].dw_radps);

@@ -10,7 +10,7 @@
 #include <optional>
 #include <vector>
 
-#include "common/disturbance_estimator.h"
+#include "common/nozzle_monitor.h"
 #include "common/mpc_reference.h"
 #include "common/platform.h"
 #include "common/reward.h"
@@ -53,6 +53,8 @@ struct EpisodeResult {
   double reach_time_s = -1;       // when it first met the condition; -1 if never
   double reach_speed_mps = -1;    // its speed then
   double exit_time_s = -1;        // when it left the range for good (what made it not held); -1 if it did not
+  int found_nozzle = -1;          // the dead nozzle the monitor found, and when; -1 if none
+  double found_time_s = -1;
   double stabilize_time_s = -1;   // since when the criteria hold without a break to the end; -1 if they don't
   double duration_s = 0;
   State final_state;
@@ -85,7 +87,7 @@ class EpisodeRunner {
  private:
   pb::ExperimentConfig config_;
   MpcReference mpc_;
-  std::optional<DisturbanceEstimator> estimator_;  // with config.estimator.enabled
+  std::optional<NozzleMonitor> monitor_;  // with config.estimator.enabled: the estimator and the dead-nozzle test
   PoseStream poses_;
   ThrusterLayout layout_;
   Reward reward_;

@@ -102,13 +102,84 @@ void GroupDuties(double f, double t, const std::array<int, 4>& idx, NozzleDuty& 
   duty[idx[3]] = std::max(-p, 0.0);
 }
 
+// With one nozzle failed, its group can push only one way along its pair (p or q of GroupDuties keeps a sign):
+// a half-line for group 1's torque t1. The interval [lo, hi] of t1 that the working nozzles realize (empty when
+// lo > hi), and the least-gas t1 in it.
+struct T1Range {
+  double lo, hi;
+};
+
+T1Range FeasibleT1(const GroupWrench& g, int failed) {
+  const double a = std::abs(g.f1), b = std::abs(g.f2);
+  T1Range r{std::max(-(2.0 - a), g.m - (2.0 - b)), std::min(2.0 - a, g.m + (2.0 - b))};
+  for (int pos = 0; pos < 4; ++pos) {
+    // Group 1: t = t1 for force f1; group 2: t = m - t1 for force f2. Position 0 makes p > 0, 1 q > 0, 2 q < 0,
+    // 3 p < 0, with p = (f + t) / 2, q = (f - t) / 2.
+    if (kGroup1[pos] == failed) {
+      if (pos == 0) r.hi = std::min(r.hi, -g.f1);  // p <= 0
+      if (pos == 3) r.lo = std::max(r.lo, -g.f1);  // p >= 0
+      if (pos == 1) r.lo = std::max(r.lo, g.f1);   // q <= 0
+      if (pos == 2) r.hi = std::min(r.hi, g.f1);   // q >= 0
+    }
+    if (kGroup2[pos] == failed) {
+      if (pos == 0) r.lo = std::max(r.lo, g.m + g.f2);  // m - t1 <= -f2
+      if (pos == 3) r.hi = std::min(r.hi, g.m + g.f2);
+      if (pos == 1) r.hi = std::min(r.hi, g.m - g.f2);  // m - t1 >= f2
+      if (pos == 2) r.lo = std::max(r.lo, g.m - g.f2);
+    }
+  }
+  return r;
+}
+
+constexpr double kSplitTolerance = 1e-12;
+
+// Largest s in [0, 1] with s * g realizable without `failed`: the realizable set is convex and holds 0, so
+// feasibility along s is an interval from 0, found by bisection below the all-nozzle bound.
+double FractionWithout(const GroupWrench& g, int failed) {
+  auto feasible = [&](double s) {
+    const T1Range r = FeasibleT1({s * g.f1, s * g.f2, s * g.m}, failed);
+    return r.lo <= r.hi + kSplitTolerance;
+  };
+  double hi = Fraction(g);
+  if (feasible(hi)) return hi;
+  double lo = 0.0;
+  for (int i = 0; i < 60; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (feasible(mid) ? lo : hi) = mid;
+  }
+  return lo;
+}
+
+// Least-gas t1 within the failed layout's range: the cost is convex in t1, so the unconstrained minimizer
+// clamped into the range is a minimizer there.
+double SplitTorqueWithout(const GroupWrench& g, int failed) {
+  const T1Range r = FeasibleT1(g, failed);
+  const double t1 = SplitTorque(g.f1, g.f2, g.m);
+  return std::max(r.lo, std::min(t1, r.hi));
+}
+
 }  // namespace
 
-double ThrusterLayout::RealizableFraction(const Wrench& wrench_body) const {
+double ThrusterLayout::RealizableFraction(const Wrench& wrench_body, int failed) const {
   if (!wrench_body.allFinite()) return 0.0;
   if (wrench_body.isZero(0.0)) return 1.0;
   if (!(force_n_ > 0.0 && radius_m_ > 0.0)) return 0.0;
-  return Fraction(ToGroups(wrench_body, cos_rotation_, sin_rotation_, radius_m_, force_n_));
+  const GroupWrench g = ToGroups(wrench_body, cos_rotation_, sin_rotation_, radius_m_, force_n_);
+  return failed < 0 || failed >= kNozzleCount ? Fraction(g) : FractionWithout(g, failed);
+}
+
+NozzleDuty ThrusterLayout::Allocate(const Wrench& wrench_body, int failed) const {
+  if (failed < 0 || failed >= kNozzleCount) return Allocate(wrench_body);
+  NozzleDuty duty = NozzleDuty::Zero();
+  if (!wrench_body.allFinite() || !(force_n_ > 0.0 && radius_m_ > 0.0)) return duty;
+  GroupWrench g = ToGroups(wrench_body, cos_rotation_, sin_rotation_, radius_m_, force_n_);
+  const double s = FractionWithout(g, failed);
+  g = {s * g.f1, s * g.f2, s * g.m};
+  const double t1 = SplitTorqueWithout(g, failed);
+  GroupDuties(g.f1, t1, kGroup1, duty);
+  GroupDuties(g.f2, g.m - t1, kGroup2, duty);
+  duty[failed] = 0.0;  // rounding on the boundary may leave a hair
+  return duty;
 }
 
 NozzleDuty ThrusterLayout::Allocate(const Wrench& wrench_body) const {

@@ -33,9 +33,11 @@ class ThrusterLayout {
   // duty (gas); outside the realizable set the wrench is scaled down along its own direction to the
   // boundary. Never returns NaN; a non-finite input gives all zeros.
   NozzleDuty Allocate(const Wrench& wrench_body) const;
+  // The same without nozzle `failed` (0..7; -1: all work): the other seven realize the wrench where they can.
+  NozzleDuty Allocate(const Wrench& wrench_body, int failed) const;
 
-  // Largest s in [0, 1] with s * wrench realizable (1 when it already is).
-  double RealizableFraction(const Wrench& wrench_body) const;
+  // Largest s in [0, 1] with s * wrench realizable (1 when it already is), by all nozzles or without `failed`.
+  double RealizableFraction(const Wrench& wrench_body, int failed = -1) const;
 
   // True when every wrench of the box |Fx|, |Fy| <= force_n, |M| <= torque_nm is realizable.
   bool RealizesBox(double force_n, double torque_nm) const;

@@ -112,6 +112,20 @@ TEST(Config, TrainingHoldMustFitTheTrainingTimeLimit) {
   EXPECT_NE(e.find("success.train_hold_s: 90"), std::string::npos) << e;
 }
 
+TEST(Config, TheDeadNozzleTestNeedsAMemory) {
+  std::string text, error;
+  ASSERT_TRUE(ReadFile(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt", &text, &error)) << error;
+  const std::string from = "failed_nozzle_memory_s: 5";
+  ASSERT_NE(text.find(from), std::string::npos);
+  text.replace(text.find(from), from.size(), "failed_nozzle_memory_s: 0");
+  try {
+    ParseConfig(text, "lab.pbtxt");
+    ADD_FAILURE() << "accepted";
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("estimator.failed_nozzle_memory_s: 0"), std::string::npos) << e.what();
+  }
+}
+
 TEST(Config, MissingFileNamesThePath) {
   try {
     LoadConfig("/nonexistent/zerog.pbtxt");

@@ -123,6 +123,39 @@ TEST(EpisodeWithEstimator, TheControllerSeesTheEstimateOfAPoseStream) {
   EXPECT_NEAR(last.disturbance[1], force[1], 0.2 * force.norm()) << last.disturbance.transpose();
 }
 
+// A dead nozzle, each of the eight in turn: the monitor names it (or none, when the flight hardly asks for it; never
+// another) within seconds of flying from 0.5 m away, and the offset-free MPC, allocating without it, holds; a
+// weak (60 %) nozzle is not taken for a dead one.
+TEST(NozzleMonitor, NamesTheDeadNozzleAndNoHealthyOne) {
+  const auto config = LoadConfig(LabConfigPath());
+  EpisodeRunner runner(config);
+  auto mpc = config;
+  mpc.mutable_mpc()->set_offset_free(true);
+  const Controller controller = MpcController(mpc);
+  EpisodeConditions cond = HoldScenario(config, 0.2, 60, 60);
+  cond.initial << 0.5, -0.3, 0, 0, DegToRad(20), 0;
+  int found = 0;
+  for (int dead = 0; dead < kNozzleCount; ++dead) {
+    EpisodeConditions c = cond;
+    c.truth.failed_nozzle = dead;
+    const EpisodeResult r = runner.Run(c, controller, false);
+    EXPECT_TRUE(r.found_nozzle == dead || r.found_nozzle == -1) << "nozzle " << dead << " dead, " << r.found_nozzle
+                                                                << " named";
+    if (r.found_nozzle == dead) {
+      ++found;
+      EXPECT_LT(r.found_time_s, 20) << "nozzle " << dead;
+    }
+    EXPECT_TRUE(r.held) << "nozzle " << dead << ": final error " << r.final_position_error_m << " m";
+  }
+  EXPECT_GE(found, 6);
+  for (int weak = 0; weak < kNozzleCount; ++weak) {
+    EpisodeConditions c = cond;
+    c.truth.force_scale[weak] = 0.6;
+    const EpisodeResult r = runner.Run(c, controller, false);
+    EXPECT_EQ(r.found_nozzle, -1) << "weak nozzle " << weak << " taken for dead at " << r.found_time_s << " s";
+  }
+}
+
 // The reason for the whole chain: on a 0.2 deg floor the paper's MPC settles at an offset, the offset-free MPC
 // (same config, same estimate) at none.
 TEST(ZerogEvalHold, TheOffsetFreeMpcHoldsWhereThePaperMpcSettlesAway) {

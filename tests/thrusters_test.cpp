@@ -35,24 +35,26 @@ Eigen::Matrix<double, 3, kNozzleCount> WrenchMatrix(const ThrusterLayout& layout
 
 // Least total duty of any d in [0, 1]^8 with B d = w, by enumerating the LP's vertices: at a vertex at
 // most three duties lie strictly inside (0, 1) and their columns are independent; the others sit at 0
-// or 1. Independent of the allocator's group decomposition. Empty when w is not realizable.
-std::optional<double> BruteForceLeastDuty(const ThrusterLayout& layout, const Wrench& w) {
+// or 1. Independent of the allocator's group decomposition. Empty when w is not realizable. Nozzle `without`
+// (if any) stays at 0.
+std::optional<double> BruteForceLeastDuty(const ThrusterLayout& layout, const Wrench& w, int without = -1) {
   const auto b = WrenchMatrix(layout);
   std::optional<double> best;
   for (int i = 0; i < kNozzleCount; ++i)
     for (int j = i + 1; j < kNozzleCount; ++j)
       for (int k = j + 1; k < kNozzleCount; ++k) {
+        if (i == without || j == without || k == without) continue;
         Eigen::Matrix3d basis;
         basis << b.col(i), b.col(j), b.col(k);
         Eigen::FullPivLU<Eigen::Matrix3d> lu(basis);
         if (!lu.isInvertible()) continue;
         int others[5], n = 0;
         for (int m = 0; m < kNozzleCount; ++m)
-          if (m != i && m != j && m != k) others[n++] = m;
-        for (int bits = 0; bits < 32; ++bits) {
+          if (m != i && m != j && m != k && m != without) others[n++] = m;
+        for (int bits = 0; bits < (1 << n); ++bits) {
           Wrench rest = w;
           double cost = 0;
-          for (int m = 0; m < 5; ++m)
+          for (int m = 0; m < n; ++m)
             if (bits & (1 << m)) {
               rest -= b.col(others[m]);
               cost += 1;
@@ -174,6 +176,35 @@ TEST_P(ThrusterAllocation, UsesTheLeastTotalDuty) {
     ASSERT_LE((layout.WrenchOf(d) - w).cwiseAbs().maxCoeff(), 1e-12);
     EXPECT_LE(d.sum(), *best + 1e-9) << w.transpose();
   }
+}
+
+// Without a dead nozzle: the other seven realize what they can, exactly, at the least duty, and the fraction
+// is the largest one that the brute force finds realizable.
+TEST_P(ThrusterAllocation, FliesWithoutADeadNozzle) {
+  const ThrusterLayout layout(LayoutConfig(GetParam()));
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  int scaled = 0;
+  for (int dead = 0; dead < kNozzleCount; ++dead) {
+    for (int n = 0; n < 60; ++n) {
+      const Wrench w = n % 2 ? RandomInBox(rng) : Wrench(0.3 * u(rng), 0.3 * u(rng), 0.1 * u(rng));
+      const NozzleDuty d = layout.Allocate(w, dead);
+      const double s = layout.RealizableFraction(w, dead);
+      ASSERT_EQ(d[dead], 0.0);
+      ASSERT_GE(d.minCoeff(), 0.0);
+      ASSERT_LE(d.maxCoeff(), 1.0);
+      ASSERT_LE((layout.WrenchOf(d) - s * w).cwiseAbs().maxCoeff(), 1e-9) << "nozzle " << dead << ": " << w.transpose();
+      const auto best = BruteForceLeastDuty(layout, s * w, dead);
+      ASSERT_TRUE(best) << "nozzle " << dead << ": " << w.transpose();
+      EXPECT_LE(d.sum(), *best + 1e-9) << "nozzle " << dead << ": " << w.transpose();
+      if (s < 1) {
+        ++scaled;
+        EXPECT_FALSE(BruteForceLeastDuty(layout, (s + 1e-6) * w, dead)) << "nozzle " << dead << ": " << w.transpose();
+      }
+    }
+  }
+  EXPECT_GT(scaled, 20) << "some wrenches of the box need the dead nozzle";
+  EXPECT_EQ(layout.Allocate(Wrench(0.2, -0.1, 0.05), -1), layout.Allocate(Wrench(0.2, -0.1, 0.05)));
 }
 
 INSTANTIATE_TEST_SUITE_P(ThrusterFirstAnchor, ThrusterAllocation, ::testing::Values(45.0, 0.0, 30.0),

@@ -9,7 +9,8 @@ ControlLaw::ControlLaw(const pb::ExperimentConfig& config)
       pwpf_(config.pwpf()),
       limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {}
 
-bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, Action* action) {
+bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, int failed,
+                      Action* action) {
   // The same path as EpisodeRunner: the clipped mean, scaled by the wrench limits, allocated.
   const Action a = policy.Mean(Observe(policy.observation_kind(), estimate, disturbance)).cast<double>() +
                    policy.Feedforward(estimate, disturbance);
@@ -21,7 +22,7 @@ bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& 
   }
   *action = a.cwiseMax(-1.0).cwiseMin(1.0);
   wrench_ = action->cwiseProduct(limits_);
-  duty_ = layout_.Allocate(wrench_);
+  duty_ = layout_.Allocate(wrench_, failed);
   return true;
 }
 

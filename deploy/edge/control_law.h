@@ -17,9 +17,9 @@ class ControlLaw {
  public:
   explicit ControlLaw(const pb::ExperimentConfig& config);
 
-  // Sets the duties for the next control period from the state and disturbance estimates. False (and all duties
-  // zero) when the policy's output is not finite.
-  bool Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, Action* action);
+  // Sets the duties for the next control period from the state and disturbance estimates, without the dead
+  // nozzle `failed` (-1: none). False (and all duties zero) when the policy's output is not finite.
+  bool Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, int failed, Action* action);
   // The body-frame wrench the duties stand for (zero after Stop).
   Wrench wrench() const { return wrench_; }
   // One modulation period; returns the valve mask (bit i = nozzle i open).

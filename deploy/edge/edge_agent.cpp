@@ -15,7 +15,7 @@
 #include <optional>
 #include <thread>
 
-#include "common/disturbance_estimator.h"
+#include "common/nozzle_monitor.h"
 #include "common/excitation.h"
 #include "common/policy.h"
 #include "deploy/edge/control_law.h"
@@ -170,7 +170,7 @@ struct PendingPolicy {
   std::condition_variable activated;
   std::unique_ptr<Policy> policy;
   // The disturbance estimator the policy was trained with (its equations and parameters come with it).
-  std::unique_ptr<DisturbanceEstimator> estimator;
+  std::unique_ptr<NozzleMonitor> estimator;
   std::uint64_t version = 0;
 };
 
@@ -246,9 +246,9 @@ void EdgeAgent::Impl::PolicyLoop(const Participant& participant, const Topic& po
       if (verdict.ok()) verdict = CheckFlightCompatibility(snapshot, options.config);
       auto candidate = std::make_unique<Policy>();
       if (verdict.ok()) verdict = candidate->Load(snapshot);
-      std::unique_ptr<DisturbanceEstimator> estimator;
+      std::unique_ptr<NozzleMonitor> estimator;
       const pb::ExperimentConfig& trained = snapshot.has_training_config() ? snapshot.training_config() : options.config;
-      if (verdict.ok() && trained.estimator().enabled()) estimator = std::make_unique<DisturbanceEstimator>(trained);
+      if (verdict.ok() && trained.estimator().enabled()) estimator = std::make_unique<NozzleMonitor>(trained);
       if (!verdict.ok()) {
         ++report.policies_rejected;
         std::fprintf(stderr, "zerog-edge: policy version %llu rejected: %s; keeps flying version %llu\n",
@@ -350,8 +350,9 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   std::uint64_t excitation_periods = 0;  // periods of the script flown: it starts at the first good tick
   PoseFilter filter(options.velocity_window_s);
   std::unique_ptr<Policy> policy;
-  std::unique_ptr<DisturbanceEstimator> estimator;  // with a policy trained on one
+  std::unique_ptr<NozzleMonitor> estimator;  // with a policy trained on one
   Disturbance disturbance = Disturbance::Zero();
+  int failed_nozzle = -1;  // the estimator's dead nozzle, once found
   std::uint64_t version = 0;
 
   // The latest pose and what came of it.
@@ -447,6 +448,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
     policy = std::move(pending.policy);
     estimator = std::move(pending.estimator);
     disturbance.setZero();
+    failed_nozzle = -1;
     version = pending.version;
     active_version = version;
     pending.activated.notify_all();
@@ -474,9 +476,14 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       const bool stale = !have_pose || now - last_pose_at > pose_timeout;
       swap_in_pending();
       bool have_estimate = have_pose && filter.Estimate(&estimate);
-      if (estimator && estimator->ready() && have_estimate) {
-        estimate = estimator->state();
-        disturbance = estimator->load();
+      if (estimator && estimator->estimator().ready() && have_estimate) {
+        estimate = estimator->estimator().state();
+        disturbance = estimator->estimator().load();
+        if (estimator->failed_nozzle() != failed_nozzle) {
+          failed_nozzle = estimator->failed_nozzle();
+          std::fprintf(stderr, "zerog-edge: nozzle %d gives no thrust (evidence %.1f nats); flying on the other seven\n",
+                       failed_nozzle, estimator->evidence(failed_nozzle));
+        }
       }
       std::string verdict = "ok";
       if (!policy && !excitation) {
@@ -491,7 +498,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
         // Patterns change only at ticks, one whole control period each.
         excitation_valves =
             excitation->Valves(static_cast<double>(excitation_periods++) * config.control_period_s(), estimate);
-      } else if (!law.Tick(*policy, estimate, disturbance, &action)) {
+      } else if (!law.Tick(*policy, estimate, disturbance, failed_nozzle, &action)) {
         verdict = "non-finite output";
       }
       if (verdict != "ok") {
@@ -501,7 +508,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       // The estimator predicts with what the nozzles are told from now on, on the motion capture's clock.
       if (estimator && have_pose)
         estimator->Command(last_pose.timestamp_s + clock->PlatformSeconds(now) - clock->PlatformSeconds(last_pose_at),
-                           law.wrench());
+                           law.duty());
       if (verdict != safety)
         std::fprintf(stderr, "zerog-edge: safety: %s%s\n", verdict.c_str(),
                      verdict == "ok" ? "" : " (all valves closed)");
@@ -538,7 +545,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
           law.Stop();
           if (estimator)
             estimator->Command(last_pose.timestamp_s + clock->PlatformSeconds(now) - clock->PlatformSeconds(last_pose_at),
-                               Wrench::Zero());
+                               NozzleDuty::Zero());
           safety = "stale pose";
           std::fprintf(stderr, "zerog-edge: safety: stale pose (all valves closed)\n");
         }

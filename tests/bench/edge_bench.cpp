@@ -55,7 +55,7 @@ void BM_EdgeTickPolicyAndPwpf(benchmark::State& state) {
     filter.Add(t, 0.1 + 0.01 * t, -0.05, 0.02);
     t += 1.0 / 240;
     filter.Estimate(&estimate);
-    law.Tick(policy, estimate, Disturbance::Zero(), &action);
+    law.Tick(policy, estimate, Disturbance::Zero(), -1, &action);
     for (int k = 0; k < substeps; ++k) valves += law.Modulate();
   }
   benchmark::DoNotOptimize(valves);

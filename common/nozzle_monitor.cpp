@@ -1,0 +1,51 @@
+#include "common/nozzle_monitor.h"
+
+#include <cmath>
+
+namespace zerog {
+
+NozzleMonitor::NozzleMonitor(const pb::ExperimentConfig& config)
+    : layout_(config.thrusters()),
+      threshold_(config.estimator().failed_nozzle_evidence()),
+      memory_s_(config.estimator().failed_nozzle_memory_s()) {
+  filters_.assign(threshold_ > 0 ? kNozzleCount + 1 : 1, DisturbanceEstimator(config));
+}
+
+void NozzleMonitor::Reset() {
+  for (DisturbanceEstimator& f : filters_) f.Reset();
+  evidence_.fill(0);
+  failed_ = -1;
+}
+
+void NozzleMonitor::Command(double time_s, const NozzleDuty& duty) {
+  const Wrench all = layout_.WrenchOf(duty);
+  if (failed_ >= 0) {
+    filters_[failed_ + 1].Command(time_s, all);
+    return;
+  }
+  filters_[0].Command(time_s, all);
+  for (int k = 0; k + 1 < static_cast<int>(filters_.size()); ++k)
+    filters_[k + 1].Command(time_s, all - duty[k] * layout_.NozzleWrench(k));
+}
+
+void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
+  if (failed_ >= 0) {
+    filters_[failed_ + 1].AddPose(time_s, x, y, theta);
+    return;
+  }
+  DisturbanceEstimator& all = filters_[0];
+  const long before = all.pose_count();
+  const double previous_s = all.last_pose_time_s();
+  for (DisturbanceEstimator& f : filters_) f.AddPose(time_s, x, y, theta);
+  // Only a correction of a later pose weighs: the first pose has no innovation, an ignored one changes nothing.
+  if (filters_.size() == 1 || all.pose_count() == before || before == 0) return;
+  const double forget = std::exp(-(time_s - previous_s) / memory_s_);
+  int best = -1;
+  for (int k = 0; k < kNozzleCount; ++k) {
+    evidence_[k] = forget * evidence_[k] + filters_[k + 1].log_likelihood() - all.log_likelihood();
+    if (evidence_[k] > threshold_ && (best < 0 || evidence_[k] > evidence_[best])) best = k;
+  }
+  failed_ = best;
+}
+
+}  // namespace zerog

@@ -1,0 +1,44 @@
+// Which nozzle, if any, gives no thrust: a bank of disturbance estimators, one per hypothesis (all nozzles work;
+// nozzle k is dead), fed the same poses and each the wrench its hypothesis expects from the commanded duties.
+// The log-likelihoods of their innovations, summed with a forgetting time, choose: once a dead nozzle's evidence
+// passes the threshold it stays found (a valve that never opens does not heal) until Reset. From then on the
+// controller flies on that hypothesis's estimate and allocates without the nozzle. The rollout workers and the
+// edge agent both run this class; protos/policy.proto spells it out. Without estimator.failed_nozzle_evidence it
+// is the plain disturbance estimator.
+#pragma once
+
+#include <array>
+#include <vector>
+
+#include "common/disturbance_estimator.h"
+#include "common/thrusters.h"
+#include "experiment.pb.h"
+
+namespace zerog {
+
+class NozzleMonitor {
+ public:
+  // config.estimator must be valid and enabled.
+  explicit NozzleMonitor(const pb::ExperimentConfig& config);
+
+  void Reset();
+  // The duties commanded from time_s on (DisturbanceEstimator::Command for each hypothesis's wrench).
+  void Command(double time_s, const NozzleDuty& duty);
+  void AddPose(double time_s, double x, double y, double theta);
+
+  // The dead nozzle found (0..7), or -1.
+  int failed_nozzle() const { return failed_; }
+  // The estimate of the hypothesis in force.
+  const DisturbanceEstimator& estimator() const { return filters_[failed_ + 1]; }
+  // Log-likelihood ratio of "nozzle k is dead" against "all work" (nats), while none is found.
+  double evidence(int k) const { return evidence_[k]; }
+
+ private:
+  ThrusterLayout layout_;
+  std::vector<DisturbanceEstimator> filters_;  // [0]: all work; [1 + k]: nozzle k dead (only [0] without the test)
+  std::array<double, kNozzleCount> evidence_{};
+  double threshold_ = 0, memory_s_ = 0;
+  int failed_ = -1;
+};
+
+}  // namespace zerog
