@@ -155,8 +155,10 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
       result.exited = true;
       break;
     }
-    // Within the range since it met the criteria, for hold_s (0: at once), and meeting them now.
-    if (cond.end_on_success && stabilized && !left_range && !awaiting_reach && t + dt - recovered_s >= cond.hold_s - 1e-9)
+    // The paper's episodes end when they meet the criteria; with hold_s, once within the range since they met them,
+    // for hold_s, and meeting them now.
+    if (cond.end_on_success && stabilized &&
+        (cond.hold_s == 0 || (!left_range && !awaiting_reach && t + dt - recovered_s >= cond.hold_s - 1e-9)))
       break;
   }
   result.success = stabilized_at_end && !result.exited;
