@@ -15,8 +15,8 @@
 #include <optional>
 #include <thread>
 
-#include "common/nozzle_monitor.h"
 #include "common/excitation.h"
+#include "common/nozzle_monitor.h"
 #include "common/policy.h"
 #include "deploy/edge/control_law.h"
 #include "deploy/edge/policy_message.h"
@@ -169,7 +169,8 @@ struct PendingPolicy {
   std::mutex mutex;
   std::condition_variable activated;
   std::unique_ptr<Policy> policy;
-  // The disturbance estimator the policy was trained with (its equations and parameters come with it).
+  // The disturbance estimator and dead-nozzle monitor the policy was trained with (its equations and parameters
+  // come with it).
   std::unique_ptr<NozzleMonitor> estimator;
   std::uint64_t version = 0;
 };
