@@ -53,7 +53,7 @@ class DisturbanceEstimator {
   // Poses ignored so far (not later than the previous pose, or not finite), and commands ignored (not finite).
   long ignored_poses() const { return ignored_poses_; }
   long ignored_commands() const { return ignored_commands_; }
-  // Pushes seen so far (one per axis that jumped).
+  // Pushes seen since the Reset (one per axis that jumped).
   long jumps() const { return jumps_; }
 
   // Commands dated after the last pose that one pose interval can hold; a further one replaces the last.

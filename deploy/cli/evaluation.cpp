@@ -65,8 +65,8 @@ namespace {
 std::string EpisodeTable(const std::vector<EpisodeConditions>& conds, const std::vector<EpisodeResult>& results,
                          const pb::ExperimentConfig& config) {
   std::ostringstream out;
-  out << "episode,tilt_deg,tilt_dir_deg,mass_scale,inertia_scale,weakest_nozzle,weakest_scale,failed_nozzle,pushes,last_push_s,"
-         "start_distance_m,reached,held,reach_time_s,reach_speed_mps,exit_time_s,final_position_error_m,"
+  out << "episode,tilt_deg,tilt_dir_deg,mass_scale,inertia_scale,weakest_nozzle,weakest_scale,failed_nozzle,pushes,"
+         "last_push_s,start_distance_m,reached,held,reach_time_s,reach_speed_mps,exit_time_s,final_position_error_m,"
          "final_attitude_error_deg,steady_offset_m,nozzle_seconds,found_nozzle,found_time_s\n";
   for (std::size_t i = 0; i < results.size(); ++i) {
     const EpisodeConditions& c = conds[i];
@@ -74,14 +74,15 @@ std::string EpisodeTable(const std::vector<EpisodeConditions>& conds, const std:
     const auto weakest = std::min_element(c.truth.force_scale.begin(), c.truth.force_scale.end());
     const Eigen::Vector2d a = c.truth.tilt_accel_mps2;
     char row[512];
-    std::snprintf(row, sizeof row, "%zu,%.4f,%.1f,%.4f,%.4f,%d,%.4f,%d,%zu,%.1f,%.4f,%d,%d,%.1f,%.4f,%.1f,%.5f,%.3f,%.5f,%.3f,%d,%.1f\n", i,
+    std::snprintf(row, sizeof row,
+                  "%zu,%.4f,%.1f,%.4f,%.4f,%d,%.4f,%d,%zu,%.1f,%.4f,%d,%d,%.1f,%.4f,%.1f,%.5f,%.3f,%.5f,%.3f,%d,%.1f\n", i,
                   RadToDeg(std::asin(std::min(1.0, a.norm() / kGravityMps2))), RadToDeg(std::atan2(a.y(), a.x())),
-                  c.truth.mass_kg / config.platform().mass_kg(),
-                  c.truth.inertia_kgm2 / config.platform().inertia_kgm2(),
+                  c.truth.mass_kg / config.platform().mass_kg(), c.truth.inertia_kgm2 / config.platform().inertia_kgm2(),
                   static_cast<int>(weakest - c.truth.force_scale.begin()), *weakest, c.truth.failed_nozzle,
-                  c.pushes.size(), c.pushes.empty() ? -1.0 : c.pushes.back().time_s, c.initial.head<2>().norm(), r.reached, r.held, r.reach_time_s, r.reach_speed_mps,
-                  r.exit_time_s, r.final_position_error_m, r.final_attitude_error_deg, r.late_mean_position_error_m,
-                  r.nozzle_seconds, r.found_nozzle, r.found_time_s);
+                  c.pushes.size(), c.pushes.empty() ? -1.0 : c.pushes.back().time_s, c.initial.head<2>().norm(),
+                  r.reached, r.held, r.reach_time_s, r.reach_speed_mps, r.exit_time_s, r.final_position_error_m,
+                  r.final_attitude_error_deg, r.late_mean_position_error_m, r.nozzle_seconds, r.found_nozzle,
+                  r.found_time_s);
     out << row;
   }
   return out.str();
