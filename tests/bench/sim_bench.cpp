@@ -1,12 +1,14 @@
 // BM_SimStep: one 0.1 s control step of the platform with 8 nozzles through their PWPF modulators at the
 // default modulation rate (one iteration = one step). BM_EstimatorPose: one motion-capture pose through the
-// disturbance estimator, with a command every 24 poses as at 240 Hz and 10 Hz.
+// disturbance estimator, with a command every 24 poses as at 240 Hz and 10 Hz; BM_NozzleMonitorPose: the same
+// through the dead-nozzle monitor's nine filters (none dead, so all nine run throughout).
 #include <benchmark/benchmark.h>
 
 #include <random>
 
 #include "common/config.h"
 #include "common/disturbance_estimator.h"
+#include "common/nozzle_monitor.h"
 #include "common/platform.h"
 #include "common/thrusters.h"
 #include "common/uncertainty.h"
@@ -85,6 +87,29 @@ void BM_EstimatorPose(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_EstimatorPose);
+
+void BM_NozzleMonitorPose(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt");
+  const ThrusterLayout layout(config.thrusters());
+  NozzleMonitor monitor(config);
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> noise(0, 0.001);
+  std::uniform_real_distribution<double> u(-1, 1);
+  const double dt = 1.0 / config.estimator().pose_rate_hz();
+  long k = 0;
+  for (auto _ : state) {
+    const double t = k * dt;
+    if (k % 24 == 0) monitor.Command(t, layout.Allocate(Wrench(0.3 * u(rng), 0.3 * u(rng), 0.05 * u(rng))));
+    monitor.AddPose(t, 0.01 * std::sin(0.3 * t) + noise(rng), noise(rng), 0.002 * std::cos(0.2 * t) + noise(rng));
+    benchmark::DoNotOptimize(monitor.estimator().load());
+    if (++k == 240 * 600) {
+      monitor.Reset();
+      k = 0;
+    }
+  }
+  state.counters["named"] = monitor.failed_nozzle();
+}
+BENCHMARK(BM_NozzleMonitorPose);
 
 }  // namespace
 }  // namespace zerog
