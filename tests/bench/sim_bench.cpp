@@ -66,10 +66,11 @@ void BM_SimStepWithValveDelays(benchmark::State& state) {
 }
 BENCHMARK(BM_SimStepWithValveDelays);
 
-// The lab config's estimator on a noisy, slowly moving pose stream (one iteration = one pose).
-void BM_EstimatorPose(benchmark::State& state) {
-  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt");
-  DisturbanceEstimator estimator(config);
+// A noisy, slowly moving pose stream at the lab config's pose rate (one iteration = one pose), a random command
+// every 24 poses (10 Hz), through `filter` (an estimator or the nozzle monitor); `command` turns the wrench into
+// what the filter takes.
+template <typename Filter, typename Command>
+void PoseStream(benchmark::State& state, const pb::ExperimentConfig& config, Filter& filter, const Command& command) {
   std::mt19937_64 rng(5);
   std::normal_distribution<double> noise(0, 0.001);
   std::uniform_real_distribution<double> u(-1, 1);
@@ -77,14 +78,20 @@ void BM_EstimatorPose(benchmark::State& state) {
   long k = 0;
   for (auto _ : state) {
     const double t = k * dt;
-    if (k % 24 == 0) estimator.Command(t, Wrench(0.3 * u(rng), 0.3 * u(rng), 0.05 * u(rng)));
-    estimator.AddPose(t, 0.01 * std::sin(0.3 * t) + noise(rng), noise(rng), 0.002 * std::cos(0.2 * t) + noise(rng));
-    benchmark::DoNotOptimize(estimator.load());
+    if (k % 24 == 0) command(t, Wrench(0.3 * u(rng), 0.3 * u(rng), 0.05 * u(rng)));
+    filter.AddPose(t, 0.01 * std::sin(0.3 * t) + noise(rng), noise(rng), 0.002 * std::cos(0.2 * t) + noise(rng));
     if (++k == 240 * 600) {  // every 10 minutes of poses, from the start again
-      estimator.Reset();
+      filter.Reset();
       k = 0;
     }
   }
+}
+
+void BM_EstimatorPose(benchmark::State& state) {
+  const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt");
+  DisturbanceEstimator estimator(config);
+  PoseStream(state, config, estimator, [&](double t, const Wrench& w) { estimator.Command(t, w); });
+  benchmark::DoNotOptimize(estimator.load());
 }
 BENCHMARK(BM_EstimatorPose);
 
@@ -92,21 +99,8 @@ void BM_NozzleMonitorPose(benchmark::State& state) {
   const auto config = LoadConfig(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt");
   const ThrusterLayout layout(config.thrusters());
   NozzleMonitor monitor(config);
-  std::mt19937_64 rng(5);
-  std::normal_distribution<double> noise(0, 0.001);
-  std::uniform_real_distribution<double> u(-1, 1);
-  const double dt = 1.0 / config.estimator().pose_rate_hz();
-  long k = 0;
-  for (auto _ : state) {
-    const double t = k * dt;
-    if (k % 24 == 0) monitor.Command(t, layout.Allocate(Wrench(0.3 * u(rng), 0.3 * u(rng), 0.05 * u(rng))));
-    monitor.AddPose(t, 0.01 * std::sin(0.3 * t) + noise(rng), noise(rng), 0.002 * std::cos(0.2 * t) + noise(rng));
-    benchmark::DoNotOptimize(monitor.estimator().load());
-    if (++k == 240 * 600) {
-      monitor.Reset();
-      k = 0;
-    }
-  }
+  PoseStream(state, config, monitor, [&](double t, const Wrench& w) { monitor.Command(t, layout.Allocate(w)); });
+  benchmark::DoNotOptimize(monitor.estimator().load());
   state.counters["named"] = monitor.failed_nozzle();
 }
 BENCHMARK(BM_NozzleMonitorPose);
