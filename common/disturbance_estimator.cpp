@@ -72,7 +72,8 @@ void DisturbanceEstimator::Reset() {
   poses_ = 0;
   ignored_poses_ = ignored_commands_ = 0;
   jumps_ = 0;
-  log_likelihood_ = 0;
+  innovation_variance_.setZero();
+  normalized_innovation_.setZero();
 }
 
 void DisturbanceEstimator::Command(double time_s, const Wrench& wrench_body) {
@@ -117,13 +118,11 @@ void DisturbanceEstimator::AddPose(double time_s, double x, double y, double the
     }
     Predict(time_s - from, c, s);
     const double innovations[3] = {x - axes_[0].z[0], y - axes_[1].z[0], WrapAngle(theta - axes_[2].z[0])};
-    log_likelihood_ = 0;
     for (int a = 0; a < 3; ++a) {
-      const double s = axes_[a].p(0, 0) + axes_[a].r;
-      const double normalized = innovations[a] / std::sqrt(s);
-      log_likelihood_ -= 0.5 * (normalized * normalized + std::log(2 * std::numbers::pi * s));
+      innovation_variance_[a] = axes_[a].p(0, 0) + axes_[a].r;
+      normalized_innovation_[a] = innovations[a] / std::sqrt(innovation_variance_[a]);
       Correct(axes_[a], innovations[a]);
-      WatchForJump(axes_[a], normalized);
+      WatchForJump(axes_[a], normalized_innovation_[a]);
     }
   }
   if (ready()) {
@@ -190,6 +189,15 @@ void DisturbanceEstimator::WatchForJump(Axis& axis, double normalized) {
   }
   if (axis.rise == 0) axis.before_rise = axis.z[2];
   if (axis.fall == 0) axis.before_fall = axis.z[2];
+}
+
+double DisturbanceEstimator::log_likelihood() const {
+  double sum = 0;
+  for (int a = 0; a < 3; ++a)
+    if (innovation_variance_[a] > 0)
+      sum -= 0.5 * (normalized_innovation_[a] * normalized_innovation_[a] +
+                    std::log(2 * std::numbers::pi * innovation_variance_[a]));
+  return sum;
 }
 
 State DisturbanceEstimator::state() const {

@@ -48,7 +48,7 @@ class DisturbanceEstimator {
   // Poses taken since the Reset, and the log-likelihood of the last later one's innovations (sum over the axes of
   // -(y^2 / S + ln(2 pi S)) / 2; 0 for a first pose).
   long pose_count() const { return poses_; }
-  double log_likelihood() const { return log_likelihood_; }
+  double log_likelihood() const;
 
   // Poses ignored so far (not later than the previous pose, or not finite), and commands ignored (not finite).
   long ignored_poses() const { return ignored_poses_; }
@@ -91,7 +91,9 @@ class DisturbanceEstimator {
   double zone_m_ = 0, zone_rad_ = 0;
   double jump_slack_ = 0, jump_threshold_ = 0;
   long jumps_ = 0;
-  double log_likelihood_ = 0;
+  // Of the last later pose, per axis: the innovation's variance S (0: none yet) and the normalized innovation, from
+  // which log_likelihood() is computed only when asked (the nozzle monitor asks; the plain estimator does not).
+  Vec3 innovation_variance_ = Vec3::Zero(), normalized_innovation_ = Vec3::Zero();
   long ignored_poses_ = 0, ignored_commands_ = 0;
 };
 
