@@ -173,6 +173,8 @@ void CheckEstimator(const pb::ExperimentConfig& config, Checker& c) {
     c.NonNegative("estimator.integral_limit_nm", e.integral_limit_nm());
     c.NonNegative("estimator.integral_zone_m", e.integral_zone_m());
     c.NonNegative("estimator.integral_zone_deg", e.integral_zone_deg());
+    c.NonNegative("estimator.integral_zone_mps", e.integral_zone_mps());
+    c.NonNegative("estimator.integral_zone_degps", e.integral_zone_degps());
     c.NonNegative("estimator.failed_nozzle_evidence", e.failed_nozzle_evidence());
     if (e.failed_nozzle_evidence() > 0) c.Positive("estimator.failed_nozzle_memory_s", e.failed_nozzle_memory_s());
     c.NonNegative("estimator.jump_threshold", e.jump_threshold());

@@ -46,6 +46,8 @@ DisturbanceEstimator::DisturbanceEstimator(const pb::ExperimentConfig& config) {
   integral_limit_ = Eigen::Vector3d(e.integral_limit_n(), e.integral_limit_n(), e.integral_limit_nm());
   zone_m_ = e.integral_zone_m();
   zone_rad_ = DegToRad(e.integral_zone_deg());
+  zone_mps_ = e.integral_zone_mps();
+  zone_radps_ = DegToRad(e.integral_zone_degps());
   jump_slack_ = e.jump_slack();
   jump_threshold_ = e.jump_threshold();
   axes_[0].jump_rate = axes_[1].jump_rate = e.jump_rate_mps();
@@ -129,7 +131,9 @@ void DisturbanceEstimator::AddPose(double time_s, double x, double y, double the
     // The integral correction, on the estimate (smoother than the pose), near the target only.
     const double dt = time_s - last_time_s_;
     const Vec3 at(axes_[0].z[0], axes_[1].z[0], WrapAngle(axes_[2].z[0]));
-    if (std::hypot(at[0], at[1]) <= zone_m_ && std::abs(at[2]) <= zone_rad_)
+    const bool slow = (zone_mps_ <= 0 || std::hypot(axes_[0].z[1], axes_[1].z[1]) <= zone_mps_) &&
+                      (zone_radps_ <= 0 || std::abs(axes_[2].z[1]) <= zone_radps_);
+    if (std::hypot(at[0], at[1]) <= zone_m_ && std::abs(at[2]) <= zone_rad_ && slow)
       correction_ = (correction_ + integral_gain_.cwiseProduct(at) * dt).cwiseMax(-integral_limit_).cwiseMin(integral_limit_);
   }
   for (int i = applied; i < pending_count_; ++i) pending_[i - applied] = pending_[i];

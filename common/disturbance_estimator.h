@@ -88,7 +88,7 @@ class DisturbanceEstimator {
   long poses_ = 0;
   Disturbance correction_ = Disturbance::Zero();
   Eigen::Vector3d integral_gain_ = Eigen::Vector3d::Zero(), integral_limit_ = Eigen::Vector3d::Zero();
-  double zone_m_ = 0, zone_rad_ = 0;
+  double zone_m_ = 0, zone_rad_ = 0, zone_mps_ = 0, zone_radps_ = 0;
   double jump_slack_ = 0, jump_threshold_ = 0;
   long jumps_ = 0;
   // Of the last later pose, per axis: the innovation's variance S (0: none yet) and the normalized innovation, from

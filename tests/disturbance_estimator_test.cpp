@@ -378,6 +378,42 @@ ModelTruth NominalTruth(const pb::ExperimentConfig& config) {
   return {config.platform().mass_kg(), config.platform().inertia_kgm2()};
 }
 
+// The integral correction is for an offset the platform holds, not for its passage: coasting back through the
+// zone after a push at 2 cm/s, it winds up without the speed zone, and with it stays 0 until the platform rests.
+TEST(DisturbanceEstimator, TheIntegralWaitsUntilThePlatformHasStopped) {
+  const auto correction_x = [](double zone_mps, const State& start) {
+    auto config = EstimatorConfig();
+    auto* e = config.mutable_estimator();
+    e->set_integral_gain(0.2);
+    e->set_integral_limit_n(0.3);
+    e->set_integral_zone_m(0.1);
+    e->set_integral_zone_deg(5);
+    e->set_integral_zone_mps(zone_mps);
+    DisturbanceEstimator est(config);
+    MotionCapture capture(config, 41);
+    ModelTruth truth = NominalTruth(config);
+    truth.s = start;
+    for (int j = 0; j <= 6 * 240; ++j) {
+      if (j > 0) truth.Advance(1.0 / 240, Wrench::Zero());
+      const Eigen::Vector3d pose = capture.Pose(truth.s);
+      est.AddPose(j / 240.0, pose[0], pose[1], pose[2]);
+    }
+    return est.load()[0] - est.disturbance()[0];
+  };
+  State coasting = State::Zero();
+  coasting[kX] = 0.08;
+  coasting[kVx] = -0.02;  // from 8 cm to -4 cm in 6 s
+  State resting = State::Zero();
+  resting[kX] = 0.02;
+  const double wound = correction_x(0, coasting), waited = correction_x(0.005, coasting);
+  const double at_rest = correction_x(0.005, resting);
+  std::cout << "integral correction after 6 s: coasting " << wound << " N (no speed zone), " << waited
+            << " N (0.005 m/s); at rest 2 cm off " << at_rest << " N\n";
+  EXPECT_GT(std::abs(wound), 0.01);
+  EXPECT_LT(std::abs(waited), 0.1 * std::abs(wound));
+  EXPECT_GT(at_rest, 0.8 * 0.2 * 0.02 * 6);  // c' = k x from the first poses on
+}
+
 TEST(DisturbanceEstimator, FindsAConstantTorqueBias) {
   const auto config = EstimatorConfig();
   ModelTruth truth = NominalTruth(config);
@@ -553,6 +589,8 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
   integral->set_integral_limit_nm(0.01);
   integral->set_integral_zone_m(0.8);
   integral->set_integral_zone_deg(90);
+  integral->set_integral_zone_mps(0.17);  // and the speed zone, which the estimated speeds cross both ways
+  integral->set_integral_zone_degps(46);
   const std::string dir = testing::TempDir("estimator_reference");
   std::ostringstream events;
   events << std::setprecision(17);
@@ -573,6 +611,8 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
          << "param,estimator.integral_limit_nm," << e.integral_limit_nm() << "\n"
          << "param,estimator.integral_zone_m," << e.integral_zone_m() << "\n"
          << "param,estimator.integral_zone_deg," << e.integral_zone_deg() << "\n"
+         << "param,estimator.integral_zone_mps," << e.integral_zone_mps() << "\n"
+         << "param,estimator.integral_zone_degps," << e.integral_zone_degps() << "\n"
          << "param,estimator.jump_slack," << e.jump_slack() << "\n"
          << "param,estimator.jump_threshold," << e.jump_threshold() << "\n"
          << "param,estimator.jump_rate_mps," << e.jump_rate_mps() << "\n"
@@ -636,6 +676,16 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
     if (cx != 0 && std::abs(cx - previous) < 1e-15 && std::abs(cx) < integral->integral_limit_n()) ++held_rows;
   }
   EXPECT_NEAR(largest_torque, integral->integral_limit_nm(), 1e-12);
+  int near_fast = 0, near_slow = 0;  // within the position zone, faster or slower than the speed zone
+  for (const auto& r : ours) {
+    if (std::hypot(r[1], r[2]) > integral->integral_zone_m() || std::abs(r[5]) > DegToRad(integral->integral_zone_deg()))
+      continue;
+    const bool slow = std::hypot(r[3], r[4]) <= integral->integral_zone_mps() &&
+                      std::abs(r[6]) <= DegToRad(integral->integral_zone_degps());
+    ++(slow ? near_slow : near_fast);
+  }
+  EXPECT_GT(near_fast, 100) << "poses in the zone but too fast for the correction";
+  EXPECT_GT(near_slow, 100) << "poses in the zone and slow enough";
   EXPECT_GT(held_rows, 100) << "rows with the force correction held outside the zone";
   jumps += est.jumps();
   EXPECT_GE(jumps, 5) << "the stream exercises the jump test";

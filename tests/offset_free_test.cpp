@@ -96,6 +96,10 @@ TEST(LabFloorConfig, EstimatorAndObservationAreCheckedTogether) {
   EXPECT_FALSE(ValidateConfig(config, &error));
   EXPECT_NE(error.find("estimator.force_drift_n: -1: expected a finite value > 0"), std::string::npos) << error;
   config = LoadConfig(LabConfigPath());
+  config.mutable_estimator()->set_integral_zone_mps(-0.005);
+  EXPECT_FALSE(ValidateConfig(config, &error));
+  EXPECT_NE(error.find("estimator.integral_zone_mps: -0.005"), std::string::npos) << error;
+  config = LoadConfig(LabConfigPath());
   config.mutable_uncertainty()->mutable_nozzles()->set_weak_max_scale(1.5);
   EXPECT_FALSE(ValidateConfig(config, &error));
   EXPECT_NE(error.find("uncertainty.nozzles.weak_max_scale: 1.5"), std::string::npos) << error;

@@ -113,6 +113,7 @@ class Estimator:
         self.gain = np.array([i("integral_gain"), i("integral_gain"), i("integral_torque_gain")])
         self.limit = np.array([i("integral_limit_n"), i("integral_limit_n"), i("integral_limit_nm")])
         self.zone_m, self.zone_rad = i("integral_zone_m"), i("integral_zone_deg") * math.pi / 180
+        self.zone_mps, self.zone_radps = i("integral_zone_mps"), i("integral_zone_degps") * math.pi / 180
         # Pushes (absent parameters: no test).
         self.jump_slack, self.jump_threshold = i("jump_slack"), i("jump_threshold")
         self.jumps = [i("jump_rate_mps"), i("jump_rate_mps"), i("jump_rate_degps") * math.pi / 180]
@@ -169,7 +170,9 @@ class Estimator:
             n = axis.correct(wrap(y) if i == 2 else y)
             axis.watch_for_jump(n, self.jump_slack, self.jump_threshold, self.jumps[i])
         at = np.array([self.axes[0].z[0], self.axes[1].z[0], wrap(self.axes[2].z[0])])
-        if math.hypot(at[0], at[1]) <= self.zone_m and abs(at[2]) <= self.zone_rad:
+        slow = ((self.zone_mps <= 0 or math.hypot(self.axes[0].z[1], self.axes[1].z[1]) <= self.zone_mps) and
+                (self.zone_radps <= 0 or abs(self.axes[2].z[1]) <= self.zone_radps))
+        if math.hypot(at[0], at[1]) <= self.zone_m and abs(at[2]) <= self.zone_rad and slow:
             self.c = np.clip(self.c + self.gain * at * (t - self.t0), -self.limit, self.limit)
         self.t0 = t
 
