@@ -131,9 +131,12 @@ void DisturbanceEstimator::AddPose(double time_s, double x, double y, double the
     // The integral correction, on the estimate (smoother than the pose), near the target only.
     const double dt = time_s - last_time_s_;
     const Vec3 at(axes_[0].z[0], axes_[1].z[0], WrapAngle(axes_[2].z[0]));
-    const bool slow = (zone_mps_ <= 0 || std::hypot(axes_[0].z[1], axes_[1].z[1]) <= zone_mps_) &&
-                      (zone_radps_ <= 0 || std::abs(axes_[2].z[1]) <= zone_radps_);
-    if (std::hypot(at[0], at[1]) <= zone_m_ && std::abs(at[2]) <= zone_rad_ && slow)
+    const bool near = std::hypot(at[0], at[1]) <= zone_m_ && std::abs(at[2]) <= zone_rad_;
+    const auto slow = [&] {
+      return (zone_mps_ <= 0 || std::hypot(axes_[0].z[1], axes_[1].z[1]) <= zone_mps_) &&
+             (zone_radps_ <= 0 || std::abs(axes_[2].z[1]) <= zone_radps_);
+    };
+    if (near && slow())
       correction_ = (correction_ + integral_gain_.cwiseProduct(at) * dt).cwiseMax(-integral_limit_).cwiseMin(integral_limit_);
   }
   for (int i = applied; i < pending_count_; ++i) pending_[i - applied] = pending_[i];

@@ -40,9 +40,10 @@ void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
   // Only a correction of a later pose weighs: the first pose has no innovation, an ignored one changes nothing.
   if (filters_.size() == 1 || all.pose_count() == before || before == 0) return;
   const double forget = std::exp(-(time_s - previous_s) / memory_s_);
+  const double all_likelihood = all.log_likelihood();
   int best = -1;
   for (int k = 0; k < kNozzleCount; ++k) {
-    evidence_[k] = forget * evidence_[k] + filters_[k + 1].log_likelihood() - all.log_likelihood();
+    evidence_[k] = forget * evidence_[k] + filters_[k + 1].log_likelihood() - all_likelihood;
     if (evidence_[k] > threshold_ && (best < 0 || evidence_[k] > evidence_[best])) best = k;
   }
   failed_ = best;
