@@ -177,6 +177,8 @@ void CheckEstimator(const pb::ExperimentConfig& config, Checker& c) {
     c.NonNegative("estimator.integral_zone_degps", e.integral_zone_degps());
     c.NonNegative("estimator.failed_nozzle_evidence", e.failed_nozzle_evidence());
     if (e.failed_nozzle_evidence() > 0) c.Positive("estimator.failed_nozzle_memory_s", e.failed_nozzle_memory_s());
+    // 1 would be the all-work hypothesis again; 0 is none.
+    c.InRange("estimator.failed_nozzle_weak_scale", e.failed_nozzle_weak_scale(), 0, 0.99);
     c.NonNegative("estimator.jump_threshold", e.jump_threshold());
     if (e.jump_threshold() > 0) {
       c.NonNegative("estimator.jump_slack", e.jump_slack());

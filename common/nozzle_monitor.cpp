@@ -1,5 +1,6 @@
 #include "common/nozzle_monitor.h"
 
+#include <algorithm>
 #include <cmath>
 
 namespace zerog {
@@ -7,13 +8,16 @@ namespace zerog {
 NozzleMonitor::NozzleMonitor(const pb::ExperimentConfig& config)
     : layout_(config.thrusters()),
       threshold_(config.estimator().failed_nozzle_evidence()),
-      memory_s_(config.estimator().failed_nozzle_memory_s()) {
-  filters_.assign(threshold_ > 0 ? kNozzleCount + 1 : 1, DisturbanceEstimator(config));
+      memory_s_(config.estimator().failed_nozzle_memory_s()),
+      weak_scale_(config.estimator().failed_nozzle_weak_scale()) {
+  const int hypotheses = threshold_ <= 0 ? 1 : weak_scale_ > 0 ? 2 * kNozzleCount + 1 : kNozzleCount + 1;
+  filters_.assign(hypotheses, DisturbanceEstimator(config));
 }
 
 void NozzleMonitor::Reset() {
   for (DisturbanceEstimator& f : filters_) f.Reset();
   evidence_.fill(0);
+  weak_evidence_.fill(0);
   failed_ = -1;
 }
 
@@ -24,8 +28,12 @@ void NozzleMonitor::Command(double time_s, const NozzleDuty& duty) {
     return;
   }
   filters_[0].Command(time_s, all);
-  for (int k = 0; k + 1 < static_cast<int>(filters_.size()); ++k)
-    filters_[k + 1].Command(time_s, all - duty[k] * layout_.NozzleWrench(k));
+  if (filters_.size() == 1) return;
+  for (int k = 0; k < kNozzleCount; ++k) {
+    const Wrench nozzle = duty[k] * layout_.NozzleWrench(k);
+    filters_[k + 1].Command(time_s, all - nozzle);
+    if (weak_scale_ > 0) filters_[kNozzleCount + k + 1].Command(time_s, all - (1 - weak_scale_) * nozzle);
+  }
 }
 
 void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
@@ -41,10 +49,16 @@ void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
   if (filters_.size() == 1 || all.pose_count() == before || before == 0) return;
   const double forget = std::exp(-(time_s - previous_s) / memory_s_);
   const double all_likelihood = all.log_likelihood();
+  double weakest = -INFINITY;  // the best weak hypothesis's evidence
+  if (weak_scale_ > 0)
+    for (int k = 0; k < kNozzleCount; ++k) {
+      weak_evidence_[k] = forget * weak_evidence_[k] + filters_[kNozzleCount + k + 1].log_likelihood() - all_likelihood;
+      weakest = std::max(weakest, weak_evidence_[k]);
+    }
   int best = -1;
   for (int k = 0; k < kNozzleCount; ++k) {
     evidence_[k] = forget * evidence_[k] + filters_[k + 1].log_likelihood() - all_likelihood;
-    if (evidence_[k] > threshold_ && (best < 0 || evidence_[k] > evidence_[best])) best = k;
+    if (evidence_[k] > threshold_ && evidence_[k] > weakest && (best < 0 || evidence_[k] > evidence_[best])) best = k;
   }
   failed_ = best;
 }

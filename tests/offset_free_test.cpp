@@ -33,7 +33,8 @@ TEST(LabFloorConfig, DrawsTheLabFloorsUncertainty) {
   const auto config = LoadConfig(LabConfigPath());
   EXPECT_TRUE(config.estimator().enabled());
   EXPECT_TRUE(config.mpc().offset_free());
-  EXPECT_EQ(config.observation(), pb::STATE_AND_DISTURBANCE);
+  EXPECT_TRUE(config.estimator().feedforward());  // the nozzles cancel the load; the network observes the state
+  EXPECT_EQ(config.observation(), pb::PAPER_STATE);
   double max_tilt = 0;
   int weak = 0, failed = 0;
   const int n = 2000;
@@ -77,7 +78,9 @@ TEST(LabFloorConfig, AWeakNozzleDoesNotChangeTheOtherDraws) {
 
 TEST(LabFloorConfig, EstimatorAndObservationAreCheckedTogether) {
   auto config = LoadConfig(LabConfigPath());
+  config.set_observation(pb::STATE_AND_DISTURBANCE);
   std::string error;
+  ASSERT_TRUE(ValidateConfig(config, &error)) << error;
   config.mutable_estimator()->set_enabled(false);
   EXPECT_FALSE(ValidateConfig(config, &error));
   EXPECT_NE(error.find("estimator.feedforward"), std::string::npos) << error;
@@ -103,6 +106,11 @@ TEST(LabFloorConfig, EstimatorAndObservationAreCheckedTogether) {
   config.mutable_uncertainty()->mutable_nozzles()->set_weak_max_scale(1.5);
   EXPECT_FALSE(ValidateConfig(config, &error));
   EXPECT_NE(error.find("uncertainty.nozzles.weak_max_scale: 1.5"), std::string::npos) << error;
+  config = LoadConfig(LabConfigPath());
+  config.mutable_estimator()->set_failed_nozzle_weak_scale(1);  // the all-work hypothesis again
+  EXPECT_FALSE(ValidateConfig(config, &error));
+  EXPECT_NE(error.find("estimator.failed_nozzle_weak_scale: 1: expected a value in [0, 0.99]"), std::string::npos)
+      << error;
 }
 
 // With the estimator the controller sees the filter's estimate, computed from 240 Hz poses: close to the truth, but
@@ -129,7 +137,8 @@ TEST(EpisodeWithEstimator, TheControllerSeesTheEstimateOfAPoseStream) {
 
 // A dead nozzle, each of the eight in turn: the monitor names it (or none, when the flight hardly asks for it; never
 // another) within seconds of flying from 0.5 m away, and the offset-free MPC, allocating without it, holds; a
-// weak (60 %) nozzle is not taken for a dead one.
+// weak (60 %) nozzle is not taken for a dead one. That is the weak hypotheses' doing: without them, at the same
+// threshold, some weak nozzle is.
 TEST(NozzleMonitor, NamesTheDeadNozzleAndNoHealthyOne) {
   const auto config = LoadConfig(LabConfigPath());
   EpisodeRunner runner(config);
@@ -158,6 +167,17 @@ TEST(NozzleMonitor, NamesTheDeadNozzleAndNoHealthyOne) {
     const EpisodeResult r = runner.Run(c, controller, false);
     EXPECT_EQ(r.found_nozzle, -1) << "weak nozzle " << weak << " taken for dead at " << r.found_time_s << " s";
   }
+  ASSERT_GT(config.estimator().failed_nozzle_weak_scale(), 0);
+  auto no_weak = config;
+  no_weak.mutable_estimator()->set_failed_nozzle_weak_scale(0);
+  EpisodeRunner without(no_weak);
+  int mistaken = 0;
+  for (int weak = 0; weak < kNozzleCount; ++weak) {
+    EpisodeConditions c = cond;
+    c.truth.force_scale[weak] = 0.6;
+    mistaken += without.Run(c, controller, false).found_nozzle >= 0;
+  }
+  EXPECT_GT(mistaken, 0);
 }
 
 // The reason for the whole chain: on a 0.2 deg floor the paper's MPC settles at an offset, the offset-free MPC
@@ -198,7 +218,8 @@ TEST(ZerogTrainLab, APolicyThatObservesTheDisturbanceTrainsEvaluatesAndIsMeasure
                           {"train_time_limit_s: 60", "train_time_limit_s: 5"},
                           {"test_time_limit_s: 100", "test_time_limit_s: 5"},
                           {"eval_episodes: 100", "eval_episodes: 4"},
-                          {"minibatch_size: 4096", "minibatch_size: 128"}}) {
+                          {"minibatch_size: 4096", "minibatch_size: 128"},
+                          {"observation: PAPER_STATE", "observation: STATE_AND_DISTURBANCE"}}) {
     const auto at = text.find(from);
     ASSERT_NE(at, std::string::npos) << from;
     text.replace(at, from.size(), to);

@@ -1,7 +1,7 @@
 // BM_SimStep: one 0.1 s control step of the platform with 8 nozzles through their PWPF modulators at the
 // default modulation rate (one iteration = one step). BM_EstimatorPose: one motion-capture pose through the
 // disturbance estimator, with a command every 24 poses as at 240 Hz and 10 Hz; BM_NozzleMonitorPose: the same
-// through the dead-nozzle monitor's nine filters (none dead, so all nine run throughout).
+// through the dead-nozzle monitor's 17 filters of the lab config (all work, 8 dead, 8 weak; none named, so all run).
 #include <benchmark/benchmark.h>
 
 #include <random>
