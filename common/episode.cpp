@@ -104,9 +104,10 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
         const Eigen::Vector3d p = noisy(pose.x, pose.y, pose.theta);
         monitor_->AddPose(pose.time_s, p[0], p[1], p[2]);
       }
-    if (estimating && result.found_nozzle < 0 && monitor_->failed_nozzle() >= 0) {
+    if (estimating && monitor_->failed_nozzle() != result.found_nozzle) {
       result.found_nozzle = monitor_->failed_nozzle();
       result.found_time_s = t + dt;
+      ++result.nozzle_names;
     }
     bool pushed = false;
     while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s < t + dt) {

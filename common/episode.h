@@ -53,8 +53,9 @@ struct EpisodeResult {
   double reach_time_s = -1;       // when it first met the condition; -1 if never
   double reach_speed_mps = -1;    // its speed then
   double exit_time_s = -1;        // when it left the range for good (what made it not held); -1 if it did not
-  int found_nozzle = -1;          // the dead nozzle the monitor found, and when; -1 if none
+  int found_nozzle = -1;          // the dead nozzle the monitor named last, and when; -1 if none
   double found_time_s = -1;
+  int nozzle_names = 0;           // how often it named one (more than once: it corrected itself)
   double stabilize_time_s = -1;   // since when the criteria hold without a break to the end; -1 if they don't
   double duration_s = 0;
   State final_state;

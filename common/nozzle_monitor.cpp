@@ -23,10 +23,6 @@ void NozzleMonitor::Reset() {
 
 void NozzleMonitor::Command(double time_s, const NozzleDuty& duty) {
   const Wrench all = layout_.WrenchOf(duty);
-  if (failed_ >= 0) {
-    filters_[failed_ + 1].Command(time_s, all);
-    return;
-  }
   filters_[0].Command(time_s, all);
   if (filters_.size() == 1) return;
   for (int k = 0; k < kNozzleCount; ++k) {
@@ -37,10 +33,6 @@ void NozzleMonitor::Command(double time_s, const NozzleDuty& duty) {
 }
 
 void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
-  if (failed_ >= 0) {
-    filters_[failed_ + 1].AddPose(time_s, x, y, theta);
-    return;
-  }
   DisturbanceEstimator& all = filters_[0];
   const long before = all.pose_count();
   const double previous_s = all.last_pose_time_s();
@@ -55,11 +47,14 @@ void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
       weak_evidence_[k] = forget * weak_evidence_[k] + filters_[kNozzleCount + k + 1].log_likelihood() - all_likelihood;
       weakest = std::max(weakest, weak_evidence_[k]);
     }
-  int best = -1;
-  for (int k = 0; k < kNozzleCount; ++k) {
+  for (int k = 0; k < kNozzleCount; ++k)
     evidence_[k] = forget * evidence_[k] + filters_[k + 1].log_likelihood() - all_likelihood;
-    if (evidence_[k] > threshold_ && evidence_[k] > weakest && (best < 0 || evidence_[k] > evidence_[best])) best = k;
-  }
+  // Once one is named, another takes its place only by the threshold's margin over it: a dead nozzle beside a weak
+  // one is sometimes named wrong, and flying on the wrong hypothesis would carry the platform away.
+  const double bar = failed_ < 0 ? threshold_ : threshold_ + evidence_[failed_];
+  int best = failed_;
+  for (int k = 0; k < kNozzleCount; ++k)
+    if (evidence_[k] > bar && evidence_[k] > weakest && (best == failed_ || evidence_[k] > evidence_[best])) best = k;
   failed_ = best;
 }
 

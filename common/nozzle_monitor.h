@@ -1,11 +1,12 @@
 // Which nozzle, if any, gives no thrust: a bank of disturbance estimators, one per hypothesis (all nozzles work;
 // nozzle k is dead; with estimator.failed_nozzle_weak_scale, nozzle k is weak), fed the same poses and each the
 // wrench its hypothesis expects from the commanded duties. The log-likelihoods of their innovations, summed with a
-// forgetting time, choose: once a dead nozzle's evidence passes the threshold and every weak hypothesis's (a weak
-// nozzle's bias also fits a dead neighbour, worse than its own weakness does), it stays found (a valve that never opens does not heal) until Reset. From then on the
-// controller flies on that hypothesis's estimate and allocates without the nozzle. The rollout workers and the
-// edge agent both run this class; protos/policy.proto spells it out. Without estimator.failed_nozzle_evidence it
-// is the plain disturbance estimator.
+// forgetting time, choose: a dead nozzle is named once its evidence passes the threshold and every weak
+// hypothesis's (a weak nozzle's bias also fits a dead neighbour, worse than its own weakness does). A valve that
+// never opens does not heal, so no nozzle is un-named until Reset, but another dead nozzle takes the name when its
+// evidence passes the named one's by the threshold. The controller flies on the named hypothesis's estimate and
+// allocates without that nozzle. The rollout workers and the edge agent both run this class; protos/policy.proto
+// spells it out. Without estimator.failed_nozzle_evidence it is the plain disturbance estimator.
 #pragma once
 
 #include <array>
@@ -31,8 +32,7 @@ class NozzleMonitor {
   int failed_nozzle() const { return failed_; }
   // The estimate of the hypothesis in force.
   const DisturbanceEstimator& estimator() const { return filters_[failed_ + 1]; }
-  // Log-likelihood ratio of "nozzle k is dead" (and of "nozzle k is weak") against "all work" (nats), while none
-  // is found.
+  // Log-likelihood ratio of "nozzle k is dead" (and of "nozzle k is weak") against "all work" (nats).
   double evidence(int k) const { return evidence_[k]; }
   double weak_evidence(int k) const { return weak_evidence_[k]; }
 

@@ -180,6 +180,23 @@ TEST(NozzleMonitor, NamesTheDeadNozzleAndNoHealthyOne) {
   EXPECT_GT(mistaken, 0);
 }
 
+// A dead nozzle beside a weak one on the same anchor (a test episode of the lab distribution): the monitor first
+// names the weak one dead, then the dead one takes the name, and the platform holds. Named for good, the wrong
+// name carried it metres away.
+TEST(NozzleMonitor, ADeadNozzleTakesTheNameFromAWronglyNamedNeighbour) {
+  const auto config = LoadConfig(LabConfigPath());
+  EpisodeConditions c = SampleConditions(config, EpisodeSeed(8, 1u << 21, 601), false);
+  ASSERT_EQ(c.truth.failed_nozzle, 1) << "the sampler draws other episodes now: pick another such case";
+  ASSERT_LT(c.truth.force_scale[0], 0.65);
+  c.end_on_success = false;  // as zerog eval flies it
+  auto mpc = config;
+  mpc.mutable_mpc()->set_offset_free(true);
+  const EpisodeResult r = EpisodeRunner(config).Run(c, MpcController(mpc), false);
+  EXPECT_GE(r.nozzle_names, 2);
+  EXPECT_EQ(r.found_nozzle, 1);
+  EXPECT_TRUE(r.held) << "final error " << r.final_position_error_m << " m";
+}
+
 // The reason for the whole chain: on a 0.2 deg floor the paper's MPC settles at an offset, the offset-free MPC
 // (same config, same estimate) at none.
 TEST(ZerogEvalHold, TheOffsetFreeMpcHoldsWhereThePaperMpcSettlesAway) {
