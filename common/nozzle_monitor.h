@@ -32,9 +32,8 @@ class NozzleMonitor {
   int failed_nozzle() const { return failed_; }
   // The estimate of the hypothesis in force.
   const DisturbanceEstimator& estimator() const { return filters_[failed_ + 1]; }
-  // Log-likelihood ratio of "nozzle k is dead" (and of "nozzle k is weak") against "all work" (nats).
+  // Log-likelihood ratio of "nozzle k is dead" against "all work" (nats).
   double evidence(int k) const { return evidence_[k]; }
-  double weak_evidence(int k) const { return weak_evidence_[k]; }
 
  private:
   ThrusterLayout layout_;

@@ -13,6 +13,7 @@
 #include <sstream>
 #include <vector>
 
+#include "common/nozzle_monitor.h"
 #include "common/platform.h"
 #include "common/pwpf.h"
 #include "common/thrusters.h"
@@ -718,6 +719,120 @@ TEST(DisturbanceEstimator, AgreesWithTheReferenceWrittenFromPolicyProto) {
   }
   EXPECT_EQ(row, ours.size());
   std::cout << row << " estimates, largest relative difference " << worst << "\n";
+}
+
+// The dead-nozzle monitor against a second implementation written from protos/policy.proto
+// (tests/peers/nozzle_monitor_reference.py, on the reference filters above): the same nozzle named at every pose,
+// the same evidence. The truth has a weak nozzle throughout and a dead one that changes halfway (no valve does
+// that, but it makes the name move), under random firings.
+TEST(NozzleMonitor, AgreesWithTheReferenceWrittenFromPolicyProto) {
+  auto config = EstimatorConfig();
+  auto* e = config.mutable_estimator();
+  e->set_jump_slack(1);
+  e->set_jump_threshold(8);
+  e->set_jump_rate_mps(0.2);
+  e->set_jump_rate_degps(20);
+  e->set_failed_nozzle_evidence(150);
+  e->set_failed_nozzle_memory_s(5);
+  e->set_failed_nozzle_weak_scale(0.6);
+  const ThrusterLayout layout(config.thrusters());
+  std::ostringstream events;
+  events << std::setprecision(17);
+  for (const auto& [field, value] :
+       std::vector<std::pair<std::string, double>>{{"platform.mass_kg", config.platform().mass_kg()},
+                                                   {"platform.inertia_kgm2", config.platform().inertia_kgm2()},
+                                                   {"position_noise_m", e->position_noise_m()},
+                                                   {"attitude_noise_deg", e->attitude_noise_deg()},
+                                                   {"force_noise_n", e->force_noise_n()},
+                                                   {"torque_noise_nm", e->torque_noise_nm()},
+                                                   {"force_drift_n", e->force_drift_n()},
+                                                   {"torque_drift_nm", e->torque_drift_nm()},
+                                                   {"initial_force_n", e->initial_force_n()},
+                                                   {"initial_torque_nm", e->initial_torque_nm()},
+                                                   {"jump_slack", e->jump_slack()},
+                                                   {"jump_threshold", e->jump_threshold()},
+                                                   {"jump_rate_mps", e->jump_rate_mps()},
+                                                   {"jump_rate_degps", e->jump_rate_degps()},
+                                                   {"failed_nozzle_evidence", e->failed_nozzle_evidence()},
+                                                   {"failed_nozzle_memory_s", e->failed_nozzle_memory_s()},
+                                                   {"failed_nozzle_weak_scale", e->failed_nozzle_weak_scale()}})
+    events << "param," << (field.rfind("platform.", 0) == 0 ? "" : "estimator.") << field << "," << value << "\n";
+  for (int k = 0; k < kNozzleCount; ++k) {
+    const Wrench w = layout.NozzleWrench(k);
+    events << "nozzle," << k << "," << w[0] << "," << w[1] << "," << w[2] << "\n";
+  }
+  NozzleMonitor monitor(config);
+  ModelTruth truth = NominalTruth(config);
+  truth.load << 0.05, -0.03, 0.002;
+  MotionCapture capture(config, 41);
+  std::mt19937_64 rng(42);
+  std::uniform_real_distribution<double> unit(0, 1);
+  std::vector<std::array<double, 9>> ours;  // named, E_0..7 after each pose
+  std::vector<int> names;                   // the nozzles named, in order
+  // The truth: nozzle 0 at 60 %, nozzle 5 dead for the first 4 s, then nozzle 2 (named about 3 s and 10 s in).
+  const auto realized = [&](NozzleDuty d, double time_s) {
+    d[0] *= 0.6;
+    d[time_s < 4 ? 5 : 2] = 0;
+    return layout.WrenchOf(d);
+  };
+  constexpr double kRate = 240, kLag = 0.001;  // poses; a command comes kLag after the pose it follows
+  NozzleDuty duty = NozzleDuty::Zero();
+  for (int j = 0; j < 16 * 240; ++j) {
+    const double pose_t = j / kRate;
+    const NozzleDuty previous = duty;
+    const bool commanding = j % 24 == 0;  // every 0.1 s
+    if (commanding) {
+      for (int k = 0; k < kNozzleCount; ++k) duty[k] = unit(rng) < 0.4 ? 0.2 + 0.8 * unit(rng) : 0.0;
+      events << "duty," << pose_t + kLag;
+      for (int k = 0; k < kNozzleCount; ++k) events << "," << duty[k];
+      events << "\n";
+      monitor.Command(pose_t + kLag, duty);
+    }
+    const Eigen::Vector3d p = capture.Pose(truth.s);
+    events << "pose," << pose_t << "," << p[0] << "," << p[1] << "," << p[2] << "\n";
+    monitor.AddPose(pose_t, p[0], p[1], p[2]);
+    std::array<double, 9> row{static_cast<double>(monitor.failed_nozzle())};
+    for (int k = 0; k < kNozzleCount; ++k) row[k + 1] = monitor.evidence(k);
+    ours.push_back(row);
+    if (monitor.failed_nozzle() >= 0 && (names.empty() || names.back() != monitor.failed_nozzle()))
+      names.push_back(monitor.failed_nozzle());
+    if (commanding) {
+      truth.Advance(kLag, realized(previous, pose_t));
+      truth.Advance(1 / kRate - kLag, realized(duty, pose_t));
+    } else {
+      truth.Advance(1 / kRate, realized(duty, pose_t));
+    }
+  }
+  EXPECT_EQ(names, (std::vector<int>{5, 2})) << "the stream names the first dead nozzle, then the second";
+  const std::string dir = testing::TempDir("nozzle_monitor_reference");
+  const std::string events_path = testing::WriteText(dir, "events.csv", events.str());
+  const std::string out_path = dir + "/names.csv";
+  const auto result = testing::Shell("/usr/bin/python3 " + std::string(ZEROG_SOURCE_DIR) +
+                                     "/tests/peers/nozzle_monitor_reference.py " + events_path + " > " + out_path);
+  ASSERT_EQ(result.code, 0) << result.out;
+  std::ifstream in(out_path);
+  std::string line;
+  std::size_t row = 0;
+  double worst = 0;
+  for (; std::getline(in, line); ++row) {
+    ASSERT_LT(row, ours.size()) << line;
+    std::stringstream fields(line);
+    std::string field;
+    ASSERT_TRUE(std::getline(fields, field, ',')) << line;  // the time
+    for (int c = 0; c < 9; ++c) {
+      ASSERT_TRUE(std::getline(fields, field, ',')) << line;
+      const double theirs = std::stod(field), mine = ours[row][c];
+      if (c == 0) {
+        ASSERT_EQ(mine, theirs) << "pose " << row << ": we name " << mine << ", the reference " << theirs;
+        continue;
+      }
+      const double relative = std::abs(theirs - mine) / std::max(std::abs(theirs), 1.0);  // nats
+      worst = std::max(worst, relative);
+      ASSERT_LT(relative, 1e-6) << "pose " << row << " E_" << c - 1 << ": ours " << mine << ", reference " << theirs;
+    }
+  }
+  EXPECT_EQ(row, ours.size());
+  std::cout << row << " poses, largest relative difference of the evidence " << worst << "\n";
 }
 
 }  // namespace

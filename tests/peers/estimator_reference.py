@@ -46,8 +46,14 @@ class Axis:
         self.z = np.zeros(3)
         self.P = np.zeros((3, 3))
         self.rise = self.fall = self.before_rise = self.before_fall = 0.0
+        self.discretized = {}  # h -> (F, G, Q): pose intervals repeat
 
     def discretize(self, h):
+        if h not in self.discretized:
+            self.discretized[h] = self.discretize_anew(h)
+        return self.discretized[h]
+
+    def discretize_anew(self, h):
         # F and G: exp([[A, B], [0, 0]] h) = [[F, G], [0, 1]].
         aug = np.zeros((4, 4))
         aug[:3, :3] = self.a
@@ -73,6 +79,7 @@ class Axis:
         """The correction; returns the normalized innovation y / sqrt(S)."""
         h = np.array([[1.0, 0.0, 0.0]])
         s = (h @ self.P @ h.T)[0, 0] + self.R
+        self.s = s
         k = (self.P @ h.T)[:, 0] / s
         self.z = self.z + k * y
         ikh = np.eye(3) - np.outer(k, h[0])
@@ -165,9 +172,11 @@ class Estimator:
             start = tc
             if w is not None:
                 self.command = w
+        self.innovations = []  # (normalized innovation, S) per axis, for the nozzle monitor
         for i, (axis, value) in enumerate(zip(self.axes, pose)):
             y = value - axis.z[0]
             n = axis.correct(wrap(y) if i == 2 else y)
+            self.innovations.append((n, axis.s))
             axis.watch_for_jump(n, self.jump_slack, self.jump_threshold, self.jumps[i])
         at = np.array([self.axes[0].z[0], self.axes[1].z[0], wrap(self.axes[2].z[0])])
         slow = ((self.zone_mps <= 0 or math.hypot(self.axes[0].z[1], self.axes[1].z[1]) <= self.zone_mps) and
