@@ -192,30 +192,34 @@ class Estimator:
                 math.sqrt(x.P[2, 2]), math.sqrt(y.P[2, 2]), math.sqrt(th.P[2, 2]), *(d + self.c)]
 
 
+def read_events(path):
+    """(line number, kind, fields) for each non-empty line of an events file."""
+    with open(path, newline="") as f:
+        for n, row in enumerate(csv.reader(f), 1):
+            if row:
+                yield n, row[0], row
+
+
 def main():
     if len(sys.argv) != 2:
         sys.exit("usage: estimator_reference.py EVENTS.csv > ESTIMATES.csv")
     params, estimator = {}, None
     out = csv.writer(sys.stdout, lineterminator="\n")
-    with open(sys.argv[1], newline="") as f:
-        for n, row in enumerate(csv.reader(f), 1):
-            if not row:
-                continue
-            kind = row[0]
-            if kind == "param":
-                params[row[1]] = float(row[2])
-                continue
-            if estimator is None:
-                estimator = Estimator(params)
-            if kind == "reset":
-                estimator.reset()
-            elif kind == "command":
-                estimator.add_command(float(row[1]), [float(v) for v in row[2:5]])
-            elif kind == "pose":
-                estimator.add_pose(float(row[1]), [float(v) for v in row[2:5]])
-                out.writerow([row[1]] + [repr(float(v)) for v in estimator.row()])
-            else:
-                sys.exit(f"{sys.argv[1]}:{n}: unknown event {kind!r}: expected param, reset, command or pose")
+    for n, kind, row in read_events(sys.argv[1]):
+        if kind == "param":
+            params[row[1]] = float(row[2])
+            continue
+        if estimator is None:
+            estimator = Estimator(params)
+        if kind == "reset":
+            estimator.reset()
+        elif kind == "command":
+            estimator.add_command(float(row[1]), [float(v) for v in row[2:5]])
+        elif kind == "pose":
+            estimator.add_pose(float(row[1]), [float(v) for v in row[2:5]])
+            out.writerow([row[1]] + [repr(float(v)) for v in estimator.row()])
+        else:
+            sys.exit(f"{sys.argv[1]}:{n}: unknown event {kind!r}: expected param, reset, command or pose")
 
 
 if __name__ == "__main__":

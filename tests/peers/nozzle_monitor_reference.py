@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from estimator_reference import Estimator  # noqa: E402
+from estimator_reference import Estimator, read_events  # noqa: E402
 
 
 class LoggedEstimator(Estimator):
@@ -86,25 +86,24 @@ def main():
         sys.exit("usage: nozzle_monitor_reference.py EVENTS.csv > NAMES.csv")
     params, columns, monitor = {}, {}, None
     out = csv.writer(sys.stdout, lineterminator="\n")
-    with open(sys.argv[1], newline="") as f:
-        for n, row in enumerate(csv.reader(f), 1):
-            if not row:
-                continue
-            kind = row[0]
-            if kind == "param":
-                params[row[1]] = float(row[2])
-            elif kind == "nozzle":
-                columns[int(row[1])] = [float(v) for v in row[2:5]]
-            else:
-                if monitor is None:
-                    monitor = Monitor(params, np.array([columns[k] for k in range(8)]).T)
-                if kind == "duty":
-                    monitor.add_duty(float(row[1]), [float(v) for v in row[2:10]])
-                elif kind == "pose":
-                    monitor.add_pose(float(row[1]), [float(v) for v in row[2:5]])
-                    out.writerow([row[1], monitor.named] + [repr(float(v)) for v in monitor.e])
-                else:
-                    sys.exit(f"{sys.argv[1]}:{n}: unknown event {kind!r}: expected param, nozzle, duty or pose")
+    for n, kind, row in read_events(sys.argv[1]):
+        if kind == "param":
+            params[row[1]] = float(row[2])
+            continue
+        if kind == "nozzle":
+            columns[int(row[1])] = [float(v) for v in row[2:5]]
+            continue
+        if monitor is None:
+            if sorted(columns) != list(range(8)):
+                sys.exit(f"{sys.argv[1]}:{n}: nozzles {sorted(columns)} before the first {kind}: expected 0..7")
+            monitor = Monitor(params, np.array([columns[k] for k in range(8)]).T)
+        if kind == "duty":
+            monitor.add_duty(float(row[1]), [float(v) for v in row[2:10]])
+        elif kind == "pose":
+            monitor.add_pose(float(row[1]), [float(v) for v in row[2:5]])
+            out.writerow([row[1], monitor.named] + [repr(float(v)) for v in monitor.e])
+        else:
+            sys.exit(f"{sys.argv[1]}:{n}: unknown event {kind!r}: expected param, nozzle, duty or pose")
 
 
 if __name__ == "__main__":
