@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "common/files.h"
+#include "common/fnv.h"
 #include "common/thrusters.h"
 
 namespace zerog {
@@ -326,7 +327,7 @@ std::string ConfigToText(const pb::ExperimentConfig& config) {
 }
 
 std::string ConfigHash(const pb::ExperimentConfig& config) {
-  // FNV-1a over the deterministic binary form: stable for equal configs on one build.
+  // FNV-1a (common/fnv.h) over the deterministic binary form: stable for equal configs on one build.
   std::string bytes;
   google::protobuf::io::StringOutputStream stream(&bytes);
   {
@@ -334,8 +335,10 @@ std::string ConfigHash(const pb::ExperimentConfig& config) {
     out.SetSerializationDeterministic(true);
     config.SerializeToCodedStream(&out);
   }
-  std::uint64_t h = 1469598103934665603ull;
-  for (unsigned char ch : bytes) h = (h ^ ch) * 1099511628211ull;
+  // The first release started from this basis, a digit short of FNV's; kept so that the config_hash of older
+  // snapshots still matches.
+  constexpr std::uint64_t kConfigHashBasis = 1469598103934665603ull;
+  const std::uint64_t h = Fnv1a(bytes, kConfigHashBasis);
   std::ostringstream s;
   s << std::hex << std::setw(16) << std::setfill('0') << h;
   return s.str();

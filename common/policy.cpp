@@ -5,19 +5,20 @@
 #include <sstream>
 
 #include "common/files.h"
+#include "common/fnv.h"
 
 namespace zerog {
 
 namespace {
 
-class Fnv1a {
+// The checksum of a sequence of floats: FNV-1a over their little-endian bytes, whatever the host's order.
+class FloatChecksum {
  public:
   void Add(float value) {
     const std::uint32_t bits = std::bit_cast<std::uint32_t>(value);
-    for (int i = 0; i < 4; ++i) {  // little-endian byte order, whatever the host's
-      hash_ ^= (bits >> (8 * i)) & 0xffu;
-      hash_ *= 0x100000001b3ull;
-    }
+    const char bytes[4] = {static_cast<char>(bits & 0xffu), static_cast<char>((bits >> 8) & 0xffu),
+                           static_cast<char>((bits >> 16) & 0xffu), static_cast<char>(bits >> 24)};
+    hash_ = Fnv1a(std::string_view(bytes, 4), hash_);
   }
   template <typename Range>
   void AddAll(const Range& values) {
@@ -26,7 +27,7 @@ class Fnv1a {
   std::uint64_t hash() const { return hash_; }
 
  private:
-  std::uint64_t hash_ = 0xcbf29ce484222325ull;
+  std::uint64_t hash_ = kFnvOffsetBasis;
 };
 
 template <typename Range>
@@ -46,7 +47,7 @@ std::string FirstNonFinite(const Range& values, const std::string& name) {
 }  // namespace
 
 std::uint64_t PolicyChecksum(const pb::PolicySnapshot& s) {
-  Fnv1a h;
+  FloatChecksum h;
   for (const auto& layer : s.layers()) {
     h.AddAll(layer.weight());
     h.AddAll(layer.bias());

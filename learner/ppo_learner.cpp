@@ -15,6 +15,7 @@
 #include "common/config.h"
 #include "learner/actor_critic.h"
 #include "common/files.h"
+#include "common/fnv.h"
 #include "learner/gae.h"
 #include "learner/gaussian.h"
 #include "learner/kl_schedule.h"
@@ -29,15 +30,6 @@ constexpr std::uint32_t kCheckpointFormatVersion = 1;
 constexpr char kCheckpointMagic[8] = {'Z', 'G', 'L', 'E', 'A', 'R', 'N', '1'};
 constexpr std::size_t kHeaderSize = 24;  // magic, payload length, payload FNV-1a (little-endian u64s)
 constexpr float kObservationClip = 10.0f;
-
-std::uint64_t Fnv1a64(std::string_view bytes) {
-  std::uint64_t h = 0xcbf29ce484222325ull;
-  for (unsigned char c : bytes) {
-    h ^= c;
-    h *= 0x100000001b3ull;
-  }
-  return h;
-}
 
 void PutU64(std::string* out, std::uint64_t v) {
   for (int i = 0; i < 8; ++i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xff));
@@ -487,7 +479,7 @@ bool PpoLearner::SaveCheckpoint(const std::string& path, std::string* error) con
   }
   std::string bytes(kCheckpointMagic, sizeof kCheckpointMagic);
   PutU64(&bytes, payload.size());
-  PutU64(&bytes, Fnv1a64(payload));
+  PutU64(&bytes, Fnv1a(payload));
   bytes += payload;
   std::string write_error;
   if (!WriteFileAtomically(path, bytes, &write_error)) {
@@ -517,7 +509,7 @@ bool PpoLearner::LoadCheckpoint(const std::string& path, std::string* error) {
                 Str(payload.size()));
   if (payload.size() > length)
     return fail("corrupt: " + Str(payload.size() - length) + " unexpected bytes after the data");
-  if (Fnv1a64(payload) != checksum) return fail("corrupt: checksum mismatch");
+  if (Fnv1a(payload) != checksum) return fail("corrupt: checksum mismatch");
   pb::LearnerCheckpoint c;
   if (!c.ParseFromArray(payload.data(), static_cast<int>(payload.size())))
     return fail("corrupt: the data does not parse as a LearnerCheckpoint");

@@ -1,5 +1,5 @@
 // The PPO learner: clipped surrogate and value MSE (eqs. 3-5), GAE advantages
-// (lambda = 1: eq. 2), Adam, running observation normalization and adaptive KL step control.
+// (PpoParams.gae_lambda; the paper's eq. 2 is lambda = 1, the configs use 0.95), Adam, running observation normalization and adaptive KL step control.
 //
 //   inputs:  batches of pb::Trajectory (protos/trajectory.proto), via Update()
 //   outputs: UpdateSummary per update; Snapshot() (protos/policy.proto) for workers, the edge agent and
