@@ -17,6 +17,13 @@ Controller MpcController(const pb::ExperimentConfig& config) {
   };
 }
 
+Controller PolicyController(Policy& policy) {
+  return [&policy](const Sensed& sensed, const MpcSolution&, double) -> Action {
+    return policy.Mean(Observe(policy.observation_kind(), sensed.state, sensed.disturbance)).cast<double>() +
+           policy.Feedforward(sensed.state, sensed.disturbance);
+  };
+}
+
 Controller ZeroController() {
   return [](const Sensed&, const MpcSolution&, double) -> Action { return Action::Zero(); };
 }

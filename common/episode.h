@@ -13,6 +13,7 @@
 #include "common/nozzle_monitor.h"
 #include "common/mpc_reference.h"
 #include "common/platform.h"
+#include "common/policy.h"
 #include "common/reward.h"
 #include "common/thrusters.h"
 #include "common/uncertainty.h"
@@ -73,6 +74,10 @@ using Controller = std::function<Action(const Sensed& sensed, const MpcSolution&
 // The MPC itself as the controller: its u*_0 in the body frame, divided by the wrench limits. Whether it is the
 // paper's or the offset-free MPC is the runner's config.mpc.offset_free.
 Controller MpcController(const pb::ExperimentConfig& config);
+// A trained policy as the controller: its mean action on its observation of what is sensed, plus its feedforward
+// (the same law as the edge agent's). The policy must outlive the controller, and serves only it: its forward pass
+// works in the policy's own buffers.
+Controller PolicyController(Policy& policy);
 // No control at all (the platform drifts).
 Controller ZeroController();
 

@@ -149,7 +149,11 @@ void RunFolder::Start(const std::string& how) {
 // Deterministic success rate of the current policy on the fixed evaluation episodes: reached, or with
 // ppo.eval_held held to the time limit.
 double RunFolder::Evaluate() {
-  for (auto& w : evaluators_) w.SetPolicy(learner_.Snapshot());
+  const pb::PolicySnapshot snapshot = learner_.Snapshot();  // once per evaluation, not per thread
+  for (auto& w : evaluators_) {
+    const Status loaded = w.SetPolicy(snapshot);
+    if (!loaded.ok()) throw std::runtime_error("the learner's policy cannot be evaluated: " + loaded.message());
+  }
   const int count = static_cast<int>(config_.ppo().eval_episodes());
   const bool held = config_.ppo().eval_held();
   std::atomic<int> successes{0};

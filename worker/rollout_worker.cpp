@@ -12,16 +12,8 @@ RolloutWorker::RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t w
 
 Status RolloutWorker::SetPolicy(const pb::PolicySnapshot& snapshot) { return policy_.Load(snapshot); }
 
-Controller RolloutWorker::PolicyController() {
-  const pb::ObservationKind kind = config_.observation();
-  return [this, kind](const Sensed& sensed, const MpcSolution&, double) -> Action {
-    return policy_.Mean(Observe(kind, sensed.state, sensed.disturbance)).cast<double>() +
-           policy_.Feedforward(sensed.state, sensed.disturbance);
-  };
-}
-
 EpisodeResult RolloutWorker::RunTestEpisode(const EpisodeConditions& conditions, bool record) {
-  return runner_.Run(conditions, PolicyController(), record);
+  return runner_.Run(conditions, zerog::PolicyController(policy_), record);
 }
 
 pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {

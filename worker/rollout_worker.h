@@ -32,8 +32,6 @@ class RolloutWorker {
   // One test episode with the deterministic mean action.
   EpisodeResult RunTestEpisode(const EpisodeConditions& conditions, bool record);
 
-  // The deterministic policy as a Controller, for tools that run episodes themselves.
-  Controller PolicyController();
 
  private:
   pb::ExperimentConfig config_;

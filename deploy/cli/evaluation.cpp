@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <sstream>
+#include <stdexcept>
 #include <thread>
 
 #include "common/config.h"
@@ -20,12 +21,9 @@ constexpr std::uint64_t kTestWorker = 1u << 21;
 Controller Contender::Make(std::shared_ptr<Policy>& holder) const {
   if (kind != Kind::kPolicy) return MpcController(config);
   holder = std::make_shared<Policy>();
-  holder->Load(snapshot);
-  Policy* p = holder.get();
-  return [p](const Sensed& sensed, const MpcSolution&, double) -> Action {
-    return p->Mean(Observe(p->observation_kind(), sensed.state, sensed.disturbance)).cast<double>() +
-           p->Feedforward(sensed.state, sensed.disturbance);
-  };
+  const Status loaded = holder->Load(snapshot);  // PolicyContender checked the snapshot; this only confirms it
+  if (!loaded.ok()) throw std::runtime_error("policy: " + loaded.message());
+  return PolicyController(*holder);
 }
 
 Contender PolicyContender(const pb::PolicySnapshot& snapshot, const pb::ExperimentConfig& fallback,
