@@ -118,16 +118,15 @@ add_library(zerog_edge STATIC ${ZEROG_EDGE_SRC})
 # The generated edge_topics.c is compiled into zerog_edge only; users get its header through zerog_edge.
 target_link_libraries(zerog_edge PUBLIC zerog_common CycloneDDS::ddsc OpenSSL::Crypto PRIVATE zerog_idl)
 target_include_directories(zerog_edge PUBLIC ${CMAKE_CURRENT_BINARY_DIR})
-# zerog_deploy: what several programs share: the run folder, the argument parser, the plots, the policy push.
-set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/args.cpp
+# zerog_deploy: what several programs share: the run folder, the plots, the policy push.
+set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp
     ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/scenario_report.cpp
     ${CMAKE_SOURCE_DIR}/deploy/cli/push.cpp)
 add_library(zerog_deploy STATIC ${ZEROG_DEPLOY_SHARED_SRC})
 target_link_libraries(zerog_deploy PUBLIC zerog_learner zerog_worker zerog_edge)
-# deploy/edge's option parsing uses the argument parser: the two libraries need each other.
-target_link_libraries(zerog_edge PUBLIC zerog_deploy)
+# The flight software needs common/, protos/ and DDS only: no learner, Ceres or ZeroMQ on the platform.
 add_executable(zerog-edge ${CMAKE_SOURCE_DIR}/deploy/edge/edge_main.cpp)
-target_link_libraries(zerog-edge PRIVATE zerog_edge zerog_deploy)
+target_link_libraries(zerog-edge PRIVATE zerog_edge)
 add_executable(zerog-platform-sim ${CMAKE_SOURCE_DIR}/deploy/edge/platform_sim_main.cpp)
 target_link_libraries(zerog-platform-sim PRIVATE zerog_edge zerog_deploy)
 file(GLOB ZEROG_CLI_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/cli/*.cpp)
@@ -150,7 +149,7 @@ add_dependencies(zerog zerog-learner zerog-worker zerog-edge zerog-platform-sim)
 enable_testing()
 file(GLOB ZEROG_TEST_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*_test.cpp)
 add_executable(zerog-tests ${ZEROG_TEST_SRC})
-target_link_libraries(zerog-tests PRIVATE zerog_common zerog_edge GTest::gtest GTest::gtest_main)
+target_link_libraries(zerog-tests PRIVATE zerog_common zerog_edge zerog_deploy GTest::gtest GTest::gtest_main)
 foreach(lib zerog_learner zerog_worker)
   if(TARGET ${lib})
     target_link_libraries(zerog-tests PRIVATE ${lib})
@@ -160,7 +159,7 @@ target_compile_definitions(zerog-tests PRIVATE
   ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}" ZEROG_CLI="$<TARGET_FILE:zerog>"
   ZEROG_LEARNER_BIN="$<TARGET_FILE:zerog-learner>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>"
   ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>" ZEROG_PLATFORM_SIM_BIN="$<TARGET_FILE:zerog-platform-sim>"
-  ZEROG_TEST_CACHE_DIR="${CMAKE_BINARY_DIR}/test-cache")
+  ZEROG_TEST_CACHE_DIR="${CMAKE_BINARY_DIR}/test-cache" ZEROG_LIBRARY_GRAPH="${CMAKE_BINARY_DIR}/library_graph.txt")
 add_dependencies(zerog-tests zerog zerog-learner zerog-worker zerog-edge zerog-platform-sim)
 include(GoogleTest)
 gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
@@ -168,7 +167,8 @@ gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
 # Benchmarks (make bench): speed lives here, not in tests.
 file(GLOB ZEROG_BENCH_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/bench/*.cpp)
 add_executable(zerog-bench ${ZEROG_BENCH_SRC})
-target_link_libraries(zerog-bench PRIVATE zerog_common zerog_edge benchmark::benchmark benchmark::benchmark_main)
+target_link_libraries(zerog-bench PRIVATE zerog_common zerog_edge zerog_deploy benchmark::benchmark
+                      benchmark::benchmark_main)
 foreach(lib zerog_learner zerog_worker)
   if(TARGET ${lib})
     target_link_libraries(zerog-bench PRIVATE ${lib})
@@ -186,13 +186,29 @@ if(ZEROG_FUZZ)
     get_filename_component(stem ${src} NAME_WE)
     add_executable(${stem} ${src})
     target_link_options(${stem} PRIVATE -fsanitize=fuzzer)
-    target_link_libraries(${stem} PRIVATE zerog_common zerog_learner zerog_worker zerog_edge)
+    target_link_libraries(${stem} PRIVATE zerog_common zerog_learner zerog_worker zerog_edge zerog_deploy)
     target_compile_definitions(${stem} PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
     list(APPEND ZEROG_FUZZ_TARGETS ${stem})
   endforeach()
   # Writes the serialized protobuf seeds into tests/fuzz/corpus (run by hand when a message changes).
   add_executable(zerog-fuzz-seeds ${CMAKE_SOURCE_DIR}/tests/fuzz/make_seeds.cpp)
-  target_link_libraries(zerog-fuzz-seeds PRIVATE zerog_common zerog_learner zerog_worker zerog_edge)
+  target_link_libraries(zerog-fuzz-seeds PRIVATE zerog_common zerog_learner zerog_worker zerog_edge zerog_deploy)
   target_compile_definitions(zerog-fuzz-seeds PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_custom_target(zerog-fuzz DEPENDS ${ZEROG_FUZZ_TARGETS})
 endif()
+
+# The libraries and what each links directly (LINK_LIBRARIES), for the test that keeps the graph acyclic
+# (LibraryGraph.HasNoCycle): one "target: dependency;dependency" line each.
+get_property(ZEROG_TARGETS DIRECTORY PROPERTY BUILDSYSTEM_TARGETS)
+set(ZEROG_LIBRARY_GRAPH "")
+foreach(target ${ZEROG_TARGETS})
+  get_target_property(type ${target} TYPE)
+  if(type STREQUAL "STATIC_LIBRARY" OR type STREQUAL "SHARED_LIBRARY" OR type STREQUAL "OBJECT_LIBRARY")
+    get_target_property(deps ${target} LINK_LIBRARIES)
+    if(NOT deps)
+      set(deps "")
+    endif()
+    string(APPEND ZEROG_LIBRARY_GRAPH "${target}: ${deps}\n")
+  endif()
+endforeach()
+file(WRITE ${CMAKE_BINARY_DIR}/library_graph.txt "${ZEROG_LIBRARY_GRAPH}")

@@ -41,7 +41,7 @@
 
 #include "common/config.h"
 #include "common/curve_keys.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/push.h"
 #include "deploy/run_folder.h"
 #include "learner/learner_server.h"

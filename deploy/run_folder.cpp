@@ -15,7 +15,7 @@
 #include "common/files.h"
 #include "common/policy.h"
 #include "common/uncertainty.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/plot.h"
 
 namespace zerog::deploy {

@@ -14,7 +14,7 @@
 #include <string>
 #include <vector>
 
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "experiment.pb.h"
 #include "learner/ppo_learner.h"
 #include "trajectory.pb.h"

@@ -19,7 +19,7 @@
 #include <zmq.h>
 
 #include "common/curve_keys.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "worker/worker_client.h"
 
 namespace {

@@ -21,7 +21,7 @@
 #include "common/policy.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/evaluation.h"
 #include "deploy/cli/scenario_report.h"
 #include "deploy/cli/train.h"

@@ -8,7 +8,7 @@
 
 #include "common/config.h"
 #include "common/parallel.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 
 namespace zerog::cli {
 namespace {

@@ -9,7 +9,7 @@
 
 #include "common/curve_keys.h"
 #include "common/files.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 
 namespace zerog::cli {
 

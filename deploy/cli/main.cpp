@@ -17,7 +17,7 @@
 #include "common/state_csv.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/keygen.h"
 #include "deploy/cli/sysid.h"
 #include "deploy/cli/push.h"

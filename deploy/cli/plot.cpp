@@ -9,7 +9,7 @@
 
 #include "common/config.h"
 #include "common/files.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/train.h"
 
 namespace zerog::cli {

@@ -12,7 +12,7 @@
 
 #include "common/files.h"
 #include "common/policy.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/edge/dds.h"
 #include "deploy/edge/policy_message.h"
 #include "deploy/edge/program_options.h"

@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/edge/dds.h"
 
 namespace zerog::cli {

@@ -12,7 +12,7 @@
 
 #include "common/config.h"
 #include "common/files.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/evaluation.h"
 #include "deploy/cli/plot.h"
 #include "deploy/cli/train.h"

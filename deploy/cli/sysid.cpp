@@ -14,7 +14,7 @@
 
 #include "common/config.h"
 #include "common/files.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "learner/system_id.h"
 
 namespace zerog::cli {

@@ -27,7 +27,7 @@
 #include "common/calibration.h"
 #include "common/config.h"
 #include "common/parallel.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/push.h"
 #include "deploy/edge/program_options.h"
 #include "deploy/run_folder.h"

@@ -8,7 +8,7 @@
 #include <cstdio>
 
 #include "common/config.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/edge/edge_agent.h"
 #include "deploy/edge/program_options.h"
 

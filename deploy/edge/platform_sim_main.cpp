@@ -10,7 +10,7 @@
 #include "common/calibration.h"
 #include "common/config.h"
 #include "common/trajectory_csv.h"
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/cli/scenario_report.h"
 #include "deploy/edge/platform_simulator.h"
 #include "deploy/edge/program_options.h"

@@ -4,7 +4,7 @@
 
 #include <string>
 
-#include "deploy/cli/args.h"
+#include "common/args.h"
 #include "deploy/edge/dds.h"
 
 namespace zerog::edge {

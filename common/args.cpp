@@ -1,4 +1,4 @@
-#include "deploy/cli/args.h"
+#include "common/args.h"
 
 #include <csignal>
 #include <cstdio>

@@ -1,4 +1,5 @@
-// Command-line arguments of the zerog tools: `--name value` options, `--flag` switches and positionals.
+// Command-line arguments of every zerog program (the CLI, the learner and worker, the edge agent and the
+// platform simulator): `--name value` options, `--flag` switches and positionals.
 // Anything unknown or malformed throws UsageError, which the tools print as one line and exit 2.
 #pragma once
 
