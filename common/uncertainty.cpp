@@ -47,8 +47,8 @@ void ApplySensing(const pb::ExperimentConfig& config, EpisodeConditions& c) {
 
 }  // namespace
 
-std::uint64_t EpisodeSeed(std::uint64_t run_seed, std::uint64_t worker, std::uint64_t episode) {
-  return SplitMix(SplitMix(SplitMix(run_seed) ^ worker) ^ episode);
+std::uint64_t EpisodeSeed(std::uint64_t run_seed, std::uint64_t stream, std::uint64_t episode) {
+  return SplitMix(SplitMix(SplitMix(run_seed) ^ stream) ^ episode);
 }
 
 EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint64_t seed, bool training) {

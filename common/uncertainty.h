@@ -31,8 +31,15 @@ struct EpisodeConditions {
   std::uint64_t noise_seed = 0;  // seeds the pose noise of the episode
 };
 
-// The seed of one episode: run seed, worker index and episode index mixed, so a run is reproducible.
-std::uint64_t EpisodeSeed(std::uint64_t run_seed, std::uint64_t worker, std::uint64_t episode);
+// The seed of one episode: run seed, seed stream and episode index mixed, so a run is reproducible.
+std::uint64_t EpisodeSeed(std::uint64_t run_seed, std::uint64_t stream, std::uint64_t episode);
+
+// The seed streams: training episodes (every worker draws from stream 0, so an episode depends only on its index),
+// the learner's deterministic evaluation, and test episodes (zerog eval, zerog robustness). Apart, so that no
+// evaluation or test episode is a training one.
+inline constexpr std::uint64_t kTrainingSeedStream = 0;
+inline constexpr std::uint64_t kEvaluationSeedStream = 1u << 20;
+inline constexpr std::uint64_t kTestSeedStream = 1u << 21;
 
 // Draws an episode from config.uncertainty. `training` picks the 60 s or the 100 s time limit.
 EpisodeConditions SampleConditions(const pb::ExperimentConfig& config, std::uint64_t seed, bool training);

@@ -29,9 +29,6 @@ constexpr const char* kMetricsHeader =
     "explained_variance,mean_duration_s,steps_per_s,wall_s,eval_success_rate,reward_derivative,reward_action,"
     "reward_attitude_bonus,reward_position_bonus,collect_s,update_s,eval_s";
 
-// Test episodes of the deterministic evaluation: a stream of seeds no training episode uses.
-constexpr std::uint64_t kEvalWorker = 1u << 20;
-
 // Names every field in which two configs differ ("mpc.horizon_steps, reward.scale").
 std::string DifferingFields(const pb::ExperimentConfig& a, const pb::ExperimentConfig& b) {
   std::string report;
@@ -129,7 +126,7 @@ RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config,
                 static_cast<unsigned long long>(learner_.episode_count()));
   }
   metrics_ = KeptMetrics((fs::path(out_) / "metrics.csv").string(), learner_.update_count(), &best_eval_);
-  for (unsigned t = 0; t < std::max(1u, threads); ++t) evaluators_.emplace_back(config_, /*worker_index=*/0);
+  for (unsigned t = 0; t < std::max(1u, threads); ++t) evaluators_.emplace_back(config_, kTrainingSeedStream);
   start_ = last_record_ = Clock::now();
 }
 
@@ -158,7 +155,7 @@ double RunFolder::Evaluate() {
   const bool held = config_.ppo().eval_held();
   std::atomic<int> successes{0};
   ParallelFor(count, static_cast<unsigned>(evaluators_.size()), [&](unsigned t, int i) {
-    auto cond = SampleConditions(config_, EpisodeSeed(config_.seed(), kEvalWorker, i), /*training=*/false);
+    auto cond = SampleConditions(config_, EpisodeSeed(config_.seed(), kEvaluationSeedStream, i), /*training=*/false);
     cond.end_on_success = !held;
     const EpisodeResult r = evaluators_[t].RunTestEpisode(cond, false);
     if (held ? r.held : r.success) ++successes;

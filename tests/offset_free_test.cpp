@@ -185,7 +185,7 @@ TEST(NozzleMonitor, NamesTheDeadNozzleAndNoHealthyOne) {
 // name carried it metres away.
 TEST(NozzleMonitor, ADeadNozzleTakesTheNameFromAWronglyNamedNeighbour) {
   const auto config = LoadConfig(LabConfigPath());
-  EpisodeConditions c = SampleConditions(config, EpisodeSeed(8, 1u << 21, 601), false);
+  EpisodeConditions c = SampleConditions(config, EpisodeSeed(8, kTestSeedStream, 601), false);
   ASSERT_EQ(c.truth.failed_nozzle, 1) << "the sampler draws other episodes now: pick another such case";
   ASSERT_LT(c.truth.force_scale[0], 0.65);
   c.end_on_success = false;  // as zerog eval flies it

@@ -275,7 +275,7 @@ TEST(ZerogEval, MpcBaselineTableOnRandomEpisodes) {
     int reached = 0, held = 0;
     double mean_position = 0, nozzle = 0;
     for (int i = 0; i < 20; ++i) {
-      EpisodeConditions cond = SampleConditions(config, EpisodeSeed(3, 1u << 21, i), false);
+      EpisodeConditions cond = SampleConditions(config, EpisodeSeed(3, kTestSeedStream, i), false);
       cond.end_on_success = false;
       const EpisodeResult e = runner.Run(cond, mpc, false);
       reached += e.reached;

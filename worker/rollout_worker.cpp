@@ -7,8 +7,8 @@
 
 namespace zerog::worker {
 
-RolloutWorker::RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t worker_index)
-    : config_(config), index_(worker_index), runner_(config) {}
+RolloutWorker::RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t seed_stream)
+    : config_(config), seed_stream_(seed_stream), runner_(config) {}
 
 Status RolloutWorker::SetPolicy(const pb::PolicySnapshot& snapshot) { return policy_.Load(snapshot); }
 
@@ -17,11 +17,11 @@ EpisodeResult RolloutWorker::RunTestEpisode(const EpisodeConditions& conditions,
 }
 
 pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
-  const std::uint64_t seed = EpisodeSeed(config_.seed(), index_, episode_index);
+  const std::uint64_t seed = EpisodeSeed(config_.seed(), seed_stream_, episode_index);
   const EpisodeConditions conditions = SampleConditions(config_, seed, /*training=*/true);
   pb::Trajectory t;
   t.set_policy_version(policy_.policy_version());
-  t.set_worker(index_);
+  t.set_worker(seed_stream_);
   t.set_episode_index(episode_index);
 
   // Exploration noise has its own stream, so the episode's conditions do not depend on the policy.

@@ -19,7 +19,8 @@ namespace zerog::worker {
 
 class RolloutWorker {
  public:
-  RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t worker_index);
+  // Training episodes draw from seed_stream (common/uncertainty.h: kTrainingSeedStream for the learner's).
+  RolloutWorker(const pb::ExperimentConfig& config, std::uint32_t seed_stream);
 
   // Installs a policy; an invalid snapshot is refused and the current policy kept.
   Status SetPolicy(const pb::PolicySnapshot& snapshot);
@@ -35,7 +36,7 @@ class RolloutWorker {
 
  private:
   pb::ExperimentConfig config_;
-  std::uint32_t index_;
+  std::uint32_t seed_stream_;
   EpisodeRunner runner_;
   Policy policy_;
 };

@@ -239,7 +239,7 @@ class Client {
       Log("refused the learner's config: " + error);
       return;
     }
-    RolloutWorker fresh(w.config(), 0);
+    RolloutWorker fresh(w.config(), kTrainingSeedStream);
     const Status s = fresh.SetPolicy(w.policy());
     if (!s.ok()) {
       Log("refused the learner's policy: " + s.message());

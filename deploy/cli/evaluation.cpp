@@ -11,12 +11,6 @@
 #include "common/args.h"
 
 namespace zerog::cli {
-namespace {
-
-// Test episodes use their own seed stream (worker index 2^21), apart from training and the learner's evaluation.
-constexpr std::uint64_t kTestWorker = 1u << 21;
-
-}  // namespace
 
 Controller Contender::Make(std::shared_ptr<Policy>& holder) const {
   if (kind != Kind::kPolicy) return MpcController(config);
@@ -101,7 +95,7 @@ EpisodeStats RunEpisodes(const Contender& contender, int count, std::uint64_t se
     controllers.push_back(contender.Make(holders[t]));
   }
   ParallelFor(count, threads, [&](unsigned t, int i) {
-    EpisodeConditions cond = SampleConditions(contender.config, EpisodeSeed(seed, kTestWorker, i), false);
+    EpisodeConditions cond = SampleConditions(contender.config, EpisodeSeed(seed, kTestSeedStream, i), false);
     cond.end_on_success = false;  // to the time limit: holding is part of the verdict
     if (edit) edit(i, cond);
     results[i] = runners[t].Run(cond, controllers[t], false);

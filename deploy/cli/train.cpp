@@ -52,7 +52,7 @@ std::vector<pb::Trajectory> Collect(std::vector<worker::RolloutWorker>& workers,
 int TrainInProcess(const std::string& out, const pb::ExperimentConfig& config, unsigned threads) {
   deploy::RunFolder folder(out, config, threads);
   std::vector<worker::RolloutWorker> workers;
-  for (unsigned t = 0; t < threads; ++t) workers.emplace_back(folder.config(), /*worker_index=*/0);
+  for (unsigned t = 0; t < threads; ++t) workers.emplace_back(folder.config(), kTrainingSeedStream);
   folder.Start(std::to_string(threads) + " rollout threads");
   while (!folder.done()) {
     auto& learner = folder.learner();
