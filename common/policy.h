@@ -11,24 +11,10 @@
 #include <vector>
 
 #include "common/observation.h"
+#include "common/status.h"
 #include "policy.pb.h"
 
 namespace zerog {
-
-// The outcome of loading or reading a policy: ok, or the reason it was refused.
-class Status {
- public:
-  static Status Ok() { return Status(); }
-  static Status Error(std::string message) { return Status(std::move(message)); }
-  bool ok() const { return ok_; }
-  const std::string& message() const { return message_; }
-
- private:
-  Status() = default;
-  explicit Status(std::string message) : ok_(false), message_(std::move(message)) {}
-  bool ok_ = true;
-  std::string message_;
-};
 
 constexpr std::uint32_t kPolicyFormatVersion = 1;
 
