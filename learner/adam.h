@@ -26,7 +26,8 @@ class Adam {
   const Eigen::VectorXf& second_moment() const { return v_; }
 
   // For checkpoints: false (state unchanged) when the sizes differ from size().
-  bool Restore(const Eigen::VectorXf& first_moment, const Eigen::VectorXf& second_moment, std::uint64_t step);
+  [[nodiscard]] bool Restore(const Eigen::VectorXf& first_moment, const Eigen::VectorXf& second_moment,
+                             std::uint64_t step);
 
  private:
   Options options_;

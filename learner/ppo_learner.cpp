@@ -395,12 +395,15 @@ bool PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std:
   net.actor.parameters() = ToVector(c.actor_params());
   net.critic.parameters() = ToVector(c.critic_params());
   net.log_std = ToVector(c.log_std());
-  net.actor_adam.Restore(ToVector(c.actor_adam().first_moment()), ToVector(c.actor_adam().second_moment()),
-                     c.actor_adam().step());
-  net.log_std_adam.Restore(ToVector(c.log_std_adam().first_moment()), ToVector(c.log_std_adam().second_moment()),
-                       c.log_std_adam().step());
-  net.critic_adam.Restore(ToVector(c.critic_adam().first_moment()), ToVector(c.critic_adam().second_moment()),
-                      c.critic_adam().step());
+  // The moments' sizes were checked above, so every Restore takes them.
+  const bool restored =
+      net.actor_adam.Restore(ToVector(c.actor_adam().first_moment()), ToVector(c.actor_adam().second_moment()),
+                             c.actor_adam().step()) &&
+      net.log_std_adam.Restore(ToVector(c.log_std_adam().first_moment()),
+                               ToVector(c.log_std_adam().second_moment()), c.log_std_adam().step()) &&
+      net.critic_adam.Restore(ToVector(c.critic_adam().first_moment()), ToVector(c.critic_adam().second_moment()),
+                              c.critic_adam().step());
+  if (!restored) return fail("an Adam state's moments do not fit its network");
   normalizer.Restore(n.count(), Eigen::Map<const RunningNormalizer::Stats>(n.mean().data(), n_obs),
                      Eigen::Map<const RunningNormalizer::Stats>(n.m2().data(), n_obs));
   schedule.Restore(c.learning_rate(), c.clip());
