@@ -19,8 +19,7 @@ Controller MpcController(const pb::ExperimentConfig& config) {
 
 Controller PolicyController(Policy& policy) {
   return [&policy](const Sensed& sensed, const MpcSolution&, double) -> Action {
-    return policy.Mean(Observe(policy.observation_kind(), sensed.state, sensed.disturbance)).cast<double>() +
-           policy.Feedforward(sensed.state, sensed.disturbance);
+    return policy.UnclippedAction(sensed.state, sensed.disturbance);  // the runner clips
   };
 }
 

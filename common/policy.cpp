@@ -175,9 +175,12 @@ Eigen::Vector3d Policy::Feedforward(const State& s, const Disturbance& d) const 
   return -body.cwiseQuotient(action_scale_.cast<double>());
 }
 
+Eigen::Vector3d Policy::UnclippedAction(const State& state, const Disturbance& disturbance) {
+  return Mean(Observe(kind_, state, disturbance)).cast<double>() + Feedforward(state, disturbance);
+}
+
 Eigen::Vector3d Policy::Act(const State& state, const Disturbance& disturbance) {
-  const Eigen::Vector3d a = Mean(Observe(kind_, state, disturbance)).cast<double>() + Feedforward(state, disturbance);
-  return a.cwiseMax(-1.0).cwiseMin(1.0);
+  return UnclippedAction(state, disturbance).cwiseMax(-1.0).cwiseMin(1.0);
 }
 
 Eigen::Vector3d Policy::Wrench(const State& state, const Disturbance& disturbance) {

@@ -37,8 +37,10 @@ class Policy {
   // The Gaussian mean for a raw observation of the policy's kind (not clipped to [-1, 1]); zero when nothing is
   // loaded or the observation has another size.
   Eigen::Vector3f Mean(const Observation& raw_observation);
-  // clip(mean, -1, 1) for a state estimate [x, y, vx, vy, theta, omega] and disturbance estimate (ignored by a
-  // PAPER_STATE policy): the normalized wrench command.
+  // The policy's law for a state estimate [x, y, vx, vy, theta, omega] and disturbance estimate: the mean on its
+  // observation of them plus the feedforward, not yet clipped (training, eval and the edge agent all fly this).
+  Eigen::Vector3d UnclippedAction(const State& state, const Disturbance& disturbance);
+  // clip(UnclippedAction, -1, 1): the normalized wrench command.
   Eigen::Vector3d Act(const State& state, const Disturbance& disturbance = Disturbance::Zero());
   // Act(...) * action_scale: body-frame [Fx, Fy, M] in N, N, N m.
   Eigen::Vector3d Wrench(const State& state, const Disturbance& disturbance = Disturbance::Zero());

@@ -12,8 +12,7 @@ ControlLaw::ControlLaw(const pb::ExperimentConfig& config)
 bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, int failed,
                       Action* action) {
   // The same path as EpisodeRunner: the clipped mean, scaled by the wrench limits, allocated.
-  const Action a = policy.Mean(Observe(policy.observation_kind(), estimate, disturbance)).cast<double>() +
-                   policy.Feedforward(estimate, disturbance);
+  const Action a = policy.UnclippedAction(estimate, disturbance);
   if (!a.allFinite()) {
     *action = a;
     duty_.setZero();
