@@ -41,11 +41,11 @@ void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
   if (filters_.size() == 1 || all.pose_count() == before || before == 0) return;
   const double forget = std::exp(-(time_s - previous_s) / memory_s_);
   const double all_likelihood = all.log_likelihood();
-  double weakest = -INFINITY;  // the best weak hypothesis's evidence
+  double best_weak = -INFINITY;  // the largest weak hypothesis's evidence
   if (weak_scale_ > 0)
     for (int k = 0; k < kNozzleCount; ++k) {
       weak_evidence_[k] = forget * weak_evidence_[k] + filters_[kNozzleCount + k + 1].log_likelihood() - all_likelihood;
-      weakest = std::max(weakest, weak_evidence_[k]);
+      best_weak = std::max(best_weak, weak_evidence_[k]);
     }
   for (int k = 0; k < kNozzleCount; ++k)
     evidence_[k] = forget * evidence_[k] + filters_[k + 1].log_likelihood() - all_likelihood;
@@ -54,7 +54,7 @@ void NozzleMonitor::AddPose(double time_s, double x, double y, double theta) {
   const double bar = failed_ < 0 ? threshold_ : threshold_ + evidence_[failed_];
   int best = failed_;
   for (int k = 0; k < kNozzleCount; ++k)
-    if (evidence_[k] > bar && evidence_[k] > weakest && (best == failed_ || evidence_[k] > evidence_[best])) best = k;
+    if (evidence_[k] > bar && evidence_[k] > best_weak && (best == failed_ || evidence_[k] > evidence_[best])) best = k;
   failed_ = best;
 }
 

@@ -26,11 +26,10 @@ class LoggedEstimator(Estimator):
     """An estimator that keeps the log-likelihood of its last correction's innovations."""
 
     def add_pose(self, t, pose):
-        before = (self.started, self.t0)
+        started, t_before = self.started, self.t0
         self.likelihood = None
-        started = self.started
         super().add_pose(t, pose)
-        if started and (self.started, self.t0) != before:  # a later pose, not ignored
+        if started and self.t0 != t_before:  # a later pose, not ignored
             self.likelihood = sum(-0.5 * (n * n + math.log(2 * math.pi * s)) for n, s in self.innovations)
 
 
