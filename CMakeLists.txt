@@ -90,26 +90,28 @@ add_library(zerog_protos STATIC ${ZEROG_PROTO_SRC})
 target_include_directories(zerog_protos PUBLIC ${CMAKE_BINARY_DIR}/protos)
 target_link_libraries(zerog_protos PUBLIC protobuf::libprotobuf)
 
-# common/: the simulation core every other room builds on.
-file(GLOB ZEROG_COMMON_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/common/*.cpp)
+# common/: the simulation core every other room builds on (common/sysid/'s excitation and calibration included:
+# the flight software flies the excitation).
+file(GLOB ZEROG_COMMON_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/common/*.cpp
+     ${CMAKE_SOURCE_DIR}/common/sysid/excitation.cpp ${CMAKE_SOURCE_DIR}/common/sysid/calibration.cpp)
 add_library(zerog_common STATIC ${ZEROG_COMMON_SRC})
 target_include_directories(zerog_common PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(zerog_common PUBLIC zerog_protos Eigen3::Eigen Threads::Threads)
 
-# learner/ and worker/: libraries; the processes that wrap them live in deploy/.
-file(GLOB ZEROG_LEARNER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/learner/*.cpp)
-if(ZEROG_LEARNER_SRC)
-  add_library(zerog_learner STATIC ${ZEROG_LEARNER_SRC})
-  target_link_libraries(zerog_learner PUBLIC zerog_common PkgConfig::ZMQ Ceres::ceres)
-endif()
-file(GLOB ZEROG_WORKER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/worker/*.cpp)
-if(ZEROG_WORKER_SRC)
-  add_library(zerog_worker STATIC ${ZEROG_WORKER_SRC})
-  target_link_libraries(zerog_worker PUBLIC zerog_common PkgConfig::ZMQ)
-endif()
+# common/sysid/: system identification's fit of the platform model to recorded motion (Ceres).
+add_library(zerog_sysid STATIC ${CMAKE_SOURCE_DIR}/common/sysid/system_id.cpp)
+target_link_libraries(zerog_sysid PUBLIC zerog_common Ceres::ceres)
 
-# deploy/: the programs a user runs.
-# deploy/edge/: the programs on the platform side of DDS (protos/*.idl compiled by idlc into C).
+# worker/: the rollout worker and its ZeroMQ client; zerog-worker, the process.
+file(GLOB ZEROG_WORKER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/worker/*.cpp)
+list(FILTER ZEROG_WORKER_SRC EXCLUDE REGEX "_main\\.cpp$")
+add_library(zerog_worker STATIC ${ZEROG_WORKER_SRC})
+target_link_libraries(zerog_worker PUBLIC zerog_common PkgConfig::ZMQ)
+add_executable(zerog-worker ${CMAKE_SOURCE_DIR}/worker/worker_main.cpp)
+target_link_libraries(zerog-worker PRIVATE zerog_worker)
+
+# deploy/edge/: the flight software (protos/*.idl compiled by idlc into C). It needs common/, protos/ and DDS
+# only: no learner, Ceres or ZeroMQ on the platform.
 file(GLOB ZEROG_IDL CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/protos/*.idl)
 idlc_generate(TARGET zerog_idl FILES ${ZEROG_IDL})
 file(GLOB ZEROG_EDGE_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/edge/*.cpp)
@@ -118,43 +120,48 @@ add_library(zerog_edge STATIC ${ZEROG_EDGE_SRC})
 # The generated edge_topics.c is compiled into zerog_edge only; users get its header through zerog_edge.
 target_link_libraries(zerog_edge PUBLIC zerog_common CycloneDDS::ddsc OpenSSL::Crypto PRIVATE zerog_idl)
 target_include_directories(zerog_edge PUBLIC ${CMAKE_CURRENT_BINARY_DIR})
-# zerog_deploy: what several programs share: the run folder, the plots, the policy push.
-set(ZEROG_DEPLOY_SHARED_SRC ${CMAKE_SOURCE_DIR}/deploy/run_folder.cpp
-    ${CMAKE_SOURCE_DIR}/deploy/cli/plot.cpp ${CMAKE_SOURCE_DIR}/deploy/cli/scenario_report.cpp
-    ${CMAKE_SOURCE_DIR}/deploy/cli/push.cpp)
-add_library(zerog_deploy STATIC ${ZEROG_DEPLOY_SHARED_SRC})
-target_link_libraries(zerog_deploy PUBLIC zerog_learner zerog_worker zerog_edge)
-# The flight software needs common/, protos/ and DDS only: no learner, Ceres or ZeroMQ on the platform.
 add_executable(zerog-edge ${CMAKE_SOURCE_DIR}/deploy/edge/edge_main.cpp)
 target_link_libraries(zerog-edge PRIVATE zerog_edge)
-add_executable(zerog-platform-sim ${CMAKE_SOURCE_DIR}/deploy/edge/platform_sim_main.cpp)
-target_link_libraries(zerog-platform-sim PRIVATE zerog_edge zerog_deploy)
+
+# deploy/ground/: the ground side of the policy topic (zerog push, and training runs that publish their policy).
+add_library(zerog_ground STATIC ${CMAKE_SOURCE_DIR}/deploy/ground/policy_push.cpp)
+target_link_libraries(zerog_ground PUBLIC zerog_edge)
+
+# learner/: PPO, the learner's ZeroMQ side, the training session and its loop; zerog-learner, the process.
+file(GLOB ZEROG_LEARNER_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/learner/*.cpp)
+list(FILTER ZEROG_LEARNER_SRC EXCLUDE REGEX "_main\\.cpp$")
+add_library(zerog_learner STATIC ${ZEROG_LEARNER_SRC})
+target_link_libraries(zerog_learner PUBLIC zerog_common zerog_worker PkgConfig::ZMQ)
+add_executable(zerog-learner ${CMAKE_SOURCE_DIR}/learner/learner_main.cpp)
+# zerog_ground for --publish-domain: the learner may hand its final policy to the platform.
+target_link_libraries(zerog-learner PRIVATE zerog_learner zerog_ground)
+
+# deploy/platform_sim/: the platform and motion capture as a DDS peer of the flight software, for tests and
+# hardware-in-the-loop runs without the platform.
+file(GLOB ZEROG_PLATFORM_SIM_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/platform_sim/*.cpp)
+list(FILTER ZEROG_PLATFORM_SIM_SRC EXCLUDE REGEX "_main\\.cpp$")
+add_library(zerog_platform_sim STATIC ${ZEROG_PLATFORM_SIM_SRC})
+target_link_libraries(zerog_platform_sim PUBLIC zerog_edge)
+add_executable(zerog-platform-sim ${CMAKE_SOURCE_DIR}/deploy/platform_sim/platform_sim_main.cpp)
+target_link_libraries(zerog-platform-sim PRIVATE zerog_platform_sim)
+
+# deploy/cli/: the zerog command, a thin layer over the libraries.
 file(GLOB ZEROG_CLI_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/cli/*.cpp)
-list(REMOVE_ITEM ZEROG_CLI_SRC ${ZEROG_DEPLOY_SHARED_SRC})
-add_executable(zerog ${ZEROG_CLI_SRC})
-target_link_libraries(zerog PRIVATE zerog_common zerog_deploy zerog_edge)
-foreach(lib zerog_learner zerog_worker)
-  if(TARGET ${lib})
-    target_link_libraries(zerog PRIVATE ${lib})
-  endif()
-endforeach()
-# The learner and rollout worker processes of distributed training (protos/distributed.proto).
-add_executable(zerog-learner ${CMAKE_SOURCE_DIR}/deploy/learner_main.cpp)
-target_link_libraries(zerog-learner PRIVATE zerog_deploy)
-add_executable(zerog-worker ${CMAKE_SOURCE_DIR}/deploy/worker_main.cpp)
-target_link_libraries(zerog-worker PRIVATE zerog_deploy)
+list(FILTER ZEROG_CLI_SRC EXCLUDE REGEX "/main\\.cpp$")
+add_library(zerog_cli STATIC ${ZEROG_CLI_SRC})
+target_link_libraries(zerog_cli PUBLIC zerog_learner zerog_sysid zerog_ground)
+add_executable(zerog ${CMAKE_SOURCE_DIR}/deploy/cli/main.cpp)
+target_link_libraries(zerog PRIVATE zerog_cli)
 add_dependencies(zerog zerog-learner zerog-worker zerog-edge zerog-platform-sim)
+
+set(ZEROG_LIBRARIES zerog_common zerog_sysid zerog_worker zerog_edge zerog_ground zerog_learner zerog_platform_sim
+    zerog_cli)
 
 # tests/: GoogleTest, one binary, every test registered with ctest.
 enable_testing()
 file(GLOB ZEROG_TEST_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*_test.cpp)
 add_executable(zerog-tests ${ZEROG_TEST_SRC})
-target_link_libraries(zerog-tests PRIVATE zerog_common zerog_edge zerog_deploy GTest::gtest GTest::gtest_main)
-foreach(lib zerog_learner zerog_worker)
-  if(TARGET ${lib})
-    target_link_libraries(zerog-tests PRIVATE ${lib})
-  endif()
-endforeach()
+target_link_libraries(zerog-tests PRIVATE ${ZEROG_LIBRARIES} GTest::gtest GTest::gtest_main)
 target_compile_definitions(zerog-tests PRIVATE
   ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}" ZEROG_CLI="$<TARGET_FILE:zerog>"
   ZEROG_LEARNER_BIN="$<TARGET_FILE:zerog-learner>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>"
@@ -167,13 +174,7 @@ gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
 # Benchmarks (make bench): speed lives here, not in tests.
 file(GLOB ZEROG_BENCH_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/bench/*.cpp)
 add_executable(zerog-bench ${ZEROG_BENCH_SRC})
-target_link_libraries(zerog-bench PRIVATE zerog_common zerog_edge zerog_deploy benchmark::benchmark
-                      benchmark::benchmark_main)
-foreach(lib zerog_learner zerog_worker)
-  if(TARGET ${lib})
-    target_link_libraries(zerog-bench PRIVATE ${lib})
-  endif()
-endforeach()
+target_link_libraries(zerog-bench PRIVATE ${ZEROG_LIBRARIES} benchmark::benchmark benchmark::benchmark_main)
 target_compile_definitions(zerog-bench PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
   ZEROG_EDGE_BIN="$<TARGET_FILE:zerog-edge>" ZEROG_WORKER_BIN="$<TARGET_FILE:zerog-worker>")
 add_dependencies(zerog-bench zerog-edge zerog-worker)
@@ -186,13 +187,13 @@ if(ZEROG_FUZZ)
     get_filename_component(stem ${src} NAME_WE)
     add_executable(${stem} ${src})
     target_link_options(${stem} PRIVATE -fsanitize=fuzzer)
-    target_link_libraries(${stem} PRIVATE zerog_common zerog_learner zerog_worker zerog_edge zerog_deploy)
+    target_link_libraries(${stem} PRIVATE ${ZEROG_LIBRARIES})
     target_compile_definitions(${stem} PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
     list(APPEND ZEROG_FUZZ_TARGETS ${stem})
   endforeach()
   # Writes the serialized protobuf seeds into tests/fuzz/corpus (run by hand when a message changes).
   add_executable(zerog-fuzz-seeds ${CMAKE_SOURCE_DIR}/tests/fuzz/make_seeds.cpp)
-  target_link_libraries(zerog-fuzz-seeds PRIVATE zerog_common zerog_learner zerog_worker zerog_edge zerog_deploy)
+  target_link_libraries(zerog-fuzz-seeds PRIVATE ${ZEROG_LIBRARIES})
   target_compile_definitions(zerog-fuzz-seeds PRIVATE ZEROG_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_custom_target(zerog-fuzz DEPENDS ${ZEROG_FUZZ_TARGETS})
 endif()

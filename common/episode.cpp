@@ -1,7 +1,5 @@
 #include "common/episode.h"
 
-#include <random>
-
 namespace zerog {
 
 bool IsStabilized(const State& s, const pb::SuccessCriteria& c) {
@@ -11,9 +9,9 @@ bool IsStabilized(const State& s, const pb::SuccessCriteria& c) {
 }
 
 Controller MpcController(const pb::ExperimentConfig& config) {
-  const Wrench limits(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm());
+  const Wrench limits = WrenchLimits(config);
   return [limits](const Sensed&, const MpcSolution& mpc, double) -> Action {
-    return mpc.input_body.cwiseQuotient(limits).cwiseMax(-1.0).cwiseMin(1.0);
+    return ClipAction(mpc.input_body.cwiseQuotient(limits));
   };
 }
 
@@ -30,9 +28,8 @@ Controller ZeroController() {
 EpisodeRunner::EpisodeRunner(const pb::ExperimentConfig& config)
     : config_(config),
       mpc_(config),
-      layout_(config.thrusters()),
-      reward_(config),
-      limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {
+      actuator_(config),
+      reward_(config) {
   if (config.estimator().enabled()) {
     monitor_.emplace(config);
     poses_.period_s = 1.0 / config.estimator().pose_rate_hz();
@@ -40,7 +37,8 @@ EpisodeRunner::EpisodeRunner(const pb::ExperimentConfig& config)
   }
 }
 
-EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller& controller, bool record) {
+EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller& controller, bool record,
+                                 const std::function<void(const RewardTerms&)>& on_reward) {
   const double dt = config_.control_period_s();
   const int max_steps = static_cast<int>(std::lround(cond.time_limit_s / dt));
   const bool estimating = config_.estimator().enabled();
@@ -48,17 +46,7 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
   const double range_m = config_.success().position_m(), range_rad = DegToRad(config_.success().attitude_deg());
   PlatformSim sim(config_, cond.truth);
   sim.Reset(cond.initial);
-  std::mt19937_64 noise_rng(cond.noise_seed);
-  std::normal_distribution<double> normal(0.0, 1.0);
-  // A pose as the motion capture reports it: the true one plus the configured noise.
-  auto noisy = [&](double x, double y, double theta) {
-    if (cond.position_noise_m > 0 || cond.attitude_noise_rad > 0) {
-      x += cond.position_noise_m * normal(noise_rng);
-      y += cond.position_noise_m * normal(noise_rng);
-      theta += cond.attitude_noise_rad * normal(noise_rng);
-    }
-    return Eigen::Vector3d(x, y, theta);
-  };
+  PoseNoise noisy(cond, cond.noise_seed);  // a pose as the motion capture reports it
   if (estimating) {
     monitor_->Reset();
     const Eigen::Vector3d p = noisy(cond.initial[kX], cond.initial[kY], cond.initial[kTheta]);
@@ -98,9 +86,9 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
       mpc_.SolveWarm(sensed.state, sensed.disturbance, &mpc);
     else
       mpc_.SolveWarm(sensed.state, &mpc);
-    const Action action = controller(sensed, mpc, t).cwiseMax(-1.0).cwiseMin(1.0);
-    Wrench wrench = action.cwiseProduct(limits_);
-    NozzleDuty duty = layout_.Allocate(wrench, estimating ? monitor_->failed_nozzle() : -1);
+    const Actuation act = actuator_(controller(sensed, mpc, t), estimating ? monitor_->failed_nozzle() : -1);
+    const Action& action = act.action;
+    NozzleDuty duty = act.duty;
     if (cond.actuation_delay) std::swap(duty, pending);
     if (estimating) monitor_->Command(t, duty);  // what the nozzles are told during this step
 
@@ -128,13 +116,14 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
                                            std::abs(next[kTheta]));
     result.total_reward += r.total;
     ++result.step_count;
+    if (on_reward) on_reward(r);
     if (2 * k >= max_steps) {
       late_error_sum += next.head<2>().norm();
       ++late_steps;
     }
     if (record) {
       result.steps.push_back(
-          {t, s, sensed.state, sensed.disturbance, action, wrench, open, mpc.derivative, realized, r, pushed});
+          {t, s, sensed.state, sensed.disturbance, action, act.wrench, open, mpc.derivative, realized, r, pushed});
     }
     const bool stabilized = IsStabilized(next, config_.success());
     if (stabilized && !result.reached) {

@@ -87,17 +87,18 @@ class EpisodeRunner {
  public:
   explicit EpisodeRunner(const pb::ExperimentConfig& config);
 
-  // Runs one episode. With `record`, every step is kept in the result.
-  EpisodeResult Run(const EpisodeConditions& conditions, const Controller& controller, bool record);
+  // Runs one episode. With `record`, every step is kept in the result; `on_reward`, when given, gets each step's
+  // reward as it is earned (a training episode is written in one pass).
+  EpisodeResult Run(const EpisodeConditions& conditions, const Controller& controller, bool record,
+                    const std::function<void(const RewardTerms&)>& on_reward = {});
 
  private:
   pb::ExperimentConfig config_;
   MpcReference mpc_;
   std::optional<NozzleMonitor> monitor_;  // with config.estimator.enabled: the estimator and the dead-nozzle test
   PoseStream poses_;
-  ThrusterLayout layout_;
+  Actuator actuator_;
   Reward reward_;
-  Wrench limits_;
 };
 
 }  // namespace zerog

@@ -55,6 +55,7 @@ std::optional<NamedCsv> NamedCsv::Open(std::string text, const std::string& sour
   }
   SplitCells(header, &csv.cells_);
   csv.header_size_ = csv.cells_.size();
+  csv.header_ = csv.cells_;
   for (const std::string& name : columns) {
     const auto it = std::find(csv.cells_.begin(), csv.cells_.end(), name);
     if (it == csv.cells_.end()) {
@@ -71,6 +72,8 @@ bool NamedCsv::Next(std::vector<double>* values, std::string* error) {
   error->clear();
   std::string_view line;
   if (!NextLine(text_, &at_, &line_, &line)) return false;
+  row_at_ = static_cast<std::size_t>(line.data() - text_.data());
+  row_size_ = line.size();
   SplitCells(line, &cells_);
   if (cells_.size() < header_size_) {
     *error = Where() + "truncated row: " + std::to_string(cells_.size()) + " of " + std::to_string(header_size_) +
@@ -99,6 +102,13 @@ bool NamedCsv::Next(std::vector<double>* values, std::string* error) {
     previous_ = now;
   }
   return true;
+}
+
+const std::string* NamedCsv::CellNamed(const std::string& name) const {
+  const auto it = std::find(header_.begin(), header_.end(), name);
+  if (it == header_.end()) return nullptr;
+  const auto k = static_cast<std::size_t>(it - header_.begin());
+  return k < cells_.size() ? &cells_[k] : nullptr;
 }
 
 std::string NamedCsv::Where() const { return source_ + ":" + std::to_string(line_) + ": "; }

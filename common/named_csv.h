@@ -28,6 +28,10 @@ class NamedCsv {
   // "SOURCE:LINE: " of the row just read, and its cell under column k as written: for the caller's own checks.
   std::string Where() const;
   const std::string& Cell(std::size_t k) const { return cells_[index_[k]]; }
+  // The row just read as written, and its cell under any header column (nullptr when the header has no `name`):
+  // for columns that may be empty.
+  std::string_view Row() const { return std::string_view(text_).substr(row_at_, row_size_); }
+  const std::string* CellNamed(const std::string& name) const;
   const std::string& Column(std::size_t k) const { return columns_[k]; }
 
  private:
@@ -38,6 +42,8 @@ class NamedCsv {
   int line_ = 0;
   std::vector<std::string> columns_;
   std::vector<std::size_t> index_;  // of each column in the header
+  std::vector<std::string> header_;
+  std::size_t row_at_ = 0, row_size_ = 0;  // the row just read, in text_
   std::size_t header_size_ = 0;
   std::vector<std::string> cells_;
   std::optional<std::size_t> increasing_;

@@ -69,7 +69,7 @@ class PlatformSim {
   // Valve patterns are commands: with the truth's valve delays the thrust follows each change late (the
   // returned fractions are the commanded ones; nozzle_seconds counts the thrust).
   // Holds the valve pattern (bit i = nozzle i open) for duration_s, bypassing the PWPF: how the system
-  // identification excitation (common/excitation.h) plays whole periods. Same sub-step physics as Step.
+  // identification excitation (common/sysid/excitation.h) plays whole periods. Same sub-step physics as Step.
   void HoldValves(std::uint8_t valves, double duration_s);
   // One modulation period with the valves as given instead of the internal PWPF: the platform driven by
   // valve commands from outside (zerog-platform-sim).

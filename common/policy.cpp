@@ -180,11 +180,7 @@ Eigen::Vector3d Policy::UnclippedAction(const State& state, const Disturbance& d
 }
 
 Eigen::Vector3d Policy::Act(const State& state, const Disturbance& disturbance) {
-  return UnclippedAction(state, disturbance).cwiseMax(-1.0).cwiseMin(1.0);
-}
-
-Eigen::Vector3d Policy::Wrench(const State& state, const Disturbance& disturbance) {
-  return Act(state, disturbance).cwiseProduct(action_scale_.cast<double>());
+  return ClipAction(UnclippedAction(state, disturbance));
 }
 
 Status WritePolicy(const std::string& path, const pb::PolicySnapshot& snapshot) {

@@ -42,8 +42,6 @@ class Policy {
   Eigen::Vector3d UnclippedAction(const State& state, const Disturbance& disturbance);
   // clip(UnclippedAction, -1, 1): the normalized wrench command.
   Eigen::Vector3d Act(const State& state, const Disturbance& disturbance = Disturbance::Zero());
-  // Act(...) * action_scale: body-frame [Fx, Fy, M] in N, N, N m.
-  Eigen::Vector3d Wrench(const State& state, const Disturbance& disturbance = Disturbance::Zero());
 
   // What the policy adds to its action when its training_config has estimator.feedforward: minus the disturbance
   // in the body frame, over action_scale (the clip to [-1, 1] comes after the sum); zero otherwise.

@@ -21,6 +21,9 @@ using Disturbance = Eigen::Vector3d;
 // Normalized policy action: each component in [-1, 1], +-1 = the wrench limit.
 using Action = Eigen::Vector3d;
 
+// An action clipped into [-1, 1] per component (a NaN stays NaN).
+inline Action ClipAction(const Action& a) { return a.cwiseMax(-1.0).cwiseMin(1.0); }
+
 constexpr int kNozzleCount = 8;
 using NozzleDuty = Eigen::Matrix<double, kNozzleCount, 1>;  // commanded duty in [0, 1] per nozzle
 

@@ -205,4 +205,16 @@ bool ThrusterLayout::RealizesBox(double force_n, double torque_nm) const {
   return true;
 }
 
+Wrench WrenchLimits(const pb::ExperimentConfig& config) {
+  return Wrench(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm());
+}
+
+Actuation Actuator::operator()(const Action& action, int failed) const {
+  Actuation a;
+  a.action = ClipAction(action);
+  a.wrench = a.action.cwiseProduct(limits_);
+  a.duty = layout_.Allocate(a.wrench, failed);
+  return a;
+}
+
 }  // namespace zerog

@@ -50,4 +50,28 @@ class ThrusterLayout {
   double force_n_;
 };
 
+// config.limits as a wrench: [force_n, force_n, torque_nm], what an action of 1 commands per component.
+Wrench WrenchLimits(const pb::ExperimentConfig& config);
+
+// A normalized action on its way to the nozzles: clipped, as a body-frame wrench, and as duties.
+struct Actuation {
+  Action action = Action::Zero();  // clipped to [-1, 1]
+  Wrench wrench = Wrench::Zero();  // action * the wrench limits
+  NozzleDuty duty = NozzleDuty::Zero();
+};
+
+// Action -> wrench -> duties, the one chain that simulation (EpisodeRunner) and flight (the edge agent's
+// control law) both run: clip to [-1, 1], scale by the wrench limits, allocate without the dead nozzle.
+class Actuator {
+ public:
+  explicit Actuator(const pb::ExperimentConfig& config) : layout_(config.thrusters()), limits_(WrenchLimits(config)) {}
+  // failed: the nozzle to do without (0..7), -1 for none.
+  Actuation operator()(const Action& action, int failed) const;
+  const ThrusterLayout& layout() const { return layout_; }
+
+ private:
+  ThrusterLayout layout_;
+  Wrench limits_;
+};
+
 }  // namespace zerog

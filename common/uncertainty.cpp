@@ -4,7 +4,6 @@
 #include <random>
 #include <stdexcept>
 
-#include "common/excitation.h"
 
 namespace zerog {
 namespace {
@@ -149,14 +148,6 @@ EpisodeConditions HoldScenario(const pb::ExperimentConfig& config, double tilt_d
   ApplySensing(config, c);
   c.noise_seed = 20261216;
   return c;
-}
-
-EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed) {
-  if (name == "paper-disturbance") return PaperDisturbanceScenario(config);
-  if (name == "random") return SampleConditions(config, seed, /*training=*/false);
-  if (name == "sysid") return SysidScenario(config, seed);
-  if (name == "hold") return HoldScenario(config, 0, 0, config.success().test_time_limit_s());
-  throw std::invalid_argument("unknown scenario '" + name + "': expected paper-disturbance, hold, random or sysid");
 }
 
 }  // namespace zerog

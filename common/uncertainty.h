@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -31,6 +32,28 @@ struct EpisodeConditions {
   std::uint64_t noise_seed = 0;  // seeds the pose noise of the episode
 };
 
+// The motion capture's error on a pose: Gaussian, conditions.position_noise_m on x and y and attitude_noise_rad on
+// theta, from its own seeded stream (three draws per pose in x, y, theta order; none while both are zero). Theta
+// comes back as measured, not wrapped.
+class PoseNoise {
+ public:
+  PoseNoise(const EpisodeConditions& conditions, std::uint64_t seed)
+      : position_m_(conditions.position_noise_m), attitude_rad_(conditions.attitude_noise_rad), rng_(seed) {}
+  Eigen::Vector3d operator()(double x, double y, double theta) {
+    if (position_m_ > 0 || attitude_rad_ > 0) {
+      x += position_m_ * normal_(rng_);
+      y += position_m_ * normal_(rng_);
+      theta += attitude_rad_ * normal_(rng_);
+    }
+    return Eigen::Vector3d(x, y, theta);
+  }
+
+ private:
+  double position_m_, attitude_rad_;
+  std::mt19937_64 rng_;
+  std::normal_distribution<double> normal_{0.0, 1.0};
+};
+
 // The seed of one episode: run seed, seed stream and episode index mixed, so a run is reproducible.
 std::uint64_t EpisodeSeed(std::uint64_t run_seed, std::uint64_t stream, std::uint64_t episode);
 
@@ -52,8 +75,5 @@ EpisodeConditions PaperDisturbanceScenario(const pb::ExperimentConfig& config);
 // tilt_direction_deg (lab frame), no push, sensing as configured, for duration_s.
 EpisodeConditions HoldScenario(const pb::ExperimentConfig& config, double tilt_deg, double tilt_direction_deg,
                                double duration_s);
-
-// Names the scenarios that tools take with --scenario; throws std::invalid_argument for others.
-EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed);
 
 }  // namespace zerog

@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "experiment.pb.h"
+#include "learner/batch_source.h"
 #include "policy.pb.h"
 #include "trajectory.pb.h"
 
@@ -106,6 +107,22 @@ class LearnerServer {
  private:
   class Impl;
   std::unique_ptr<Impl> impl_;
+};
+
+// The workers as a training session's batch source (zerog-learner): CollectBatch, stopped by should_stop().
+class WorkerBatches final : public BatchSource {
+ public:
+  WorkerBatches(LearnerServer& server, std::function<bool()> should_stop)
+      : server_(server), should_stop_(std::move(should_stop)) {}
+  std::string Describe() const override { return "rollout workers over " + server_.endpoint(); }
+  bool Collect(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+               std::vector<pb::Trajectory>* batch) override {
+    return server_.CollectBatch(policy, first, static_cast<std::uint64_t>(count), batch, should_stop_);
+  }
+
+ private:
+  LearnerServer& server_;
+  std::function<bool()> should_stop_;
 };
 
 }  // namespace zerog::learner

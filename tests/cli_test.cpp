@@ -16,6 +16,7 @@
 #include "common/mpc_reference.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
+#include "common/sysid/excitation.h"
 #include "tests/test_util.h"
 
 namespace zerog {

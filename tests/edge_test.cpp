@@ -13,8 +13,8 @@
 #include <regex>
 #include <thread>
 
-#include "common/calibration.h"
-#include "common/excitation.h"
+#include "common/sysid/calibration.h"
+#include "common/sysid/excitation.h"
 #include "deploy/edge/dds.h"
 #include "deploy/edge/policy_message.h"
 #include "tests/edge_test_util.h"
@@ -49,7 +49,7 @@ bool WaitForText(const std::string& path, const std::string& text, double timeou
   return true;
 }
 
-bool AnyOpen(const edge::ValveCommand& c) { return c.open != 0; }
+bool AnyOpen(const platform_sim::ValveCommand& c) { return c.open != 0; }
 
 struct StatusAnswer {
   bool accepted = false;

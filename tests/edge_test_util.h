@@ -21,7 +21,7 @@
 #include "common/observation.h"
 #include "common/policy.h"
 #include "deploy/edge/dds.h"
-#include "deploy/edge/lockstep.h"
+#include "deploy/platform_sim/lockstep.h"
 #include "deploy/edge/policy_message.h"
 #include "tests/child_process.h"
 
@@ -100,7 +100,7 @@ class PoseFeed {
   std::thread thread_;
 };
 
-// The motion capture and the clock of a zerog-edge --clock sim, played by the test (deploy/edge/lockstep.h):
+// The motion capture and the clock of a zerog-edge --clock sim, played by the test (deploy/platform_sim/lockstep.h):
 // platform time moves only when the test says, in modulation steps, with a pose at 240 Hz on the step grid
 // while poses are on. Every valve command the agent sends is kept with the platform time it holds from.
 class LockstepMocap {
@@ -167,20 +167,20 @@ class LockstepMocap {
   double now() const { return (step_ - 1) * step_s_; }
   double last_pose_s() const { return last_pose_s_; }
   // Every command received so far, in order.
-  std::vector<edge::ValveCommand> commands() {
+  std::vector<platform_sim::ValveCommand> commands() {
     std::lock_guard lock(mutex_);
     return commands_;
   }
 
  private:
-  edge::LockstepMaster master_;
+  platform_sim::LockstepMaster master_;
   double step_s_, pose_period_s_;
   std::mutex mutex_;
   bool poses_ = true;
   double x_ = 0, y_ = 0, theta_ = 0;
   std::atomic<long> step_{0};
   double next_pose_s_ = 0, last_pose_s_ = -1;
-  std::vector<edge::ValveCommand> commands_;
+  std::vector<platform_sim::ValveCommand> commands_;
   std::atomic<bool> running_{false};
   std::thread thread_;
   std::exception_ptr error_;

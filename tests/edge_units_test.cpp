@@ -9,7 +9,7 @@
 #include "common/platform.h"
 #include "common/pwpf.h"
 #include "deploy/edge/dds.h"
-#include "deploy/edge/lockstep.h"
+#include "deploy/platform_sim/lockstep.h"
 #include "deploy/edge/policy_message.h"
 #include "deploy/edge/pose_filter.h"
 #include "deploy/edge/telemetry_log.h"
@@ -171,13 +171,13 @@ TEST(LockstepMaster, SaysWhenTheAgentIsMissingOrSilentInsteadOfHanging) {
   const auto message = [](const std::function<void()>& f) -> std::string {
     try {
       f();
-    } catch (const edge::LockstepError& e) {
+    } catch (const platform_sim::LockstepError& e) {
       return e.what();
     }
     return "no error";
   };
   {
-    edge::LockstepMaster alone(participant, 0.3);
+    platform_sim::LockstepMaster alone(participant, 0.3);
     EXPECT_EQ(message([&] { alone.WaitForAgent([] { return false; }); }),
               "lockstep: no zerog-edge --clock sim agent answered within 0.3 s (is one running on this domain, with "
               "--clock sim?)");
@@ -187,7 +187,7 @@ TEST(LockstepMaster, SaysWhenTheAgentIsMissingOrSilentInsteadOfHanging) {
       valves(agent, edge::TopicKind::kValves);
   const edge::Entity pose_reader = edge::CreateReader(agent, pose), clock_reader = edge::CreateReader(agent, clock);
   const edge::Entity valves_writer = edge::CreateWriter(agent, valves);
-  edge::LockstepMaster master(participant, 0.3);
+  platform_sim::LockstepMaster master(participant, 0.3);
   zerog_dds_Valves ready{};
   ready.computed_through_s = -1;
   // Says it is ready until the master has seen it (the write may come before the match).

@@ -2,8 +2,8 @@
 // the target checks.
 #include <gtest/gtest.h>
 
-#include "common/excitation.h"
-#include "learner/system_id.h"
+#include "common/sysid/excitation.h"
+#include "common/sysid/system_id.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -16,12 +16,12 @@ TEST(FuzzRegression, ValveEventsWithAHugeTimeWriteBackAndReadAgain) {
                                              "/tests/fuzz/regressions/valve_events_huge_time.csv");
   std::vector<ValveEvent> events;
   std::string error;
-  ASSERT_TRUE(learner::ParseValveEvents(text, "valve_events_huge_time.csv", &events, &error)) << error;
+  ASSERT_TRUE(sysid::ParseValveEvents(text, "valve_events_huge_time.csv", &events, &error)) << error;
   const std::vector<ValveEvent> huge = {{1e70, 3, true}, {2e300, 7, false}};
   for (const auto& input : {events, huge}) {
     const std::string written = ValveEventsCsv(input);
     std::vector<ValveEvent> again;
-    ASSERT_TRUE(learner::ParseValveEvents(written, "written", &again, &error)) << error;
+    ASSERT_TRUE(sysid::ParseValveEvents(written, "written", &again, &error)) << error;
     ASSERT_EQ(again.size(), input.size());
     for (std::size_t i = 0; i < input.size(); ++i) {
       EXPECT_EQ(again[i].nozzle, input[i].nozzle);

@@ -5,14 +5,14 @@
 #include <cstring>
 #include <filesystem>
 
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
 #include "common/config.h"
 #include "common/state_csv.h"
 #include "deploy/edge/policy_message.h"
 #include "deploy/edge/telemetry_log.h"
 #include "distributed.pb.h"
 #include "learner/ppo_learner.h"
-#include "learner/system_id.h"
+#include "common/sysid/system_id.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -41,9 +41,9 @@ TEST(FuzzSeeds, TextSeedsAreAccepted) {
     EXPECT_TRUE(ParseStates(testing::ReadText(path), path, &states, &error)) << error;
   }
   for (const auto& path : Seeds("recording_csv")) {
-    learner::Recording r;
+    sysid::Recording r;
     std::string error;
-    EXPECT_TRUE(learner::ReadRecording(path, &r, &error)) << error;
+    EXPECT_TRUE(sysid::ReadRecording(path, &r, &error)) << error;
   }
   for (const auto& path : Seeds("telemetry_log")) EXPECT_NO_THROW(edge::EpisodeFromTelemetryLog(path, 0.1)) << path;
 }

@@ -259,8 +259,8 @@ TEST(PolicySnapshot, EvaluatesToTheLearnersActorMean) {
     EXPECT_LT((got - expected).cwiseAbs().maxCoeff(), 1e-5f) << "state " << s.transpose();
     const Eigen::Vector3d act = policy.Act(s);
     EXPECT_NEAR(act[0], std::clamp(expected[0], -1.0f, 1.0f), 1e-5);
-    EXPECT_NEAR(policy.Wrench(s)[2], act[2] * 0.5, 1e-6);
   }
+  EXPECT_EQ(policy.action_scale()[2], 0.5f);  // the torque limit: what the feedforward divides by
 }
 
 pb::PolicySnapshot Sealed(pb::PolicySnapshot s) {

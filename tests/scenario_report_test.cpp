@@ -1,11 +1,11 @@
-// What counts as a recovery from a push (deploy/cli/scenario_report.h): back to the stabilization condition, then
+// What counts as a recovery from a push (common/scenario_report.h): back to the stabilization condition, then
 // the errors remain within the range until the next push, as the paper's four-disturbance experiment reads.
 #include <gtest/gtest.h>
 
 #include <functional>
 
 #include "common/config.h"
-#include "deploy/cli/scenario_report.h"
+#include "common/scenario_report.h"
 #include "tests/test_util.h"
 
 namespace zerog::cli {

@@ -1,4 +1,4 @@
-// System identification (learner/system_id.h): random true platforms recovered from the excitation recorded with
+// System identification (common/sysid/system_id.h): random true platforms recovered from the excitation recorded with
 // motion-capture noise, bad recordings refused with clear errors, unexcited parameters reported unobservable, and
 // the CLI from recording to a training run centred on the calibration.
 #include <google/protobuf/text_format.h>
@@ -7,10 +7,10 @@
 #include <cmath>
 #include <random>
 
-#include "common/calibration.h"
-#include "common/excitation.h"
+#include "common/sysid/calibration.h"
+#include "common/sysid/excitation.h"
 #include "common/platform.h"
-#include "learner/system_id.h"
+#include "common/sysid/system_id.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -46,9 +46,9 @@ EpisodeConditions Recorded(const PlatformTruth& truth, std::uint64_t seed) {
 
 // The excitation recorded with its valve commands (as zerog simulate --scenario sysid writes them), or, with
 // timed = false, only the poses' n0..n7 (an old-style log).
-learner::Recording Record(const pb::ExperimentConfig& config, const PlatformTruth& truth, std::uint64_t seed,
+sysid::Recording Record(const pb::ExperimentConfig& config, const PlatformTruth& truth, std::uint64_t seed,
                           double rate_hz = 240, bool timed = true) {
-  learner::Recording r;
+  sysid::Recording r;
   r.source = "sim" + std::to_string(seed);
   r.samples = RecordExcitation(config, Recorded(truth, seed), rate_hz, timed ? &r.events : nullptr);
   if (timed) r.events_source = r.source + ".valves.csv";
@@ -68,9 +68,9 @@ TEST(SystemId, RecoversTwentyRandomPlatformsWithinTolerance) {
   double worst_mass = 0, worst_inertia = 0, worst_tilt = 0, worst_scale = 0, total_fit_s = 0;
   for (int k = 0; k < 20; ++k) {
     const PlatformTruth truth = RandomTruth(config, rng);
-    learner::FitOptions options = learner::FitOptionsFromConfig(config);
+    sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
     options.weighed_mass_kg = truth.mass_kg + scale_noise(rng);
-    const auto fit = learner::Fit({Record(config, truth, 100 + k)}, config, options);
+    const auto fit = sysid::Fit({Record(config, truth, 100 + k)}, config, options);
     ASSERT_TRUE(fit.ok) << "platform " << k << ": " << fit.message;
     total_fit_s += fit.fit_seconds;
     const auto& c = fit.calibration;
@@ -105,7 +105,7 @@ TEST(SystemId, WithoutWeighingRecoversThrustOverMassAndInertia) {
   std::mt19937_64 rng(7);
   for (int k = 0; k < 3; ++k) {
     const PlatformTruth truth = RandomTruth(config, rng);
-    const auto fit = learner::Fit({Record(config, truth, 300 + k)}, config, learner::FitOptionsFromConfig(config));
+    const auto fit = sysid::Fit({Record(config, truth, 300 + k)}, config, sysid::FitOptionsFromConfig(config));
     ASSERT_TRUE(fit.ok) << fit.message;
     const auto& c = fit.calibration;
     EXPECT_NE(c.anchor().find("mean nozzle scale"), std::string::npos);
@@ -124,16 +124,16 @@ TEST(SystemId, OutliersDoNotPullTheFit) {
   const auto config = testing::PaperConfig();
   std::mt19937_64 rng(99);
   const PlatformTruth truth = RandomTruth(config, rng);
-  learner::Recording r = Record(config, truth, 42);
+  sysid::Recording r = Record(config, truth, 42);
   std::uniform_int_distribution<std::size_t> pick(0, r.samples.size() - 1);
   for (int k = 0; k < static_cast<int>(r.samples.size()) / 100; ++k) {
     PoseSample& s = r.samples[pick(rng)];
     s.x += 0.05;
     s.theta -= DegToRad(5);
   }
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.weighed_mass_kg = truth.mass_kg;
-  const auto fit = learner::Fit({r}, config, options);
+  const auto fit = sysid::Fit({r}, config, options);
   ASSERT_TRUE(fit.ok) << fit.message;
   EXPECT_NEAR(fit.calibration.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02);
   for (int i = 0; i < kNozzleCount; ++i)
@@ -150,9 +150,9 @@ TEST(SystemId, FailedNozzleIsMeasuredAsZero) {
   std::mt19937_64 rng(5);
   PlatformTruth truth = RandomTruth(config, rng);
   truth.failed_nozzle = 2;
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.weighed_mass_kg = truth.mass_kg;
-  const auto fit = learner::Fit({Record(config, truth, 8)}, config, options);
+  const auto fit = sysid::Fit({Record(config, truth, 8)}, config, options);
   ASSERT_TRUE(fit.ok) << fit.message;
   EXPECT_NEAR(fit.calibration.force_scale(2).value(), 0, 0.03);
   EXPECT_NEAR(fit.calibration.force_scale(3).value() / truth.force_scale[3], 1, 0.03);
@@ -166,9 +166,9 @@ TEST(SystemId, TwoRecordingsFitTogether) {
   const auto config = testing::PaperConfig();
   std::mt19937_64 rng(11);
   const PlatformTruth truth = RandomTruth(config, rng);
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.weighed_mass_kg = truth.mass_kg;
-  const auto fit = learner::Fit({Record(config, truth, 1, 120), Record(config, truth, 2, 120)}, config, options);
+  const auto fit = sysid::Fit({Record(config, truth, 1, 120), Record(config, truth, 2, 120)}, config, options);
   ASSERT_TRUE(fit.ok) << fit.message;
   EXPECT_NEAR(fit.calibration.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02);
   EXPECT_EQ(fit.calibration.source_logs_size(), 2);
@@ -190,9 +190,9 @@ TEST(SystemIdValves, RecoversKnownDelaysAndTheThrust) {
   double worst_open = 0, worst_close = 0, worst_scale = 0, worst_sigmas = 0;
   for (int k = 0; k < 4; ++k) {
     const PlatformTruth truth = WithDelays(RandomTruth(config, rng), 0.004, 0.002);
-    learner::FitOptions options = learner::FitOptionsFromConfig(config);
+    sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
     options.weighed_mass_kg = truth.mass_kg;
-    const auto fit = learner::Fit({Record(config, truth, 500 + k)}, config, options);
+    const auto fit = sysid::Fit({Record(config, truth, 500 + k)}, config, options);
     ASSERT_TRUE(fit.ok) << "platform " << k << ": " << fit.message;
     const auto& c = fit.calibration;
     ASSERT_TRUE(c.has_valve_open_delay_s());
@@ -224,12 +224,12 @@ TEST(SystemIdValves, IgnoringTheDelaysMisfitsTheThrust) {
   const auto config = testing::PaperConfig();
   std::mt19937_64 rng(405);
   const PlatformTruth truth = WithDelays(RandomTruth(config, rng), kSlowOpenS, kFastCloseS);
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.weighed_mass_kg = truth.mass_kg;
-  const learner::Recording recording = Record(config, truth, 600);
-  const auto with = learner::Fit({recording}, config, options);
+  const sysid::Recording recording = Record(config, truth, 600);
+  const auto with = sysid::Fit({recording}, config, options);
   options.fit_valve_delays = false;
-  const auto without = learner::Fit({recording}, config, options);
+  const auto without = sysid::Fit({recording}, config, options);
   ASSERT_TRUE(with.ok) << with.message;
   double worst_with = 0, worst_without = 0;
   if (without.ok) {
@@ -256,9 +256,9 @@ TEST(SystemIdValves, WithoutValveEventsTheDelaysAreNotFitted) {
   const auto config = testing::PaperConfig();
   std::mt19937_64 rng(406);
   const PlatformTruth truth = RandomTruth(config, rng);
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.weighed_mass_kg = truth.mass_kg;
-  const auto fit = learner::Fit({Record(config, truth, 700, 240, /*timed=*/false)}, config, options);
+  const auto fit = sysid::Fit({Record(config, truth, 700, 240, /*timed=*/false)}, config, options);
   ASSERT_TRUE(fit.ok) << fit.message;
   EXPECT_FALSE(fit.calibration.has_valve_open_delay_s());
   EXPECT_NE(fit.calibration.valve_timing().find("not fitted: no valve events"), std::string::npos);
@@ -268,9 +268,9 @@ TEST(SystemIdValves, WithoutValveEventsTheDelaysAreNotFitted) {
 // --- bad input ---------------------------------------------------------------------------------------------
 
 std::string ParseError(const std::string& text) {
-  learner::Recording r;
+  sysid::Recording r;
   std::string error;
-  EXPECT_FALSE(learner::ParseRecording(text, "log.csv", &r, &error));
+  EXPECT_FALSE(sysid::ParseRecording(text, "log.csv", &r, &error));
   return error;
 }
 
@@ -312,11 +312,11 @@ TEST(SystemIdRecording, NanAndOutOfRangeCellsAreRefused) {
 }
 
 TEST(SystemIdRecording, ExtraColumnsAndAnyOrderAreAccepted) {
-  learner::Recording r;
+  sysid::Recording r;
   std::string error;
   std::string text = "pushed,n7,n6,n5,n4,n3,n2,n1,n0,theta,y,x,time_s\n";
   for (int k = 0; k < 10; ++k) text += "0,0,0,0,0,0,0,0,1," + std::to_string(0.1 * k) + ",2,3," + std::to_string(k) + "\n";
-  ASSERT_TRUE(learner::ParseRecording(text, "t.csv", &r, &error)) << error;
+  ASSERT_TRUE(sysid::ParseRecording(text, "t.csv", &r, &error)) << error;
   EXPECT_EQ(r.samples[4].time_s, 4);
   EXPECT_EQ(r.samples[4].x, 3);
   EXPECT_EQ(r.samples[4].open[0], 1);
@@ -325,7 +325,7 @@ TEST(SystemIdRecording, ExtraColumnsAndAnyOrderAreAccepted) {
 std::string EventsError(const std::string& text) {
   std::vector<ValveEvent> events;
   std::string error;
-  EXPECT_FALSE(learner::ParseValveEvents(text, "log.valves.csv", &events, &error));
+  EXPECT_FALSE(sysid::ParseValveEvents(text, "log.valves.csv", &events, &error));
   return error;
 }
 
@@ -345,7 +345,7 @@ TEST(SystemIdRecording, BadValveEventsNameFileLineAndWhatWasExpected) {
   // Switches at the same time are one command: accepted.
   std::vector<ValveEvent> events;
   std::string error;
-  ASSERT_TRUE(learner::ParseValveEvents(head + "0.2,1,1\n0.2,2,1\n", "ok.csv", &events, &error)) << error;
+  ASSERT_TRUE(sysid::ParseValveEvents(head + "0.2,1,1\n0.2,2,1\n", "ok.csv", &events, &error)) << error;
   ASSERT_EQ(events.size(), 4u);
   EXPECT_EQ(events[3].nozzle, 2);
   EXPECT_TRUE(events[3].open);
@@ -356,14 +356,14 @@ TEST(SystemIdRecording, BadValveEventsNameFileLineAndWhatWasExpected) {
 // Plays `valves_at(period)` on the nominal platform at 240 Hz with motion-capture noise; timed: with the valve
 // events.
 template <typename F>
-learner::Recording Play(const pb::ExperimentConfig& config, F valves_at, bool timed = false) {
+sysid::Recording Play(const pb::ExperimentConfig& config, F valves_at, bool timed = false) {
   PlatformTruth truth = PlatformTruth::Nominal(config);
   truth.tilt_accel_mps2 = {0.01, -0.005};
   PlatformSim sim(config, truth);
   sim.Reset(State::Zero());
   std::mt19937_64 rng(5);
   std::normal_distribution<double> n(0, 1);
-  learner::Recording r;
+  sysid::Recording r;
   r.source = "played";
   std::uint8_t before = 0;
   for (int p = 0; p < 300; ++p) {
@@ -388,7 +388,7 @@ learner::Recording Play(const pb::ExperimentConfig& config, F valves_at, bool ti
 
 TEST(SystemIdObservability, NoExcitationIsReportedNotEstimated) {
   const auto config = testing::PaperConfig();
-  const auto fit = learner::Fit({Play(config, [](int) { return 0; })}, config, learner::FitOptionsFromConfig(config));
+  const auto fit = sysid::Fit({Play(config, [](int) { return 0; })}, config, sysid::FitOptionsFromConfig(config));
   EXPECT_FALSE(fit.ok);
   EXPECT_NE(fit.message.find("mass_kg, inertia_kgm2 and force_scale[0..7] are not observable: no nozzle was open"),
             std::string::npos)
@@ -399,8 +399,8 @@ TEST(SystemIdObservability, NoExcitationIsReportedNotEstimated) {
 TEST(SystemIdObservability, NozzleNeverFiredIsNamed) {
   const auto config = testing::PaperConfig();
   const Excitation excitation{ThrusterLayout(config.thrusters())};
-  const auto fit = learner::Fit({Play(config, [&](int p) { return excitation.Script(p * 0.1) & ~(1 << 5); })}, config,
-                                learner::FitOptionsFromConfig(config));
+  const auto fit = sysid::Fit({Play(config, [&](int p) { return excitation.Script(p * 0.1) & ~(1 << 5); })}, config,
+                                sysid::FitOptionsFromConfig(config));
   EXPECT_FALSE(fit.ok);
   EXPECT_NE(fit.message.find("parameter force_scale[5] is not observable: nozzle 5 was open 0.00 s"), std::string::npos)
       << fit.message;
@@ -415,17 +415,17 @@ TEST(SystemIdObservability, DelaysNeedPulsesOfTwoLengths) {
     if (slot >= 7 && slot < 9) return 1 << (leader ^ 1);
     return 0;
   };
-  const auto fit = learner::Fit({Play(config, one_length, /*timed=*/true)}, config,
-                                learner::FitOptionsFromConfig(config));
+  const auto fit = sysid::Fit({Play(config, one_length, /*timed=*/true)}, config,
+                                sysid::FitOptionsFromConfig(config));
   EXPECT_FALSE(fit.ok);
   EXPECT_NE(fit.message.find("parameters valve_open_delay_s, valve_close_delay_s are not observable: each nozzle's "
                              "commanded pulses differ in length by at most 0.000 s"),
             std::string::npos)
       << fit.message;
   // Without the delays the same recording fits.
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.fit_valve_delays = false;
-  const auto plain = learner::Fit({Play(config, one_length, /*timed=*/true)}, config, options);
+  const auto plain = sysid::Fit({Play(config, one_length, /*timed=*/true)}, config, options);
   EXPECT_TRUE(plain.ok) << plain.message;
 }
 
@@ -433,7 +433,7 @@ TEST(SystemIdObservability, DelaysNeedPulsesOfTwoLengths) {
 TEST(SystemIdObservability, NozzlesOnlyFiredInPairsAreNotObservable) {
   const auto config = testing::PaperConfig();
   const ThrusterLayout layout(config.thrusters());
-  const auto fit = learner::Fit({Play(config,
+  const auto fit = sysid::Fit({Play(config,
                                       [](int p) -> std::uint8_t {
                                         // Anchor k's nozzle 2k with the opposite anchor's 2(k+2)+1: pure force.
                                         const int k = (p / 8) % 2, phase = p % 8;
@@ -441,7 +441,7 @@ TEST(SystemIdObservability, NozzlesOnlyFiredInPairsAreNotObservable) {
                                         if (phase == 4) return (1 << (2 * k + 1)) | (1 << (2 * (k + 2)));
                                         return 0;
                                       })},
-                                config, learner::FitOptionsFromConfig(config));
+                                config, sysid::FitOptionsFromConfig(config));
   EXPECT_FALSE(fit.ok);
   EXPECT_NE(fit.message.find("are not observable: the recording cannot separate their effect"),
             std::string::npos)
@@ -580,9 +580,9 @@ TEST(SystemIdCli, BadRecordingsExitTwoWithOneLine) {
   EXPECT_FALSE(std::filesystem::exists(dir + "/c.pbtxt"));
   // zerog simulate's 10 Hz trajectory.csv is a recording too (columns by name, the others ignored).
   ASSERT_EQ(testing::Zerog("simulate --config " + testing::PaperConfigPath() + " --scenario random --out " + dir).code, 0);
-  learner::Recording r;
+  sysid::Recording r;
   std::string error;
-  EXPECT_TRUE(learner::ReadRecording(dir + "/trajectory.csv", &r, &error)) << error;
+  EXPECT_TRUE(sysid::ReadRecording(dir + "/trajectory.csv", &r, &error)) << error;
   // A log's events file beside it is read, and its errors name it and the line.
   std::string log = kHeader;
   for (int k = 0; k < 20; ++k) log += std::to_string(k * 0.1) + ",0,0,0,0,0,0,0,0,0,0,0\n";

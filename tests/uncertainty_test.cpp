@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "common/config.h"
+#include "common/sysid/excitation.h"
 #include "tests/test_util.h"
 
 namespace zerog {

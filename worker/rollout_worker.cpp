@@ -17,9 +17,22 @@ EpisodeResult RolloutWorker::RunTestEpisode(const EpisodeConditions& conditions,
 }
 
 pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
+  pb::Trajectory t;
+  RunTrainingEpisode(episode_index, &t);
+  return t;
+}
+
+void RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index, pb::Trajectory* out) {
   const std::uint64_t seed = EpisodeSeed(config_.seed(), seed_stream_, episode_index);
   const EpisodeConditions conditions = SampleConditions(config_, seed, /*training=*/true);
-  pb::Trajectory t;
+  pb::Trajectory& t = *out;
+  t.Clear();  // the repeated fields keep their capacity: a reused message does not allocate again
+  const int max_steps = static_cast<int>(std::lround(conditions.time_limit_s / config_.control_period_s()));
+  const int observation_size = ObservationSize(config_.observation());
+  t.mutable_observation()->Reserve(max_steps * observation_size);
+  t.mutable_action()->Reserve(max_steps * kActionSize);
+  t.mutable_log_prob()->Reserve(max_steps);
+  t.mutable_reward()->Reserve(max_steps);
   t.set_policy_version(policy_.policy_version());
   t.set_worker(seed_stream_);
   t.set_episode_index(episode_index);
@@ -42,23 +55,21 @@ pb::Trajectory RolloutWorker::RunTrainingEpisode(std::uint64_t episode_index) {
     // The runner clips to [-1, 1]; the log-probability is of the policy's own sample.
     return a.cast<double>() + policy_.Feedforward(sensed.state, sensed.disturbance);
   };
-  const EpisodeResult r = runner_.Run(conditions, sample, /*record=*/true);
-
   auto* terms = t.mutable_reward_terms();
-  for (const StepRecord& s : r.steps) {
-    t.add_reward(static_cast<float>(s.reward.total));
-    terms->set_derivative_error(terms->derivative_error() + s.reward.derivative);
-    terms->set_action_cost(terms->action_cost() + s.reward.action);
-    terms->set_attitude_bonus(terms->attitude_bonus() + s.reward.attitude_bonus);
-    terms->set_position_bonus(terms->position_bonus() + s.reward.position_bonus);
-  }
+  const auto earn = [&](const RewardTerms& r) {
+    t.add_reward(static_cast<float>(r.total));
+    terms->set_derivative_error(terms->derivative_error() + r.derivative);
+    terms->set_action_cost(terms->action_cost() + r.action);
+    terms->set_attitude_bonus(terms->attitude_bonus() + r.attitude_bonus);
+    terms->set_position_bonus(terms->position_bonus() + r.position_bonus);
+  };
+  const EpisodeResult r = runner_.Run(conditions, sample, /*record=*/false, earn);
   t.set_success(r.success);
   t.set_truncated(!r.success && !r.exited);  // leaving the range is a true end
   for (float v : Observe(kind, r.final_sensed.state, r.final_sensed.disturbance)) t.add_final_observation(v);
   t.set_duration_s(r.duration_s);
   t.set_final_position_error_m(r.final_position_error_m);
   t.set_final_attitude_error_deg(r.final_attitude_error_deg);
-  return t;
 }
 
 }  // namespace zerog::worker

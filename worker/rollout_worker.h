@@ -27,7 +27,9 @@ class RolloutWorker {
   bool has_policy() const { return policy_.loaded(); }
   std::uint64_t policy_version() const { return policy_.policy_version(); }
 
-  // One training episode (60 s limit, Gaussian exploration), drawn from the episode's seed.
+  // One training episode (60 s limit, Gaussian exploration), drawn from the episode's seed, written in one pass
+  // into *out (cleared first; a reused message keeps its buffers).
+  void RunTrainingEpisode(std::uint64_t episode_index, pb::Trajectory* out);
   pb::Trajectory RunTrainingEpisode(std::uint64_t episode_index);
 
   // One test episode with the deterministic mean action.

@@ -326,13 +326,14 @@ class Client {
       rollout_.emplace(std::move(other));
       seed_stream_ = ep.seed_stream;
     }
-    pb::Envelope e;
-    *e.mutable_trajectory() = rollout_->RunTrainingEpisode(ep.index);
-    e.mutable_trajectory()->set_worker(index_);
-    Send(e);
+    // One envelope for the worker's life: the trajectory is written into its buffers, kept from the last episode.
+    rollout_->RunTrainingEpisode(ep.index, envelope_.mutable_trajectory());
+    envelope_.mutable_trajectory()->set_worker(index_);
+    Send(envelope_);
     ++episodes_;
   }
 
+  pb::Envelope envelope_;  // the trajectory being sent
   ClientOptions options_;
   zmq::context_t context_;
   zmq::socket_t socket_;

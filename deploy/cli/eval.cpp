@@ -14,7 +14,8 @@
 #include <optional>
 #include <sstream>
 
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
+#include "common/sysid/excitation.h"
 #include "common/config.h"
 #include "common/episode.h"
 #include "common/files.h"
@@ -23,8 +24,8 @@
 #include "common/uncertainty.h"
 #include "common/args.h"
 #include "deploy/cli/evaluation.h"
-#include "deploy/cli/scenario_report.h"
-#include "deploy/cli/train.h"
+#include "common/scenario_report.h"
+#include "deploy/cli/commands.h"
 #include "deploy/edge/telemetry_log.h"
 
 namespace zerog::cli {

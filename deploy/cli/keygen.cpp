@@ -1,6 +1,6 @@
 // zerog keygen: two CURVE keypairs (zmq_curve_keypair), one for the learner and one shared by the workers.
 // Secret keys are written with mode 0600, every file atomically, so a crash never leaves half a key.
-#include "deploy/cli/keygen.h"
+#include "deploy/cli/commands.h"
 
 #include <zmq.h>
 

@@ -8,20 +8,20 @@
 #include <filesystem>
 #include <iostream>
 
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
 #include "common/config.h"
 #include "common/episode.h"
-#include "common/excitation.h"
+#include "common/sysid/excitation.h"
 #include "common/files.h"
 #include "common/mpc_reference.h"
 #include "common/state_csv.h"
 #include "common/trajectory_csv.h"
 #include "common/uncertainty.h"
 #include "common/args.h"
-#include "deploy/cli/keygen.h"
-#include "deploy/cli/sysid.h"
-#include "deploy/cli/push.h"
-#include "deploy/cli/train.h"
+#include "deploy/cli/commands.h"
+#include "deploy/cli/commands.h"
+#include "deploy/ground/policy_push.h"
+#include "deploy/cli/commands.h"
 
 namespace zerog::cli {
 namespace {

@@ -14,8 +14,8 @@
 #include "common/files.h"
 #include "common/args.h"
 #include "deploy/cli/evaluation.h"
-#include "deploy/cli/plot.h"
-#include "deploy/cli/train.h"
+#include "common/gnuplot.h"
+#include "deploy/cli/commands.h"
 
 namespace zerog::cli {
 namespace {
@@ -56,7 +56,7 @@ void ApplyCell(const Cell& c, const pb::ExperimentConfig& config, int i, Episode
   if (c.nozzles == Nozzles::kOneFailed) cond.truth.failed_nozzle = odd;
 }
 
-bool Heatmap(const std::vector<Row>& rows, const std::string& controller, const std::string& dir, std::string* error) {
+Status Heatmap(const std::vector<Row>& rows, const std::string& controller, const std::string& dir) {
   const std::string data = (fs::path(dir) / ("heatmap_" + controller + ".dat")).string();
   std::ostringstream d;
   for (double tilt : kTiltsDeg) {
@@ -87,7 +87,7 @@ bool Heatmap(const std::vector<Row>& rows, const std::string& controller, const 
   g << ")\nset bmargin 5\nset xlabel 'mass and inertia, nozzles' offset 0,-1\n"
     << "plot '" << data << "' matrix with image notitle, '' matrix using 1:2:(sprintf('%.0f', $3)) with labels "
     << "notitle\n";
-  return RunGnuplot(g.str(), error);
+  return RunGnuplot(g.str());
 }
 
 }  // namespace
@@ -169,15 +169,15 @@ int Robustness(const std::vector<std::string>& argv) {
   WriteFileOrThrow((fs::path(dir) / "robustness.csv").string(), csv.str());
   WriteFileOrThrow((fs::path(dir) / "robustness.json").string(), js.str() + "\n");
   WriteFileOrThrow((fs::path(dir) / "robustness.md").string(), md.str());
-  std::string plot_error;
-  bool plotted = true;
-  for (const Contender& c : contenders) plotted = Heatmap(rows, c.name, dir, &plot_error) && plotted;
+  Status plotted = Status::Ok();
+  for (const Contender& c : contenders)
+    if (Status s = Heatmap(rows, c.name, dir); !s.ok()) plotted = s;
   if (args.Has("json")) {
     std::printf("%s\n", js.str().c_str());
   } else {
     std::printf("%s", md.str().c_str());
     std::printf("wrote %s/robustness.csv, robustness.json, robustness.md%s\n", dir.c_str(),
-                plotted ? ", heatmap_*.png" : (" (no heatmaps: " + plot_error + ")").c_str());
+                plotted.ok() ? ", heatmap_*.png" : (" (no heatmaps: " + plotted.message() + ")").c_str());
   }
   return 0;
 }

@@ -5,7 +5,7 @@
 // nozzles' mean thrust is taken as nominal. An unexcited parameter is an error ("parameter X is not observable").
 // A log's valve events (LOG.valves.csv beside LOG.csv, read when it exists) give the commands' times, and the
 // valves' open and close delays are fitted with the rest; --no-valve-delays takes the thrust as commanded.
-#include "deploy/cli/sysid.h"
+#include "deploy/cli/commands.h"
 
 #include <glog/logging.h>
 #include <google/protobuf/text_format.h>
@@ -15,7 +15,7 @@
 #include "common/config.h"
 #include "common/files.h"
 #include "common/args.h"
-#include "learner/system_id.h"
+#include "common/sysid/system_id.h"
 
 namespace zerog::cli {
 
@@ -25,7 +25,7 @@ int Sysid(const std::vector<std::string>& argv) {
   if (args.positional().empty()) throw UsageError("expected one or more recordings (LOG.csv ...) before the options");
   const auto config = LoadConfig(args.Require("config"));
   const std::string out = args.Require("out");
-  learner::FitOptions options = learner::FitOptionsFromConfig(config);
+  sysid::FitOptions options = sysid::FitOptionsFromConfig(config);
   options.weighed_mass_kg = args.GetPositive("mass-kg", 0, "the weighed mass in kg (> 0)");
   options.weighed_mass_std_kg = args.GetPositive("mass-std-kg", options.weighed_mass_std_kg, "kg (> 0)");
   options.segment_s = args.GetPositive("segment-s", options.segment_s, "seconds (> 0)");
@@ -33,10 +33,10 @@ int Sysid(const std::vector<std::string>& argv) {
   if (options.threads < 1 || options.threads > 256) throw UsageError("--threads: expected 1..256");
   options.fit_valve_delays = !args.Has("no-valve-delays");
 
-  std::vector<learner::Recording> recordings(args.positional().size());
+  std::vector<sysid::Recording> recordings(args.positional().size());
   std::string error;
   for (std::size_t i = 0; i < recordings.size(); ++i)
-    if (!learner::ReadRecording(args.positional()[i], &recordings[i], &error)) throw UsageError(error);
+    if (!sysid::ReadRecording(args.positional()[i], &recordings[i], &error)) throw UsageError(error);
   std::string sources;
   for (const auto& r : recordings)
     sources += r.source + ": " + std::to_string(r.samples.size()) + " poses, valve commands " +
@@ -44,7 +44,7 @@ int Sysid(const std::vector<std::string>& argv) {
                                         : "from " + r.events_source + " (" + std::to_string(r.events.size()) +
                                               " switches)") +
                "\n";
-  const learner::FitSummary fit = learner::Fit(recordings, config, options);
+  const sysid::FitSummary fit = sysid::Fit(recordings, config, options);
   if (!fit.ok) throw std::runtime_error(fit.message);
   std::string text;
   google::protobuf::TextFormat::PrintToString(fit.calibration, &text);

@@ -4,9 +4,9 @@
 // on this machine talking over ZeroMQ (protos/distributed.proto); the result is the same policy. --curve-dir DIR
 // (written by zerog keygen) turns on CURVE between them.
 //
-// Run folder (deploy/run_folder.h): config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb
+// Run folder (learner/training_session.h): config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb
 // (best by deterministic evaluation), last_policy.pb, reward.png.
-#include "deploy/cli/train.h"
+#include "deploy/cli/commands.h"
 
 #include <fcntl.h>
 #include <poll.h>
@@ -24,15 +24,10 @@
 #include <optional>
 #include <thread>
 
-#include "common/calibration.h"
-#include "common/config.h"
-#include "common/parallel.h"
 #include "common/args.h"
-#include "deploy/cli/push.h"
-#include "deploy/edge/program_options.h"
-#include "deploy/run_folder.h"
-#include "learner/ppo_learner.h"
-#include "worker/rollout_worker.h"
+#include "deploy/ground/policy_push.h"
+#include "learner/batch_source.h"
+#include "learner/training_session.h"
 
 namespace zerog::cli {
 namespace {
@@ -40,33 +35,10 @@ namespace {
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
-// Runs episodes [first, first + count) on `workers` threads, one RolloutWorker each; every episode's result
-// depends only on its index, so the batch is the same for any thread count.
-std::vector<pb::Trajectory> Collect(std::vector<worker::RolloutWorker>& workers, std::uint64_t first, int count) {
-  std::vector<pb::Trajectory> episodes(count);
-  ParallelFor(count, static_cast<unsigned>(workers.size()),
-              [&](unsigned t, int i) { episodes[i] = workers[t].RunTrainingEpisode(first + i); });
-  return episodes;
-}
-
 int TrainInProcess(const std::string& out, const pb::ExperimentConfig& config, unsigned threads) {
-  deploy::RunFolder folder(out, config, threads);
-  std::vector<worker::RolloutWorker> workers;
-  for (unsigned t = 0; t < threads; ++t) workers.emplace_back(folder.config(), kTrainingSeedStream);
-  folder.Start(std::to_string(threads) + " rollout threads");
-  while (!folder.done()) {
-    auto& learner = folder.learner();
-    const pb::PolicySnapshot snapshot = learner.Snapshot();
-    for (auto& w : workers) {
-      const Status s = w.SetPolicy(snapshot);
-      if (!s.ok()) throw std::runtime_error("learner produced an invalid policy: " + s.message());
-    }
-    const auto batch = Collect(workers, learner.episode_count(), folder.NextBatchSize());
-    const learner::UpdateSummary summary = learner.Update(batch);
-    if (!summary.updated) throw std::runtime_error("update failed: " + summary.message);
-    folder.Record(summary, batch);
-  }
-  folder.Finish();
+  learner::TrainingSession session(out, config, threads);
+  learner::RolloutThreads rollouts(session.config(), threads);
+  session.Run(rollouts);  // the threads never stop early
   return 0;
 }
 
@@ -294,10 +266,6 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   return code;
 }
 
-}  // namespace
-
-namespace {
-
 int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
   if (args.Get("workers")) {
     const std::uint64_t workers = args.GetUint("workers", 0);
@@ -316,12 +284,12 @@ int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
 
 int Train(const std::vector<std::string>& argv) {
   std::set<std::string> names = {"out", "threads", "workers", "curve-dir"};
-  names.insert(deploy::kRunConfigOptionNames.begin(), deploy::kRunConfigOptionNames.end());
-  names.insert(kPublishOptionNames.begin(), kPublishOptionNames.end());
-  const Args args(argv, names, kPublishSwitchNames);
-  const pb::ExperimentConfig config = deploy::RunConfigFromArgs(args);
-  // The final policy.pb goes to the edge agent over DDS when asked (deploy/cli/push.h).
-  PolicyPublication publication(args, (fs::path(args.Require("out")) / "policy.pb").string());
+  names.insert(learner::kRunConfigOptionNames.begin(), learner::kRunConfigOptionNames.end());
+  names.insert(ground::kPublishOptionNames.begin(), ground::kPublishOptionNames.end());
+  const Args args(argv, names, ground::kPublishSwitchNames);
+  const pb::ExperimentConfig config = learner::RunConfigFromArgs(args);
+  // The final policy.pb goes to the edge agent over DDS when asked (deploy/ground/policy_push.h).
+  ground::PolicyPublication publication(args, (fs::path(args.Require("out")) / "policy.pb").string());
   const int code = TrainBody(args, config);
   return code != 0 ? code : publication.Finish();
 }

@@ -5,13 +5,11 @@
 namespace zerog::edge {
 
 ControlLaw::ControlLaw(const pb::ExperimentConfig& config)
-    : layout_(config.thrusters()),
-      pwpf_(config.pwpf()),
-      limits_(config.limits().force_n(), config.limits().force_n(), config.limits().torque_nm()) {}
+    : actuator_(config), pwpf_(config.pwpf()) {}
 
 bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& disturbance, int failed,
                       Action* action) {
-  // The same path as EpisodeRunner: the clipped mean, scaled by the wrench limits, allocated.
+  // The same law and chain as EpisodeRunner's: the policy's action, clipped, scaled, allocated (common/thrusters.h).
   const Action a = policy.UnclippedAction(estimate, disturbance);
   if (!a.allFinite()) {
     *action = a;
@@ -19,9 +17,10 @@ bool ControlLaw::Tick(Policy& policy, const State& estimate, const Disturbance& 
     wrench_.setZero();
     return false;
   }
-  *action = a.cwiseMax(-1.0).cwiseMin(1.0);
-  wrench_ = action->cwiseProduct(limits_);
-  duty_ = layout_.Allocate(wrench_, failed);
+  const Actuation actuation = actuator_(a, failed);
+  *action = actuation.action;
+  wrench_ = actuation.wrench;
+  duty_ = actuation.duty;
   return true;
 }
 

@@ -29,9 +29,8 @@ class ControlLaw {
   const NozzleDuty& duty() const { return duty_; }
 
  private:
-  ThrusterLayout layout_;
+  Actuator actuator_;
   PwpfModulator pwpf_;
-  Wrench limits_;
   NozzleDuty duty_ = NozzleDuty::Zero();
   Wrench wrench_ = Wrench::Zero();
 };

@@ -15,7 +15,7 @@
 #include <optional>
 #include <thread>
 
-#include "common/excitation.h"
+#include "common/sysid/excitation.h"
 #include "common/nozzle_monitor.h"
 #include "common/policy.h"
 #include "deploy/edge/control_law.h"

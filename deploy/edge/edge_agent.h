@@ -12,7 +12,7 @@
 // With options.excitation the valves play the sysid excitation instead of the policy (for `zerog sysid`).
 //
 // Time: the wall clock (times `speed`), or with sim_clock the Clock topic of a time master
-// (zerog-platform-sim --lockstep, deploy/edge/lockstep.h). On the simulated clock the agent runs every
+// (zerog-platform-sim --lockstep, deploy/platform_sim/lockstep.h). On the simulated clock the agent runs every
 // modulation step and tick up to the Clock's until_s as the wall-clock agent would if it were scheduled
 // perfectly, then acknowledges; ticks, the stale-pose timeout and the duration all run on it.
 //
@@ -41,7 +41,7 @@ struct EdgeAgentOptions {
   double velocity_window_s = 0.2;
   double duration_s = 0;        // platform seconds to run; 0 = until stopped
   std::string log_path;         // empty = no log
-  // Fly the system identification's excitation (common/excitation.h) instead of a policy: whole 0.1 s valve
+  // Fly the system identification's excitation (common/sysid/excitation.h) instead of a policy: whole 0.1 s valve
   // patterns from the first tick on, logged for zerog sysid. Safety stays on; policies are still verified.
   bool excitation = false;
 };

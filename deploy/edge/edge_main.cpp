@@ -2,8 +2,8 @@
 //   zerog-edge --config FILE [--domain D] [--log CSV] [--speed K] [--duration S] [--pose-timeout S]
 //              [--safe-area X,Y] [--security DIR --identity edge] [--excitation] [--clock wall|sim]
 // --clock sim: platform time is the zerog_clock topic of a time master (zerog-platform-sim --lockstep), not the
-// wall clock times --speed; the agent acknowledges each clock on zerog_valves (deploy/edge/lockstep.h).
-// --excitation: fly the system identification's excitation instead of a policy (common/excitation.h); the --log
+// wall clock times --speed; the agent acknowledges each clock on zerog_valves (deploy/platform_sim/lockstep.h).
+// --excitation: fly the system identification's excitation instead of a policy (common/sysid/excitation.h); the --log
 // is then a recording for zerog sysid.
 #include <cstdio>
 

@@ -2,7 +2,7 @@
 // refused with an error, or valid, and then it applies to the paper config, which stays valid.
 #include <cmath>
 
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
 #include "tests/fuzz/fuzz_util.h"
 
 using namespace zerog;

@@ -60,6 +60,6 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     fuzz::Broken("a policy for other wrench limits accepted");
   const Eigen::Matrix<double, 6, 1> states[] = {Eigen::Matrix<double, 6, 1>::Zero(),
                                                  (Eigen::Matrix<double, 6, 1>() << 0.5, -0.3, 0.1, 0, 1.2, -0.2).finished()};
-  for (const auto& s : states) (void)candidate.Wrench(s);
+  for (const auto& s : states) (void)candidate.Act(s);
   return 0;
 }

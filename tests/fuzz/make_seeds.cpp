@@ -7,7 +7,7 @@
 #include <filesystem>
 #include <fstream>
 
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
 #include "common/policy.h"
 #include "deploy/edge/policy_message.h"
 #include "distributed.pb.h"

@@ -2,15 +2,15 @@
 // enough rows, time strictly increasing, every nozzle fraction in [0, 1].
 #include <cmath>
 
-#include "learner/system_id.h"
+#include "common/sysid/system_id.h"
 #include "tests/fuzz/fuzz_util.h"
 
 using namespace zerog;
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
-  learner::Recording recording;
+  sysid::Recording recording;
   std::string error;
-  if (!learner::ParseRecording(fuzz::Text(data, size), "fuzz.csv", &recording, &error)) {
+  if (!sysid::ParseRecording(fuzz::Text(data, size), "fuzz.csv", &recording, &error)) {
     if (error.empty()) fuzz::Broken("a refused recording without an error");
     return 0;
   }

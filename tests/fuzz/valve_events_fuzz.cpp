@@ -3,8 +3,8 @@
 // back (ValveEventsCsv) to a text that reads as the same events.
 #include <cmath>
 
-#include "common/excitation.h"
-#include "learner/system_id.h"
+#include "common/sysid/excitation.h"
+#include "common/sysid/system_id.h"
 #include "tests/fuzz/fuzz_util.h"
 
 using namespace zerog;
@@ -12,7 +12,7 @@ using namespace zerog;
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   std::vector<ValveEvent> events;
   std::string error;
-  if (!learner::ParseValveEvents(fuzz::Text(data, size), "fuzz.valves.csv", &events, &error)) {
+  if (!sysid::ParseValveEvents(fuzz::Text(data, size), "fuzz.valves.csv", &events, &error)) {
     if (error.empty()) fuzz::Broken("refused valve events without an error");
     return 0;
   }
@@ -23,7 +23,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     previous = e.time_s;
   }
   std::vector<ValveEvent> again;
-  if (!learner::ParseValveEvents(ValveEventsCsv(events), "written", &again, &error))
+  if (!sysid::ParseValveEvents(ValveEventsCsv(events), "written", &again, &error))
     fuzz::Broken("accepted valve events do not read back");
   if (again.size() != events.size()) fuzz::Broken("valve events read back as another count");
   for (std::size_t i = 0; i < events.size(); ++i)

@@ -23,7 +23,7 @@ namespace {
 void Act(Policy& policy) {
   const Eigen::Matrix<double, 6, 1> states[] = {Eigen::Matrix<double, 6, 1>::Zero(),
                                                  (Eigen::Matrix<double, 6, 1>() << 1, -1, 0.2, 0.1, 3, -0.5).finished()};
-  for (const auto& s : states) (void)policy.Wrench(s);
+  for (const auto& s : states) (void)policy.Act(s);
 }
 
 }  // namespace

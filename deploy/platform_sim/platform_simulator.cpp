@@ -1,16 +1,18 @@
-#include "deploy/edge/platform_simulator.h"
+#include "deploy/platform_sim/platform_simulator.h"
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <optional>
-#include <random>
 #include <thread>
 
 #include "common/platform.h"
-#include "deploy/edge/lockstep.h"
+#include "deploy/platform_sim/lockstep.h"
 
-namespace zerog::edge {
+namespace zerog::platform_sim {
+
+// The DDS wrappers of the flight software: the simulator is its peer on the same topics.
+using namespace edge;
 
 EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   using Clock = std::chrono::steady_clock;
@@ -37,8 +39,7 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   const long total_steps = std::lround(duration / h);
   const long steps_per_control = std::lround(config.control_period_s() / h);
   const double pose_period = 1.0 / options_.pose_rate_hz;
-  std::mt19937_64 rng(options_.seed);
-  std::normal_distribution<double> normal;
+  PoseNoise noisy(cond, options_.seed);
 
   EpisodeResult result;
   StepRecord step;
@@ -71,18 +72,12 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
     }
     if (t + 1e-12 >= next_pose_s) {
       const State& s = sim.state();
-      const double x = s[kX] + cond.position_noise_m * normal(rng);
-      const double y = s[kY] + cond.position_noise_m * normal(rng);
-      const double theta = WrapAngle(s[kTheta] + cond.attitude_noise_rad * normal(rng));
+      const Eigen::Vector3d measured = noisy(s[kX], s[kY], s[kTheta]);
+      const double x = measured[0], y = measured[1], theta = WrapAngle(measured[2]);
       if (master) {
         master->PublishPose(t, x, y, theta);
       } else {
-        zerog_dds_Pose p{};
-        p.timestamp_s = t;
-        p.x = x;
-        p.y = y;
-        p.theta = theta;
-        p.seq = ++seq;
+        const zerog_dds_Pose p = PoseMessage(t, x, y, theta, ++seq);
         Check(dds_write(pose_writer.get(), &p), "DDS write pose");
       }
       next_pose_s += pose_period;
@@ -120,4 +115,4 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   return result;
 }
 
-}  // namespace zerog::edge
+}  // namespace zerog::platform_sim

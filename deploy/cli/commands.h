@@ -1,4 +1,6 @@
-// zerog train, eval and plot: the commands of the training workflow.
+// The zerog command's subcommands, one function each (deploy/cli/main.cpp dispatches). Each parses its own
+// options and calls the libraries: the training session (learner/), evaluation, system identification
+// (common/sysid/), the policy push (deploy/ground/). Usage errors are thrown as cli::UsageError.
 #pragma once
 
 #include <string>
@@ -25,5 +27,17 @@ int Robustness(const std::vector<std::string>& argv);
 
 // zerog plot compare RUN_A RUN_B [--out PNG]
 int Plot(const std::vector<std::string>& argv);
+
+// zerog sysid LOG... --config FILE --out CALIBRATION.pbtxt [--mass-kg M [--mass-std-kg S]] [--segment-s S]
+//                    [--threads T]
+int Sysid(const std::vector<std::string>& argv);
+
+// zerog keygen --out DIR [--force]: DIR/learner.key, learner.pub, worker.key, worker.pub
+// (format: common/curve_keys.h). Existing key files are kept unless --force.
+int Keygen(const std::vector<std::string>& argv);
+
+// zerog push POLICY: exit code 0: active on the platform; 1: rejected (the reason on stderr); 3: no answer within
+// --timeout; 2: usage or DDS errors.
+int Push(const std::vector<std::string>& argv);
 
 }  // namespace zerog::cli

@@ -1,6 +1,6 @@
 // zerog-learner: the learner process of distributed training (protos/distributed.proto). It binds a ROUTER
 // socket, hands episodes to the rollout workers that connect (zerog-worker), updates the policy on each
-// batch and writes the same run folder as `zerog train` (deploy/run_folder.h); run again with the same
+// batch and writes the same run folder as `zerog train` (learner/training_session.h); run again with the same
 // command it resumes from the folder's checkpoint, and the workers re-join by themselves.
 //
 //   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
@@ -14,13 +14,13 @@
 // --backup-factor: a worker that owes episodes and delivers none for F x (the time limit's steps) x (measured
 // time per step) + 0.25 s is late and its episodes are also run elsewhere, first copy wins (default 2; 0: off).
 //
-// --calibration: a zerog sysid calibration applied to the config (common/calibration.h), as zerog train does.
+// --calibration: a zerog sysid calibration applied to the config (common/sysid/calibration.h), as zerog train does.
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
 // the learner exits with 130 (the last checkpoint stays). Errors: one line on stderr, exit code 2.
 //
-// --publish-domain: the final policy.pb is pushed to the edge agent over DDS (deploy/cli/push.h) and the exit
+// --publish-domain: the final policy.pb is pushed to the edge agent over DDS (deploy/ground/policy_push.h) and the exit
 // code is the push's; --publish-every also publishes each new best policy as it is written.
 //
 // --wait-workers: the first batch starts once N workers have joined (or after --wait-timeout, 60 s, with
@@ -39,12 +39,12 @@
 #include <thread>
 #include <vector>
 
+#include "common/args.h"
 #include "common/config.h"
 #include "common/curve_keys.h"
-#include "common/args.h"
-#include "deploy/cli/push.h"
-#include "deploy/run_folder.h"
+#include "deploy/ground/policy_push.h"
 #include "learner/learner_server.h"
+#include "learner/training_session.h"
 
 namespace {
 
@@ -54,10 +54,10 @@ int Run(const std::vector<std::string>& argv) {
   std::set<std::string> names = {"bind", "out", "worker-timeout", "max-lag", "max-message-mib", "max-workers",
                                  "backup-factor", "threads", "ready-fd", "curve-secret", "curve-authorized",
                                  "wait-workers", "wait-timeout"};
-  names.insert(zerog::deploy::kRunConfigOptionNames.begin(), zerog::deploy::kRunConfigOptionNames.end());
-  names.insert(zerog::cli::kPublishOptionNames.begin(), zerog::cli::kPublishOptionNames.end());
-  const zerog::cli::Args args(argv, names, zerog::cli::kPublishSwitchNames);
-  const zerog::pb::ExperimentConfig config = zerog::deploy::RunConfigFromArgs(args);
+  names.insert(zerog::learner::kRunConfigOptionNames.begin(), zerog::learner::kRunConfigOptionNames.end());
+  names.insert(zerog::ground::kPublishOptionNames.begin(), zerog::ground::kPublishOptionNames.end());
+  const zerog::cli::Args args(argv, names, zerog::ground::kPublishSwitchNames);
+  const zerog::pb::ExperimentConfig config = zerog::learner::RunConfigFromArgs(args);
   std::string error;
 
   zerog::learner::ServerOptions options;
@@ -100,9 +100,10 @@ int Run(const std::vector<std::string>& argv) {
       static_cast<unsigned>(args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
   if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
 
-  zerog::deploy::RunFolder folder(args.Require("out"), config, threads);
-  zerog::cli::PolicyPublication publication(args, (std::filesystem::path(args.Require("out")) / "policy.pb").string());
-  zerog::learner::LearnerServer server(folder.config(), options);
+  zerog::learner::TrainingSession session(args.Require("out"), config, threads);
+  zerog::ground::PolicyPublication publication(args,
+                                               (std::filesystem::path(args.Require("out")) / "policy.pb").string());
+  zerog::learner::LearnerServer server(session.config(), options);
   std::printf("learner: listening on %s%s\n", server.endpoint().c_str(),
               secret ? (" (CURVE, " + std::to_string(options.curve_authorized.size()) + " authorized worker keys)").c_str()
                      : "");
@@ -116,30 +117,26 @@ int Run(const std::vector<std::string>& argv) {
   }
 
   if (const int wanted = static_cast<int>(args.GetUint("wait-workers", 0)); wanted > 0) {
-    const int joined = server.WaitForWorkers(folder.learner().Snapshot(), wanted, args.GetSeconds("wait-timeout", 60),
+    const int joined = server.WaitForWorkers(session.policy(), wanted, args.GetSeconds("wait-timeout", 60),
                                              zerog::cli::StopRequested);
     std::printf("learner: %d of %d workers joined%s\n", joined, wanted, joined < wanted ? " before the timeout" : "");
   }
-  folder.Start("rollout workers over " + server.endpoint());
-  std::vector<zerog::pb::Trajectory> batch;
-  const auto stop = zerog::cli::StopRequested;
-  while (!folder.done()) {
-    auto& learner = folder.learner();
-    if (!server.CollectBatch(learner.Snapshot(), learner.episode_count(), folder.NextBatchSize(), &batch, stop)) {
-      server.Shutdown("learner stopped by a signal");
-      std::printf("learner: stopped by a signal at update %llu; counters: %s\n",
-                  static_cast<unsigned long long>(learner.update_count()), server.counters().BriefReport().c_str());
-      return 130;
-    }
-    const zerog::learner::UpdateSummary summary = learner.Update(batch);
-    if (!summary.updated) {
-      server.Shutdown("learner failed");
-      throw std::runtime_error("update failed: " + summary.message);
-    }
-    folder.Record(summary, batch);
+  zerog::learner::WorkerBatches workers(server, zerog::cli::StopRequested);
+  bool complete = false;
+  try {
+    complete = session.Run(workers);
+  } catch (...) {
+    server.Shutdown("learner failed");
+    throw;
+  }
+  if (!complete) {
+    server.Shutdown("learner stopped by a signal");
+    std::printf("learner: stopped by a signal at update %llu; counters: %s\n",
+                static_cast<unsigned long long>(session.learner().update_count()),
+                server.counters().BriefReport().c_str());
+    return 130;
   }
   server.Shutdown("run complete");
-  folder.Finish();
   std::printf("learner: counters: %s\n", server.counters().BriefReport().c_str());
   return publication.Finish();
 }

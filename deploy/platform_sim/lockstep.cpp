@@ -1,11 +1,14 @@
-#include "deploy/edge/lockstep.h"
+#include "deploy/platform_sim/lockstep.h"
 
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <string>
 
-namespace zerog::edge {
+namespace zerog::platform_sim {
+
+// The DDS wrappers of the flight software: the simulator is its peer on the same topics.
+using namespace edge;
 namespace {
 
 using Wall = std::chrono::steady_clock;
@@ -65,13 +68,18 @@ bool LockstepMaster::WaitForAgent(const std::function<bool()>& stop) {
   return false;
 }
 
-void LockstepMaster::PublishPose(double t_s, double x, double y, double theta) {
+zerog_dds_Pose PoseMessage(double t_s, double x, double y, double theta, std::uint64_t seq) {
   zerog_dds_Pose p{};
   p.timestamp_s = t_s;
   p.x = x;
   p.y = y;
   p.theta = theta;
-  p.seq = ++pose_seq_;
+  p.seq = seq;
+  return p;
+}
+
+void LockstepMaster::PublishPose(double t_s, double x, double y, double theta) {
+  const zerog_dds_Pose p = PoseMessage(t_s, x, y, theta, ++pose_seq_);
   Check(dds_write(pose_writer_.get(), &p), "DDS write pose");
 }
 
@@ -99,4 +107,4 @@ bool LockstepMaster::Advance(double time_s, double until_s, const std::function<
   return true;
 }
 
-}  // namespace zerog::edge
+}  // namespace zerog::platform_sim

@@ -1,4 +1,4 @@
-#include "deploy/cli/scenario_report.h"
+#include "common/scenario_report.h"
 
 #include <algorithm>
 #include <cmath>
@@ -10,9 +10,9 @@
 
 #include "common/files.h"
 #include "common/trajectory_csv.h"
-#include "deploy/cli/plot.h"
+#include "common/gnuplot.h"
 
-namespace zerog::cli {
+namespace zerog {
 namespace fs = std::filesystem;
 
 namespace {
@@ -83,7 +83,7 @@ std::string RecoveryLine(std::size_t number, const PushRecovery& p) {
 
 namespace {
 
-bool PlotScenario(const EpisodeResult& r, const EpisodeConditions& cond, const std::string& dir, std::string* error) {
+Status PlotScenario(const EpisodeConditions& cond, const std::string& dir) {
   const std::string csv = (fs::path(dir) / "trajectory.csv").string();
   std::ostringstream gp;
   gp << "set terminal pngcairo size 1100,700 font ',11'\nset datafile separator ','\nset grid\n";
@@ -108,8 +108,7 @@ bool PlotScenario(const EpisodeResult& r, const EpisodeConditions& cond, const s
        << " with impulses lc rgb 'navy' notitle\n";
   }
   gp << "unset multiplot\n";
-  (void)r;
-  return RunGnuplot(gp.str(), error);
+  return RunGnuplot(gp.str());
 }
 
 }  // namespace
@@ -118,8 +117,7 @@ void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const
                     const std::string& name, const std::string& dir, bool json) {
   WriteFileOrThrow((fs::path(dir) / "trajectory.csv").string(), TrajectoryCsv(r));
   const auto recoveries = Recoveries(r, cond, config.success());
-  std::string plot_error;
-  const bool plotted = PlotScenario(r, cond, dir, &plot_error);
+  const Status plotted = PlotScenario(cond, dir);
 
   std::ostringstream js;
   js << "{\"scenario\":\"" << name << "\",\"success_rate\":" << (r.success ? 1 : 0)
@@ -143,9 +141,9 @@ void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const
     std::printf("%s\n", EpisodeSummaryLine(r).c_str());
     for (std::size_t i = 0; i < recoveries.size(); ++i) std::printf("%s\n", RecoveryLine(i + 1, recoveries[i]).c_str());
     std::printf("wrote %s/trajectory.csv, summary.json%s\n", dir.c_str(),
-                plotted ? ", errors.png, nozzles.png" : (" (no plots: " + plot_error + ")").c_str());
+                plotted.ok() ? ", errors.png, nozzles.png" : (" (no plots: " + plotted.message() + ")").c_str());
   }
 }
 
 
-}  // namespace zerog::cli
+}  // namespace zerog

@@ -1,4 +1,5 @@
-// zerog push: sends a policy to the edge agent over DDS and waits for its answer (deploy/edge).
+// The ground side of the policy topic: sends a policy file to the edge agent (deploy/edge) over DDS and waits for
+// its answer. `zerog push`, `zerog train --publish-domain` and zerog-learner use it.
 #pragma once
 
 #include <memory>
@@ -10,13 +11,10 @@
 #include "common/args.h"
 #include "deploy/edge/dds.h"
 
-namespace zerog::cli {
+namespace zerog::ground {
 
-// Exit code 0: active on the platform; 1: rejected (the reason on stderr); 3: no answer within --timeout;
-// 2: usage or DDS errors.
-int Push(const std::vector<std::string>& args);
-
-// What Push does for one file, also for zerog train --publish-domain. `check`: validate before sending.
+// Exit code 0: active on the platform; 1: rejected (the reason on stderr); 3: no answer within timeout_s;
+// 2: usage or DDS errors. `check`: validate before sending. `hold`: keep serving it until SIGINT/SIGTERM.
 int PushPolicyFile(const std::string& path, const edge::DdsOptions& dds, double timeout_s, bool hold, bool check);
 
 // Publishes the policy file again whenever it changes (checked every second), without waiting for answers:
@@ -41,7 +39,7 @@ inline const std::set<std::string> kPublishSwitchNames = {"publish-every"};
 class PolicyPublication {
  public:
   // Does nothing without --publish-domain; the other options without it are a UsageError.
-  PolicyPublication(const Args& args, std::string policy_path);
+  PolicyPublication(const cli::Args& args, std::string policy_path);
   // Pushes the final policy and waits for the agent: PushPolicyFile's exit code, 0 when not publishing.
   int Finish();
 
@@ -52,4 +50,4 @@ class PolicyPublication {
   std::optional<PolicyFilePublisher> every_;
 };
 
-}  // namespace zerog::cli
+}  // namespace zerog::ground

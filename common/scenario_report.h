@@ -10,7 +10,7 @@
 #include "common/uncertainty.h"
 #include "experiment.pb.h"
 
-namespace zerog::cli {
+namespace zerog {
 
 // The paper's reading of a recovery: the platform returns to the stabilization condition (every success criterion
 // holds), and from then until the next push its errors remain within the range (the position and attitude
@@ -37,4 +37,4 @@ std::string RecoveryLine(std::size_t number, const PushRecovery& p);
 void ReportScenario(const EpisodeResult& r, const EpisodeConditions& cond, const pb::ExperimentConfig& config,
                     const std::string& name, const std::string& dir, bool json);
 
-}  // namespace zerog::cli
+}  // namespace zerog

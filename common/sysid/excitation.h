@@ -1,5 +1,5 @@
 // The excitation of system identification: a 60 s nozzle sequence of whole 0.1 s on/off periods that makes
-// mass, inertia, floor tilt, every nozzle's thrust and the valves' delays observable (learner/system_id.h fits
+// mass, inertia, floor tilt, every nozzle's thrust and the valves' delays observable (common/sysid/system_id.h fits
 // them). Each nozzle fires alone for 0.2 s (0.1 s in every other round of 8 doublets: two pulse lengths tell
 // the valves' pulse-width change from the thrust), then its partner at the same anchor (the opposite wrench)
 // cancels the velocity and spin it gave; the platform turns about 10 degrees per doublet, so body-frame thrust
@@ -67,6 +67,10 @@ std::string ValveEventsCsv(const std::vector<ValveEvent>& events);
 // The "sysid" scenario: a platform drawn from the config's ranges (seeded), at rest at the centre, no pushes,
 // sensing noise as configured, kExcitationDurationS long.
 EpisodeConditions SysidScenario(const pb::ExperimentConfig& config, std::uint64_t seed);
+
+// The scenarios that tools take with --scenario (common/uncertainty.h's and the sysid one); throws
+// std::invalid_argument for others.
+EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed);
 
 // Plays the excitation on the platform of `conditions` (PlatformSim, valves held whole periods) and samples the
 // pose at pose_rate_hz (a multiple of 1 / kExcitationPeriodS) with the conditions' pose noise. The guard sees the

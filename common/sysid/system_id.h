@@ -11,7 +11,7 @@
 // convention that the nozzles' mean thrust is nominal; then mass and inertia are the effective values that the
 // MPC, which plans with nominal thrust, needs.
 //
-// Valve timing: with a recording's valve events (the commands and their times, common/excitation.h's ValveEvent)
+// Valve timing: with a recording's valve events (the commands and their times, common/sysid/excitation.h's ValveEvent)
 // each nozzle's thrust is integrated from its commanded opening + open delay to its commanded closing + close
 // delay, and the two delays (one pair for all nozzles) are estimated with the rest. Their sum shifts every
 // pulse in time, their difference shortens it; the second is told from the thrust only by pulses of different
@@ -23,10 +23,10 @@
 #include <vector>
 
 #include "calibration.pb.h"
-#include "common/excitation.h"
+#include "common/sysid/excitation.h"
 #include "experiment.pb.h"
 
-namespace zerog::learner {
+namespace zerog::sysid {
 
 struct Recording {
   std::string source;               // file name, for messages
@@ -85,4 +85,4 @@ struct FitSummary {
 FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentConfig& config,
                const FitOptions& options);
 
-}  // namespace zerog::learner
+}  // namespace zerog::sysid

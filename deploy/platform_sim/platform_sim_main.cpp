@@ -1,18 +1,19 @@
-// zerog-platform-sim: the platform and the motion capture on DDS (deploy/edge/platform_simulator.h).
+// zerog-platform-sim: the platform and the motion capture on DDS (deploy/platform_sim/platform_simulator.h).
 //   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid] [--seed N] [--domain D] [--speed K]
 //                      [--duration S] [--out DIR] [--truth CALIBRATION] [--security DIR --identity sim]
 //                      [--lockstep [--lockstep-clock per-pose|per-step] [--agent-silence S]]
 // --truth: the platform of a calibration text (mass, inertia, floor tilt, nozzle thrust) instead of the scenario's.
-// --lockstep: the clock master of a zerog-edge --clock sim (deploy/edge/lockstep.h), instead of the wall clock.
+// --lockstep: the clock master of a zerog-edge --clock sim (deploy/platform_sim/lockstep.h), instead of the wall clock.
 #include <cstdio>
 #include <filesystem>
 
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
+#include "common/sysid/excitation.h"
 #include "common/config.h"
 #include "common/trajectory_csv.h"
 #include "common/args.h"
-#include "deploy/cli/scenario_report.h"
-#include "deploy/edge/platform_simulator.h"
+#include "common/scenario_report.h"
+#include "deploy/platform_sim/platform_simulator.h"
 #include "deploy/edge/program_options.h"
 
 namespace {
@@ -24,7 +25,7 @@ int Run(const std::vector<std::string>& argv) {
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
   const zerog::cli::Args args(argv, names, {"lockstep"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
-  zerog::edge::PlatformSimulatorOptions o;
+  zerog::platform_sim::PlatformSimulatorOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
   const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random", "sysid"}, "paper-disturbance");
   o.seed = args.GetUint("seed", o.config.seed());
@@ -47,9 +48,9 @@ int Run(const std::vector<std::string>& argv) {
   o.agent_silence_s = args.GetNumber("agent-silence", 30, 0.1, 3600);
   const std::string out = args.GetOr("out", "");
   if (!out.empty()) std::filesystem::create_directories(out);
-  zerog::edge::PlatformSimulator simulator(o);
+  zerog::platform_sim::PlatformSimulator simulator(o);
   const zerog::EpisodeResult result = simulator.Run(zerog::cli::StopRequested);
-  if (!out.empty()) zerog::cli::ReportScenario(result, o.conditions, o.config, scenario, out, /*json=*/false);
+  if (!out.empty()) zerog::ReportScenario(result, o.conditions, o.config, scenario, out, /*json=*/false);
   else std::printf("%s\n", zerog::EpisodeSummaryLine(result).c_str());
   return 0;
 }

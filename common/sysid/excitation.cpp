@@ -1,8 +1,7 @@
-#include "common/excitation.h"
+#include "common/sysid/excitation.h"
 
 #include <cmath>
 #include <cstdio>
-#include <random>
 #include <stdexcept>
 
 #include "common/platform.h"
@@ -99,6 +98,14 @@ EpisodeConditions SysidScenario(const pb::ExperimentConfig& config, std::uint64_
   return c;
 }
 
+EpisodeConditions ScenarioByName(const std::string& name, const pb::ExperimentConfig& config, std::uint64_t seed) {
+  if (name == "paper-disturbance") return PaperDisturbanceScenario(config);
+  if (name == "random") return SampleConditions(config, seed, /*training=*/false);
+  if (name == "sysid") return SysidScenario(config, seed);
+  if (name == "hold") return HoldScenario(config, 0, 0, config.success().test_time_limit_s());
+  throw std::invalid_argument("unknown scenario '" + name + "': expected paper-disturbance, hold, random or sysid");
+}
+
 std::vector<PoseSample> RecordExcitation(const pb::ExperimentConfig& config, const EpisodeConditions& cond,
                                          double pose_rate_hz, std::vector<ValveEvent>* events) {
   const double per_period = pose_rate_hz * kExcitationPeriodS;
@@ -109,15 +116,15 @@ std::vector<PoseSample> RecordExcitation(const pb::ExperimentConfig& config, con
   const Excitation excitation{ThrusterLayout(config.thrusters())};
   PlatformSim sim(config, cond.truth);
   sim.Reset(cond.initial);
-  std::mt19937_64 rng(cond.noise_seed);
-  std::normal_distribution<double> normal(0.0, 1.0);
+  PoseNoise noisy(cond, cond.noise_seed);
   const auto sample = [&](double t, const NozzleDuty& open) {
     const State& s = sim.state();
+    const Eigen::Vector3d measured = noisy(s[kX], s[kY], s[kTheta]);
     PoseSample p;
     p.time_s = t;
-    p.x = s[kX] + cond.position_noise_m * normal(rng);
-    p.y = s[kY] + cond.position_noise_m * normal(rng);
-    p.theta = WrapAngle(s[kTheta] + cond.attitude_noise_rad * normal(rng));
+    p.x = measured[0];
+    p.y = measured[1];
+    p.theta = WrapAngle(measured[2]);
     p.open = open;
     return p;
   };

@@ -1,4 +1,4 @@
-#include "learner/system_id.h"
+#include "common/sysid/system_id.h"
 
 #include <ceres/ceres.h>
 
@@ -18,7 +18,7 @@
 #include "common/platform.h"
 #include "common/thrusters.h"
 
-namespace zerog::learner {
+namespace zerog::sysid {
 namespace {
 
 constexpr double kDeg = std::numbers::pi / 180.0;
@@ -740,4 +740,4 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
   return out;
 }
 
-}  // namespace zerog::learner
+}  // namespace zerog::sysid

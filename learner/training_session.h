@@ -1,6 +1,7 @@
-// A training run's folder, shared by `zerog train` (rollout threads in one process) and zerog-learner
-// (rollout workers as processes): it owns the PpoLearner, resumes it from the folder's checkpoint, and after
-// every update evaluates, keeps the best policy, appends to metrics.csv, checkpoints and prints progress.
+// A training session: the PpoLearner, its run folder and the one training loop, shared by `zerog train` (rollout
+// threads in one process) and zerog-learner (rollout workers as processes). It resumes the learner from the
+// folder's checkpoint, and after every update evaluates, keeps the best policy, appends to metrics.csv,
+// checkpoints and prints progress.
 //
 // Files: config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb (best by deterministic
 // evaluation), last_policy.pb, reward.png. A folder belongs to one config: opening it with another throws
@@ -9,55 +10,63 @@
 
 #include <chrono>
 #include <cstdint>
-#include <memory>
+#include <set>
 #include <span>
 #include <string>
 #include <vector>
 
 #include "common/args.h"
+#include "common/status.h"
 #include "experiment.pb.h"
+#include "learner/batch_source.h"
 #include "learner/ppo_learner.h"
+#include "policy.pb.h"
 #include "trajectory.pb.h"
 #include "worker/rollout_worker.h"
 
-namespace zerog::deploy {
+namespace zerog::learner {
 
 // The options every training command takes for its config, as a set to add to its Args.
 inline const std::set<std::string> kRunConfigOptionNames = {"config", "episodes", "seed", "calibration"};
 
 // The run's config from those options: --config FILE, then --episodes N and --seed S over it, then
-// --calibration FILE (a zerog sysid calibration, common/calibration.h) applied; validated. The calibrated
+// --calibration FILE (a zerog sysid calibration, common/sysid/calibration.h) applied; validated. The calibrated
 // config is the run's config: the run folder stores it, so a resume must bring the same file. Throws
 // cli::UsageError naming what is wrong.
 pb::ExperimentConfig RunConfigFromArgs(const cli::Args& args);
 
-class RunFolder {
+// Fig. 3 of the paper: each batch's mean return, normalized to the run's own range, against episodes, and
+// below it the training success rate, one line per run folder (their metrics.csv).
+Status PlotTraining(const std::vector<std::string>& run_dirs, const std::string& png);
+
+class TrainingSession {
  public:
   // Creates `out`, checks and writes config.pbtxt, resumes from checkpoint.pb (printing "resuming ...").
   // threads: for the PPO update's passes and the deterministic evaluation (results do not depend on it).
-  RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned threads);
+  TrainingSession(const std::string& out, const pb::ExperimentConfig& config, unsigned threads);
 
-  learner::PpoLearner& learner() { return learner_; }
   const pb::ExperimentConfig& config() const { return config_; }
-  bool done() const { return learner_.episode_count() >= config_.ppo().total_episodes(); }
-  // Episodes of the next batch: episodes_per_batch, or what is left of the budget.
-  int NextBatchSize() const;
+  const PpoLearner& learner() const { return learner_; }
+  // The current policy, built once per policy version: what the next batch is collected with.
+  const pb::PolicySnapshot& policy() const { return policy_; }
 
-  // Prints the "training ..." line; `how` says what collects the episodes ("4 rollout threads").
-  void Start(const std::string& how);
-  // After learner().Update(batch): evaluation when due (policy.pb when best), a metrics.csv row, the
-  // checkpoint when due, the progress line. Throws std::runtime_error when a file cannot be written.
-  void Record(const learner::UpdateSummary& summary, std::span<const pb::Trajectory> batch);
-  // last_policy.pb, policy.pb when there is none yet, reward.png, the closing line and where the time went
-  // (collecting, updating, evaluating; the collection rate is what more workers raise).
-  void Finish();
+  // The loop: collect a batch from `source` with the current policy, update, record; until the episode budget is
+  // spent (then last_policy.pb, reward.png and the closing lines) or the source stops (false; the folder keeps
+  // its last checkpoint). Throws std::runtime_error when an update fails or a file cannot be written.
+  bool Run(BatchSource& source);
 
  private:
+  bool done() const { return learner_.episode_count() >= config_.ppo().total_episodes(); }
+  int NextBatchSize() const;  // episodes_per_batch, or what is left of the budget
+  void Start(const std::string& how);
+  void Record(const UpdateSummary& summary, std::span<const pb::Trajectory> batch);
+  void Finish();
   double Evaluate();
 
   std::string out_;
   pb::ExperimentConfig config_;
-  learner::PpoLearner learner_;
+  PpoLearner learner_;
+  pb::PolicySnapshot policy_;
   std::vector<worker::RolloutWorker> evaluators_;
   std::vector<std::string> metrics_;
   double best_eval_ = -1;
@@ -69,4 +78,4 @@ class RunFolder {
   std::int64_t steps_this_session_ = 0;
 };
 
-}  // namespace zerog::deploy
+}  // namespace zerog::learner

@@ -6,7 +6,7 @@
 //
 // The platform moves under the scenario's true parameters (floor tilt, scripted pushes) at the modulation
 // rate, in platform time, which runs `speed` times faster than the wall clock; or, with `lockstep`, as fast as
-// the agent (zerog-edge --clock sim) answers (deploy/edge/lockstep.h):
+// the agent (zerog-edge --clock sim) answers (deploy/platform_sim/lockstep.h):
 //
 //   out  zerog_clock   (Clock)   lockstep: after each pose, "run up to the step before the next pose"
 //   in   zerog_valves  (Valves)  lockstep: every command applies from its commanded_for_s step on
@@ -23,10 +23,10 @@
 #include "deploy/edge/dds.h"
 #include "experiment.pb.h"
 
-namespace zerog::edge {
+namespace zerog::platform_sim {
 
 struct PlatformSimulatorOptions {
-  DdsOptions dds;
+  edge::DdsOptions dds;
   pb::ExperimentConfig config;
   EpisodeConditions conditions;
   double speed = 1;
@@ -49,4 +49,4 @@ class PlatformSimulator {
   PlatformSimulatorOptions options_;
 };
 
-}  // namespace zerog::edge
+}  // namespace zerog::platform_sim

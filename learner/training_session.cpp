@@ -1,24 +1,27 @@
-#include "deploy/run_folder.h"
+#include "learner/training_session.h"
 
 #include <google/protobuf/util/message_differencer.h>
 
 #include <algorithm>
 #include <atomic>
+#include <charconv>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
 
-#include "common/calibration.h"
 #include "common/config.h"
-#include "common/parallel.h"
 #include "common/files.h"
+#include "common/gnuplot.h"
+#include "common/named_csv.h"
+#include "common/parallel.h"
 #include "common/policy.h"
+#include "common/sysid/calibration.h"
 #include "common/uncertainty.h"
-#include "common/args.h"
-#include "deploy/cli/plot.h"
 
-namespace zerog::deploy {
+namespace zerog::learner {
 namespace {
 
 namespace fs = std::filesystem;
@@ -42,26 +45,55 @@ std::string DifferingFields(const pb::ExperimentConfig& a, const pb::ExperimentC
   return fields;
 }
 
+// metrics.csv read back, by a resumed run and by the training plot.
+struct MetricsRow {
+  std::string text;  // as written
+  std::uint64_t update = 0;
+  double episodes = 0, success_rate = 0;
+  std::optional<double> mean_return, eval_success_rate;  // empty (no evaluation that update) or not finite: none
+};
+
+std::optional<double> FiniteCell(const std::string* cell) {
+  double v = 0;
+  if (!cell || cell->empty()) return std::nullopt;
+  const auto [end, ec] = std::from_chars(cell->data(), cell->data() + cell->size(), v);
+  if (ec != std::errc() || end != cell->data() + cell->size() || !std::isfinite(v)) return std::nullopt;
+  return v;
+}
+
+// The rows up to the first that is not one (a last line cut short by a crash), or why the file is no metrics.csv.
+Status ReadMetrics(const std::string& path, std::vector<MetricsRow>* rows) {
+  std::string text, error;
+  if (!ReadFile(path, &text, &error)) return Status::Error(error);
+  auto csv = NamedCsv::Open(std::move(text), path, {"update", "episodes", "success_rate"},
+                            "update, episodes, success_rate, mean_return, ... (the metrics.csv zerog train writes)",
+                            &error);
+  if (!csv) return Status::Error(error);
+  rows->clear();
+  for (std::vector<double> v; csv->Next(&v, &error);) {
+    MetricsRow row;
+    row.text = std::string(csv->Row());
+    row.update = static_cast<std::uint64_t>(v[0]);
+    row.episodes = v[1];
+    row.success_rate = v[2];
+    row.mean_return = FiniteCell(csv->CellNamed("mean_return"));
+    row.eval_success_rate = FiniteCell(csv->CellNamed("eval_success_rate"));
+    rows->push_back(std::move(row));
+  }
+  return Status::Ok();
+}
+
 // Rows of an earlier metrics.csv up to `updates`, so that a resumed run continues the same file.
 std::vector<std::string> KeptMetrics(const std::string& path, std::uint64_t updates, double* best_eval) {
-  std::vector<std::string> rows;
-  std::string text, error;
-  if (!ReadFile(path, &text, &error)) return rows;
-  std::istringstream lines(text);
-  std::string line;
-  std::getline(lines, line);  // header
-  while (std::getline(lines, line)) {
-    std::uint64_t update = 0;
-    if (std::sscanf(line.c_str(), "%lu", &update) != 1 || update > updates) break;
-    rows.push_back(line);
-    // eval_success_rate is the 16th column; empty when that update did not evaluate.
-    std::istringstream cells(line);
-    std::string cell;
-    for (int i = 0; i < 16 && std::getline(cells, cell, ','); ++i) {
-    }
-    if (!cell.empty()) *best_eval = std::max(*best_eval, std::stod(cell));
+  std::vector<MetricsRow> rows;
+  std::vector<std::string> kept;
+  if (!ReadMetrics(path, &rows).ok()) return kept;
+  for (const MetricsRow& row : rows) {
+    if (row.update > updates) break;
+    kept.push_back(row.text);
+    if (row.eval_success_rate) *best_eval = std::max(*best_eval, *row.eval_success_rate);
   }
-  return rows;
+  return kept;
 }
 
 std::string FormatDuration(double s) {
@@ -91,15 +123,74 @@ const pb::ExperimentConfig& CheckedConfig(const fs::path& out, const pb::Experim
 }
 
 // The checkpoint is tied to the config less the episode budget, which a resumed run may raise.
-learner::LearnerOptions LearnerOptionsFor(const pb::ExperimentConfig& config, unsigned threads) {
+LearnerOptions LearnerOptionsFor(const pb::ExperimentConfig& config, unsigned threads) {
   pb::ExperimentConfig identity = config;
   identity.mutable_ppo()->clear_total_episodes();
-  learner::LearnerOptions options = learner::OptionsFromConfig(config, ConfigHash(identity));
+  LearnerOptions options = OptionsFromConfig(config, ConfigHash(identity));
   options.threads = std::max(1u, threads);
   return options;
 }
 
+struct Curve {
+  std::string label;
+  std::vector<std::pair<double, double>> points;  // episodes, mean return
+  std::vector<std::pair<double, double>> success;  // episodes, training success rate
+  double low = 0, high = 0;                         // lowest and highest mean return of the run
+};
+
+Status ReadCurve(const std::string& dir, Curve* curve) {
+  std::vector<MetricsRow> rows;
+  if (Status s = ReadMetrics((fs::path(dir) / "metrics.csv").string(), &rows); !s.ok()) return s;
+  for (const MetricsRow& row : rows) {
+    if (!row.mean_return) continue;
+    const double ret = *row.mean_return;
+    curve->points.emplace_back(row.episodes, ret);
+    curve->success.emplace_back(row.episodes, 100 * row.success_rate);
+    curve->low = curve->points.size() == 1 ? ret : std::min(curve->low, ret);
+    curve->high = curve->points.size() == 1 ? ret : std::max(curve->high, ret);
+  }
+  if (curve->points.empty()) return Status::Error(dir + "/metrics.csv: no rows with a mean return");
+  curve->label = fs::path(dir).filename().string();
+  try {
+    curve->label = LoadConfig((fs::path(dir) / "config.pbtxt").string()).name();
+  } catch (const ConfigError&) {
+    // keep the folder name
+  }
+  return Status::Ok();
+}
+
 }  // namespace
+
+Status PlotTraining(const std::vector<std::string>& run_dirs, const std::string& png) {
+  std::vector<Curve> curves(run_dirs.size());
+  for (std::size_t i = 0; i < run_dirs.size(); ++i)
+    if (Status s = ReadCurve(run_dirs[i], &curves[i]); !s.ok()) return s;
+  // Runs with different rewards (PPO-MPC, PPO-only) have returns on different scales, so each curve is
+  // normalized to its own range (0 = worst batch, 1 = best); the success rate below is the yardstick they share.
+  std::ostringstream gp;
+  gp << "set terminal pngcairo size 1000,800 font ',11'\n"
+     << "set output '" << png << "'\n"
+     << "set multiplot layout 2,1 title 'Training (paper Fig. 3)'\n"
+     << "set grid\nset key bottom right\nset xlabel 'episodes'\n"
+     << "set ylabel 'normalized mean return (0 worst, 1 best batch)'\n";
+  const auto series = [&](auto member, const char* ylabel) {
+    if (ylabel) gp << "set ylabel '" << ylabel << "'\n";
+    gp << "plot ";
+    for (std::size_t i = 0; i < curves.size(); ++i)
+      gp << (i ? ", " : "") << "'-' using 1:2 with lines lw 2 title '" << curves[i].label << "'";
+    gp << "\n";
+    for (const auto& c : curves) {
+      const bool normalize = member == &Curve::points && c.high > c.low;
+      for (const auto& [e, v] : c.*member) gp << e << " " << (normalize ? (v - c.low) / (c.high - c.low) : v) << "\n";
+      gp << "e\n";
+    }
+  };
+  series(&Curve::points, nullptr);
+  gp << "set yrange [0:100]\n";
+  series(&Curve::success, "training success rate (%)");
+  gp << "unset multiplot\n";
+  return RunGnuplot(gp.str());
+}
 
 pb::ExperimentConfig RunConfigFromArgs(const cli::Args& args) {
   pb::ExperimentConfig config = LoadConfig(args.Require("config"));
@@ -115,7 +206,7 @@ pb::ExperimentConfig RunConfigFromArgs(const cli::Args& args) {
   return config;
 }
 
-RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config, unsigned threads)
+TrainingSession::TrainingSession(const std::string& out, const pb::ExperimentConfig& config, unsigned threads)
     : out_(out), config_(CheckedConfig(out, config)), learner_(LearnerOptionsFor(config_, threads)) {
   const std::string checkpoint_path = (fs::path(out_) / "checkpoint.pb").string();
   std::string error;
@@ -127,15 +218,16 @@ RunFolder::RunFolder(const std::string& out, const pb::ExperimentConfig& config,
   }
   metrics_ = KeptMetrics((fs::path(out_) / "metrics.csv").string(), learner_.update_count(), &best_eval_);
   for (unsigned t = 0; t < std::max(1u, threads); ++t) evaluators_.emplace_back(config_, kTrainingSeedStream);
+  policy_ = learner_.Snapshot();
   start_ = last_record_ = Clock::now();
 }
 
-int RunFolder::NextBatchSize() const {
+int TrainingSession::NextBatchSize() const {
   return static_cast<int>(std::min<std::uint64_t>(config_.ppo().episodes_per_batch(),
                                                   config_.ppo().total_episodes() - learner_.episode_count()));
 }
 
-void RunFolder::Start(const std::string& how) {
+void TrainingSession::Start(const std::string& how) {
   std::printf("training %s: %llu episodes, batches of %u, %s\n", config_.name().c_str(),
               static_cast<unsigned long long>(config_.ppo().total_episodes()), config_.ppo().episodes_per_batch(),
               how.c_str());
@@ -145,10 +237,9 @@ void RunFolder::Start(const std::string& how) {
 
 // Deterministic success rate of the current policy on the fixed evaluation episodes: reached, or with
 // ppo.eval_held held to the time limit.
-double RunFolder::Evaluate() {
-  const pb::PolicySnapshot snapshot = learner_.Snapshot();  // once per evaluation, not per thread
+double TrainingSession::Evaluate() {
   for (auto& w : evaluators_) {
-    const Status loaded = w.SetPolicy(snapshot);
+    const Status loaded = w.SetPolicy(policy_);
     if (!loaded.ok()) throw std::runtime_error("the learner's policy cannot be evaluated: " + loaded.message());
   }
   const int count = static_cast<int>(config_.ppo().eval_episodes());
@@ -163,7 +254,7 @@ double RunFolder::Evaluate() {
   return static_cast<double>(successes) / count;
 }
 
-void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb::Trajectory> batch) {
+void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::Trajectory> batch) {
   const auto& ppo = config_.ppo();
   const std::uint64_t total = ppo.total_episodes();
   const int count = static_cast<int>(batch.size());
@@ -175,6 +266,7 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
   const auto entered = Clock::now();
   const double collect_s =
       std::max(0.0, std::chrono::duration<double>(entered - last_record_).count() - summary.seconds);
+  policy_ = learner_.Snapshot();  // the new version, once: for evaluation, the files and the next batch
 
   std::string eval_cell;
   if (learner_.update_count() % ppo.eval_every() == 0 || learner_.episode_count() >= total) {
@@ -184,7 +276,7 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
     eval_cell = cell;
     if (eval >= best_eval_) {
       best_eval_ = eval;
-      WritePolicyOrThrow((out / "policy.pb").string(), learner_.Snapshot());
+      WritePolicyOrThrow((out / "policy.pb").string(), policy_);
     }
   }
 
@@ -234,16 +326,28 @@ void RunFolder::Record(const learner::UpdateSummary& summary, std::span<const pb
   last_record_ = Clock::now();
 }
 
-void RunFolder::Finish() {
+bool TrainingSession::Run(BatchSource& source) {
+  Start(source.Describe());
+  std::vector<pb::Trajectory> batch;  // reused: its messages keep their capacity from batch to batch
+  while (!done()) {
+    if (!source.Collect(policy_, learner_.episode_count(), NextBatchSize(), &batch)) return false;
+    const UpdateSummary summary = learner_.Update(batch);
+    if (!summary.updated) throw std::runtime_error("update failed: " + summary.message);
+    Record(summary, batch);
+  }
+  Finish();
+  return true;
+}
+
+void TrainingSession::Finish() {
   const fs::path out(out_);
   const std::string policy_path = (out / "policy.pb").string();
-  WritePolicyOrThrow((out / "last_policy.pb").string(), learner_.Snapshot());
-  if (!fs::exists(policy_path)) WritePolicyOrThrow(policy_path, learner_.Snapshot());
+  WritePolicyOrThrow((out / "last_policy.pb").string(), policy_);
+  if (!fs::exists(policy_path)) WritePolicyOrThrow(policy_path, policy_);
   const double wall = std::chrono::duration<double>(Clock::now() - start_).count();
-  std::string plot_error;
   const std::string png = (out / "reward.png").string();
-  if (!cli::PlotTraining({out.string()}, png, &plot_error))
-    std::fprintf(stderr, "zerog train: no plot: %s\n", plot_error.c_str());
+  if (const Status plotted = PlotTraining({out.string()}, png); !plotted.ok())
+    std::fprintf(stderr, "zerog train: no plot: %s\n", plotted.message().c_str());
   std::printf("done: %llu episodes in %s (%.0f steps/s, %.1f episodes/s), best deterministic success %.1f%%; "
               "policy %s, plot %s\n",
               static_cast<unsigned long long>(learner_.episode_count()), FormatDuration(wall).c_str(),
@@ -254,4 +358,4 @@ void RunFolder::Finish() {
   std::fflush(stdout);
 }
 
-}  // namespace zerog::deploy
+}  // namespace zerog::learner

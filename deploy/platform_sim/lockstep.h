@@ -17,7 +17,10 @@
 
 #include "deploy/edge/dds.h"
 
-namespace zerog::edge {
+namespace zerog::platform_sim {
+
+// A zerog_pose message: the pose measured at platform time t_s, numbered seq (from 1).
+zerog_dds_Pose PoseMessage(double t_s, double x, double y, double theta, std::uint64_t seq);
 
 class LockstepError : public std::runtime_error {
  public:
@@ -34,7 +37,7 @@ struct ValveCommand {
 class LockstepMaster {
  public:
   // silence_s: how long (wall clock) the agent may be silent before the master gives up with LockstepError.
-  LockstepMaster(const Participant& participant, double silence_s = 30);
+  LockstepMaster(const edge::Participant& participant, double silence_s = 30);
   // Waits until a --clock sim agent says it is ready and this master's pose and clock writers reach it.
   // False when `stop` returned true first; LockstepError after silence_s.
   bool WaitForAgent(const std::function<bool()>& stop);
@@ -52,13 +55,13 @@ class LockstepMaster {
   bool TakeValves();
 
   double silence_s_;
-  Topic pose_topic_, clock_topic_, valves_topic_;
-  Entity pose_writer_, clock_writer_, valves_reader_;
-  DataWaiter waiter_;
+  edge::Topic pose_topic_, clock_topic_, valves_topic_;
+  edge::Entity pose_writer_, clock_writer_, valves_reader_;
+  edge::DataWaiter waiter_;
   std::uint64_t pose_seq_ = 0;
   bool agent_ready_ = false;
   double through_s_ = -1;
   std::deque<ValveCommand> commands_;
 };
 
-}  // namespace zerog::edge
+}  // namespace zerog::platform_sim

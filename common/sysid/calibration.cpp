@@ -1,4 +1,4 @@
-#include "common/calibration.h"
+#include "common/sysid/calibration.h"
 
 #include <google/protobuf/text_format.h>
 
