@@ -63,7 +63,7 @@ find_package(Protobuf REQUIRED)
 find_package(Threads REQUIRED)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
-# System identification (learner/system_id.cpp) fits the platform model with Ceres.
+# System identification (common/sysid/system_id.cpp) fits the platform model with Ceres.
 find_package(Ceres REQUIRED)
 # ZeroMQ between the learner and the rollout workers (cppzmq is header-only over libzmq).
 find_package(PkgConfig REQUIRED)

@@ -497,7 +497,6 @@ class LearnerServer::Impl {
     *w->mutable_config() = config_;
     *w->mutable_policy() = policy_;
     w->set_heartbeat_interval_s(options_.heartbeat_interval_s);
-    w->set_worker_timeout_s(options_.worker_timeout_s);
     Send(id, Serialize(e));
   }
 

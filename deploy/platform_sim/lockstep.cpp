@@ -7,8 +7,14 @@
 
 namespace zerog::platform_sim {
 
-// The DDS wrappers of the flight software: the simulator is its peer on the same topics.
-using namespace edge;
+// The flight software's DDS wrappers: the simulator is its peer on the same topics.
+using edge::Check;
+using edge::CreateReader;
+using edge::CreateWriter;
+using edge::MatchedReaders;
+using edge::Participant;
+using edge::TakeAll;
+using edge::TopicKind;
 namespace {
 
 using Wall = std::chrono::steady_clock;

@@ -11,8 +11,15 @@
 
 namespace zerog::platform_sim {
 
-// The DDS wrappers of the flight software: the simulator is its peer on the same topics.
-using namespace edge;
+// The flight software's DDS wrappers: the simulator is its peer on the same topics.
+using edge::Check;
+using edge::CreateReader;
+using edge::CreateWriter;
+using edge::Entity;
+using edge::Participant;
+using edge::TakeAll;
+using edge::Topic;
+using edge::TopicKind;
 
 EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   using Clock = std::chrono::steady_clock;

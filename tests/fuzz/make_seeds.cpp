@@ -106,7 +106,6 @@ int main() {
     *welcome.mutable_welcome()->mutable_config() = config;
     *welcome.mutable_welcome()->mutable_policy() = policy;
     welcome.mutable_welcome()->set_heartbeat_interval_s(0.5);
-    welcome.mutable_welcome()->set_worker_timeout_s(3);
     Write("worker_message", "welcome", flagged(welcome));
     pb::Envelope update;
     *update.mutable_policy()->mutable_policy() = SmallPolicy(4);

@@ -2,7 +2,7 @@
 // -O0 and -O1 alike, miscompiles the loop in Pack: the index its bounds check sees is garbage, so UBSan reports an
 // index of about 1e9 out of bounds, and without the report the mask comes out wrong. Either sanitizer alone,
 // clang, and GCC without them get all 256 right. Found when the sanitized zerog-platform-sim never opened a valve
-// (deploy/edge/lockstep.cpp packs the valves message with this loop). CMakeLists.txt runs this file in a sanitized
+// (deploy/platform_sim/lockstep.cpp packs the valves message with this loop). CMakeLists.txt runs this file in a sanitized
 // GCC build and drops -fsanitize=shift when it fails. By hand:
 //   g++ -O1 -fsanitize=shift,bounds gcc12_ubsan_shift_bounds_repro.cpp && ./a.out
 #include <cstdint>
