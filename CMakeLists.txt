@@ -90,6 +90,23 @@ add_library(zerog_protos STATIC ${ZEROG_PROTO_SRC})
 target_include_directories(zerog_protos PUBLIC ${CMAKE_BINARY_DIR}/protos)
 target_link_libraries(zerog_protos PUBLIC protobuf::libprotobuf)
 
+# ONNX's own onnx.proto (Debian's libonnx-dev), compiled here: zerog export writes its ModelProto with it.
+set(ZEROG_ONNX_PROTO /usr/include/onnx/onnx.proto)
+if(NOT EXISTS ${ZEROG_ONNX_PROTO})
+  message(FATAL_ERROR "${ZEROG_ONNX_PROTO} not found: install libonnx-dev (deploy/install-deps.sh does)")
+endif()
+set(ZEROG_ONNX_OUT ${CMAKE_BINARY_DIR}/onnx_proto)
+file(MAKE_DIRECTORY ${ZEROG_ONNX_OUT})
+add_custom_command(
+  OUTPUT ${ZEROG_ONNX_OUT}/onnx/onnx.pb.cc ${ZEROG_ONNX_OUT}/onnx/onnx.pb.h
+  COMMAND protobuf::protoc --cpp_out=${ZEROG_ONNX_OUT} -I /usr/include ${ZEROG_ONNX_PROTO}
+  DEPENDS ${ZEROG_ONNX_PROTO} protobuf::protoc
+  COMMENT "protoc onnx/onnx.proto")
+add_library(zerog_onnx_proto STATIC ${ZEROG_ONNX_OUT}/onnx/onnx.pb.cc)
+# Before /usr/include, which holds Debian's own onnx headers (built for ONNX_ML).
+target_include_directories(zerog_onnx_proto BEFORE PUBLIC ${ZEROG_ONNX_OUT})
+target_link_libraries(zerog_onnx_proto PUBLIC protobuf::libprotobuf)
+
 # common/: the simulation core every other room builds on (common/sysid/'s excitation and calibration included:
 # the flight software flies the excitation).
 file(GLOB ZEROG_COMMON_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/common/*.cpp
@@ -149,7 +166,7 @@ target_link_libraries(zerog-platform-sim PRIVATE zerog_platform_sim)
 file(GLOB ZEROG_CLI_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/deploy/cli/*.cpp)
 list(FILTER ZEROG_CLI_SRC EXCLUDE REGEX "/main\\.cpp$")
 add_library(zerog_cli STATIC ${ZEROG_CLI_SRC})
-target_link_libraries(zerog_cli PUBLIC zerog_learner zerog_sysid zerog_ground)
+target_link_libraries(zerog_cli PUBLIC zerog_learner zerog_sysid zerog_ground PRIVATE zerog_onnx_proto)
 add_executable(zerog ${CMAKE_SOURCE_DIR}/deploy/cli/main.cpp)
 target_link_libraries(zerog PRIVATE zerog_cli)
 add_dependencies(zerog zerog-learner zerog-worker zerog-edge zerog-platform-sim)

@@ -40,4 +40,11 @@ int Keygen(const std::vector<std::string>& argv);
 // --timeout; 2: usage or DDS errors.
 int Push(const std::vector<std::string>& argv);
 
+// zerog export POLICY --onnx FILE: the deterministic policy as an ONNX model (deploy/cli/export.cpp says its graph).
+int Export(const std::vector<std::string>& argv);
+
+// zerog act POLICY (--observations CSV | --states CSV | --fields): the clipped mean action a_fx,a_fy,a_m for each
+// observation row (columns named by the policy's observation fields) or state row; --fields lists the fields.
+int Act(const std::vector<std::string>& argv);
+
 }  // namespace zerog::cli

@@ -54,7 +54,11 @@ constexpr const char* kUsage =
     "                                                worker.key/.pub\n"
     "  push      POLICY [--domain D] [--timeout S] [--hold] [--security DIR --identity ground]\n"
     "                                                sends a policy to zerog-edge over DDS; exit 0 active,\n"
-    "                                                1 rejected, 3 no answer\n";
+    "                                                1 rejected, 3 no answer\n"
+    "  export    POLICY --onnx FILE                  the deterministic policy as an ONNX model (input obs [N, D],\n"
+    "                                                output action [N, 3], opset 13)\n"
+    "  act       POLICY --observations CSV | --states CSV | --fields\n"
+    "                                                the clipped mean action a_fx,a_fy,a_m per row\n";
 
 std::vector<State> ReadStates(const std::string& path) {
   std::string text, error;
@@ -140,11 +144,13 @@ int Main(int argc, char** argv) {
     if (command == "keygen") return Keygen(rest);
     if (command == "sysid") return Sysid(rest);
     if (command == "push") return Push(rest);
+    if (command == "export") return Export(rest);
+    if (command == "act") return Act(rest);
     if (command == "help" || command == "--help" || command == "-h") {
       std::fputs(kUsage, stdout);
       return 0;
     }
-    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, robustness, plot, keygen or push; see zerog help)\n",
+    std::fprintf(stderr, "zerog: unknown command '%s' (expected mpc, simulate, sysid, train, eval, robustness, plot, keygen, push, export or act; see zerog help)\n",
                  command.c_str());
     return 2;
   } catch (const UsageError& e) {
