@@ -11,6 +11,7 @@
 #include <fstream>
 #include <optional>
 #include <regex>
+#include <sstream>
 #include <thread>
 
 #include "common/sysid/calibration.h"
@@ -440,6 +441,88 @@ TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushes) {
   EXPECT_GT(std::count(log.begin(), log.end(), '\n'), 20000);  // 240 Hz for 100 s, less start-up
 }
 
+// The same flight on the lab's ROS 2 topics (deploy/configs/lab-ros2.pbtxt): the simulator publishes the pose as
+// vrpn_mocap would (PoseStamped, Motive's Y-up frame) and its valves obey the agent's 9-byte ByteMultiArray, each
+// checked against its zerog_valves twin.
+TEST(Edge, HardwareInTheLoopRecoversFromEachOfTheFourPushesOnTheLabsRos2Topics) {
+  const std::uint32_t domain = 122;
+  const std::string dir = TempDir("edge_hil_ros2");
+  const std::string policy = TrainedPolicy();
+  const std::string edge_config = std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-ros2.pbtxt";
+  ASSERT_TRUE(fs::exists(policy));
+  ChildProcess agent(LockstepEdgeArgs(domain, dir, {"--edge-config", edge_config}), dir + "/edge.log");
+  const auto push = Zerog("push " + policy + " --domain " + std::to_string(domain) + " --timeout 30");
+  ASSERT_EQ(push.code, 0) << push.out;
+  ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "paper-disturbance",
+                    "--domain", std::to_string(domain), "--lockstep", "--edge-config", edge_config, "--out",
+                    dir + "/truth"},
+                   dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(600), 0) << ReadText(dir + "/sim.log");
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string sim_log = ReadText(dir + "/sim.log");
+  std::printf("%s%s", sim_log.c_str(), ReadText(dir + "/edge.log").c_str());
+  unsigned long long messages = 0, mismatches = 1;
+  const auto at = sim_log.find("valve messages on /spacer_floating_platform/valves/input: ");
+  ASSERT_NE(at, std::string::npos) << sim_log;
+  ASSERT_EQ(std::sscanf(sim_log.c_str() + at, "valve messages on /spacer_floating_platform/valves/input: %llu, invalid "
+                        "or unlike their zerog_valves twin: %llu", &messages, &mismatches), 2) << sim_log;
+  EXPECT_GT(messages, 1000u);
+  EXPECT_EQ(mismatches, 0u);
+  ExpectFourPushesRecovered(dir, PaperConfigPath());
+}
+
+// Go-to-pose: three waypoints from a file, each reached and then held within the success criteria for its hold_s,
+// over DDS on the lab's topics (the truth of the simulator says so, not the agent).
+TEST(Edge, WaypointsAreEachReachedAndHeld) {
+  const std::uint32_t domain = 123;
+  const std::string dir = TempDir("edge_waypoints");
+  const std::string policy = TrainedPolicy();
+  const std::string edge_config = std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-ros2.pbtxt";
+  const std::vector<std::array<double, 4>> goals = {{0.5, 0.3, 0.5, 5}, {-0.4, 0.4, -0.8, 5}, {0.2, -0.5, 0.0, 5}};
+  std::string csv = "x,y,theta,hold_s\n";
+  for (const auto& g : goals) csv += std::to_string(g[0]) + "," + std::to_string(g[1]) + "," + std::to_string(g[2]) + "," +
+                                     std::to_string(g[3]) + "\n";
+  ChildProcess agent(LockstepEdgeArgs(domain, dir, {"--edge-config", edge_config, "--waypoints",
+                                                    WriteText(dir, "waypoints.csv", csv)}),
+                     dir + "/edge.log");
+  const auto push = Zerog("push " + policy + " --domain " + std::to_string(domain) + " --timeout 30");
+  ASSERT_EQ(push.code, 0) << push.out;
+  ChildProcess sim({ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--scenario", "hold", "--duration", "60",
+                    "--domain", std::to_string(domain), "--lockstep", "--edge-config", edge_config, "--out",
+                    dir + "/truth"},
+                   dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(600), 0) << ReadText(dir + "/sim.log");
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string edge_log = ReadText(dir + "/edge.log");
+  std::printf("%s", edge_log.c_str());
+  for (const char* line : {"goal 1 (0.5, 0.3, 0.5) reached", "goal 2 (-0.4, 0.4, -0.8) reached",
+                           "goal 3 (0.2, -0.5, 0) reached at"})
+    EXPECT_NE(edge_log.find(line), std::string::npos) << line;
+  // The true trajectory (0.1 s rows): for each goal, a stretch of at least hold_s within the position and attitude
+  // criteria, the goals in the order given.
+  const pb::ExperimentConfig config = PaperConfig();
+  std::istringstream rows(ReadText(dir + "/truth/trajectory.csv"));
+  std::string row;
+  std::getline(rows, row);
+  std::vector<double> run(goals.size(), 0), longest(goals.size(), 0), held_at(goals.size(), -1);
+  while (std::getline(rows, row)) {
+    double t, x, y, vx, vy, theta;
+    ASSERT_EQ(std::sscanf(row.c_str(), "%lf,%lf,%lf,%lf,%lf,%lf", &t, &x, &y, &vx, &vy, &theta), 6) << row;
+    for (std::size_t g = 0; g < goals.size(); ++g) {
+      const bool within = std::hypot(x - goals[g][0], y - goals[g][1]) <= config.success().position_m() &&
+                          std::abs(WrapAngle(theta - goals[g][2])) <= DegToRad(config.success().attitude_deg());
+      run[g] = within ? run[g] + 0.1 : 0;
+      longest[g] = std::max(longest[g], run[g]);
+      if (held_at[g] < 0 && run[g] >= goals[g][3] - 1e-9) held_at[g] = t;
+    }
+  }
+  for (std::size_t g = 0; g < goals.size(); ++g) {
+    std::printf("goal %zu: held for %.1f s, the first %g s by %.1f s\n", g + 1, longest[g], goals[g][3], held_at[g]);
+    EXPECT_GE(held_at[g], 0) << "goal " << g + 1 << " was never held for " << goals[g][3] << " s";
+    if (g > 0) EXPECT_GT(held_at[g], held_at[g - 1]) << "goal " << g + 1 << " before goal " << g;
+  }
+}
+
 // The lab floor over DDS: a policy of the lab-floor config, its disturbance estimator run by the agent on the
 // motion capture's poses, flies the four pushes on a floor tilted 0.2 deg, which the paper's policy cannot hold.
 TEST(Edge, HardwareInTheLoopHoldsOnATiltedFloorWithTheEstimator) {
@@ -670,6 +753,15 @@ TEST(Edge, ProgramsRejectBadOptionsWithOneLine) {
             "need --lockstep"},
            {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep", "--lockstep-clock", "often"},
             "--lockstep-clock 'often': expected per-pose|per-step"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--edge-config",
+             WriteText(dir, "edge.pbtxt", "ros2 { valve_map: [1, 2, 3] }")},
+            "--edge-config: " + dir + "/edge.pbtxt: ros2.valve_map has 3 entries: expected 8"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--waypoints",
+             WriteText(dir, "far.csv", "x,y,theta,hold_s\n0.5,0,0,1\n9,0,0,1\n")},
+            "far.csv:3: goal (9, 0) is outside the safe area"},
+           {{ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--waypoints",
+             WriteText(dir, "nohold.csv", "x,y,theta\n0.5,0,0\n")},
+            "header has no column 'hold_s'"},
            // No agent answers: a clear error after --agent-silence, not a hang.
            {{ZEROG_PLATFORM_SIM_BIN, "--config", PaperConfigPath(), "--lockstep", "--domain", "114", "--agent-silence",
              "0.5"},

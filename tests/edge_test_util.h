@@ -105,10 +105,10 @@ class PoseFeed {
 // while poses are on. Every valve command the agent sends is kept with the platform time it holds from.
 class LockstepMocap {
  public:
-  // Waits (up to 30 s, then LockstepError) for the agent to be ready.
+  // Waits (up to 30 s, then LockstepError) for the agent to be ready. With `ros2`, on the lab's ROS 2 topics.
   LockstepMocap(const edge::Participant& participant, double x, double y, double theta, double step_s = 1e-3,
-                double pose_rate_hz = 240)
-      : master_(participant), step_s_(step_s), pose_period_s_(1 / pose_rate_hz) {
+                double pose_rate_hz = 240, const pb::Ros2Topics* ros2 = nullptr)
+      : master_(participant, 30, ros2), step_s_(step_s), pose_period_s_(1 / pose_rate_hz) {
     SetPose(x, y, theta);
     master_.WaitForAgent([] { return false; });
   }
@@ -166,6 +166,7 @@ class LockstepMocap {
   // The platform time the agent has run through (the last step granted).
   double now() const { return (step_ - 1) * step_s_; }
   double last_pose_s() const { return last_pose_s_; }
+  const platform_sim::LockstepMaster& master() const { return master_; }
   // Every command received so far, in order.
   std::vector<platform_sim::ValveCommand> commands() {
     std::lock_guard lock(mutex_);

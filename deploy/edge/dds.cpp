@@ -64,6 +64,10 @@ const dds_topic_descriptor_t* Descriptor(TopicKind kind) {
     case TopicKind::kValves: return &zerog_dds_Valves_desc;
     case TopicKind::kTelemetry: return &zerog_dds_Telemetry_desc;
     case TopicKind::kClock: return &zerog_dds_Clock_desc;
+    case TopicKind::kRosPose: return &geometry_msgs_msg_dds__PoseStamped__desc;
+    case TopicKind::kRosValves: return &std_msgs_msg_dds__ByteMultiArray__desc;
+    case TopicKind::kRosGoal: return &geometry_msgs_msg_dds__Pose2D__desc;
+    case TopicKind::kRosState: return &nav_msgs_msg_dds__Odometry__desc;
   }
   return nullptr;
 }
@@ -76,13 +80,13 @@ const char* Name(TopicKind kind) {
     case TopicKind::kValves: return "zerog_valves";
     case TopicKind::kTelemetry: return "zerog_telemetry";
     case TopicKind::kClock: return "zerog_clock";
+    default: return "";  // a ROS 2 topic is named by the edge config
   }
-  return "";
 }
 
 struct Qos {
-  explicit Qos(TopicKind kind) : q(dds_create_qos()) {
-    switch (kind) {
+  explicit Qos(const Topic& topic) : q(dds_create_qos()) {
+    switch (topic.kind) {
       case TopicKind::kPolicy:
       case TopicKind::kPolicyStatus:
         // The latest policy (and the answer to it) waits for whoever joins later.
@@ -110,6 +114,22 @@ struct Qos {
         dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_MSECS(100));
         dds_qset_history(q, DDS_HISTORY_KEEP_LAST, 64);
         break;
+      case TopicKind::kRosPose:
+      case TopicKind::kRosValves:
+      case TopicKind::kRosGoal:
+      case TopicKind::kRosState: {
+        // As ROS 2 nodes over Cyclone DDS: volatile, keep-last, plain CDR; reliability as the edge config says.
+        if (topic.reliable)
+          dds_qset_reliability(q, DDS_RELIABILITY_RELIABLE, DDS_MSECS(100));
+        else
+          dds_qset_reliability(q, DDS_RELIABILITY_BEST_EFFORT, 0);
+        dds_qset_durability(q, DDS_DURABILITY_VOLATILE);
+        // The valves: in lockstep the simulator pairs every message with its zerog_valves twin.
+        dds_qset_history(q, DDS_HISTORY_KEEP_LAST, topic.kind == TopicKind::kRosValves ? 64 : 16);
+        const dds_data_representation_id_t xcdr1[] = {DDS_DATA_REPRESENTATION_XCDR1};
+        dds_qset_data_representation(q, 1, xcdr1);
+        break;
+      }
     }
   }
   ~Qos() { dds_delete_qos(q); }
@@ -118,22 +138,29 @@ struct Qos {
 
 }  // namespace
 
-Topic::Topic(const Participant& participant, TopicKind k) : kind(k) {
-  const Qos qos(k);
-  topic = Entity(Check(dds_create_topic(participant.get(), Descriptor(k), Name(k), qos.q, nullptr),
-                       std::string("DDS topic ") + Name(k)));
+Topic::Topic(const Participant& participant, TopicKind k) : kind(k), name(Name(k)) {
+  const Qos qos(*this);
+  topic = Entity(Check(dds_create_topic(participant.get(), Descriptor(k), name.c_str(), qos.q, nullptr),
+                       "DDS topic " + name));
+}
+
+Topic::Topic(const Participant& participant, TopicKind k, const std::string& ros_name, bool is_reliable)
+    : kind(k), name("rt" + ros_name), reliable(is_reliable) {
+  const Qos qos(*this);
+  topic = Entity(Check(dds_create_topic(participant.get(), Descriptor(k), name.c_str(), qos.q, nullptr),
+                       "DDS topic " + name));
 }
 
 Entity CreateWriter(const Participant& participant, const Topic& topic) {
-  const Qos qos(topic.kind);
+  const Qos qos(topic);
   return Entity(Check(dds_create_writer(participant.get(), topic.topic.get(), qos.q, nullptr),
-                      std::string("DDS writer on ") + Name(topic.kind)));
+                      "DDS writer on " + topic.name));
 }
 
 Entity CreateReader(const Participant& participant, const Topic& topic) {
-  const Qos qos(topic.kind);
+  const Qos qos(topic);
   return Entity(Check(dds_create_reader(participant.get(), topic.topic.get(), qos.q, nullptr),
-                      std::string("DDS reader on ") + Name(topic.kind)));
+                      "DDS reader on " + topic.name));
 }
 
 DataWaiter::DataWaiter(const Participant& participant, std::initializer_list<dds_entity_t> readers)

@@ -11,6 +11,7 @@
 #include <utility>
 
 #include "edge_topics.h"
+#include "ros2_messages.h"
 
 namespace zerog::edge {
 
@@ -72,14 +73,24 @@ class Participant {
   Entity participant_;
 };
 
-enum class TopicKind { kPolicy, kPolicyStatus, kPose, kValves, kTelemetry, kClock };
+// zerog's own topics (protos/edge_topics.idl), and the lab's ROS 2 topics (protos/ros2_messages.idl,
+// protos/edge_config.proto): the pose (geometry_msgs/PoseStamped), the valves (std_msgs/ByteMultiArray), the goal
+// (geometry_msgs/Pose2D) and the state estimate (nav_msgs/Odometry).
+enum class TopicKind { kPolicy, kPolicyStatus, kPose, kValves, kTelemetry, kClock, kRosPose, kRosValves, kRosGoal,
+                       kRosState };
 
 // The topic of `kind` with its QoS (see the .cpp for each one's reasons); readers and writers on it use the
 // same QoS.
 struct Topic {
+  // One of zerog's topics, by its fixed name.
   Topic(const Participant& participant, TopicKind kind);
+  // A ROS 2 topic (a kRos* kind): ros_name "/a/b" is the DDS topic rt/a/b; reliable, or best effort. Volatile, as
+  // ROS 2's default publishers and subscriptions are, so that both match.
+  Topic(const Participant& participant, TopicKind kind, const std::string& ros_name, bool reliable);
   Entity topic;
   TopicKind kind;
+  std::string name;  // the DDS topic's
+  bool reliable = true;
 };
 Entity CreateWriter(const Participant& participant, const Topic& topic);
 Entity CreateReader(const Participant& participant, const Topic& topic);

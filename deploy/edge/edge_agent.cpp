@@ -15,12 +15,14 @@
 #include <optional>
 #include <thread>
 
-#include "common/sysid/excitation.h"
+#include "common/episode.h"
 #include "common/nozzle_monitor.h"
+#include "common/sysid/excitation.h"
 #include "common/policy.h"
 #include "deploy/edge/control_law.h"
 #include "deploy/edge/policy_message.h"
 #include "deploy/edge/pose_filter.h"
+#include "deploy/edge/ros2.h"
 
 namespace zerog::edge {
 namespace {
@@ -35,6 +37,43 @@ dds_time_t ToDdsTime(TimePoint t) {
   const dds_time_t wall_now = dds_time();
   return wall_now + std::chrono::duration_cast<std::chrono::nanoseconds>(t - steady_now).count();
 }
+
+// Where the poses come from: zerog_pose, or the lab's PoseStamped (read in the floor frame; numbered as they
+// arrive, since vrpn_mocap has no sequence number; one whose stamp does not advance is dropped).
+class PoseInput {
+ public:
+  PoseInput(const Participant& participant, const Topic& topic, const pb::Ros2Topics* ros2)
+      : reader_(CreateReader(participant, topic)), ros2_(ros2) {}
+  dds_entity_t reader() const { return reader_.get(); }
+  void Take(const PoseHandler& on) {
+    if (!ros2_) {
+      TakeAll<zerog_dds_Pose>(reader_.get(), [&](const zerog_dds_Pose& p, const dds_sample_info_t&) { on(p); });
+      return;
+    }
+    TakeAll<geometry_msgs_msg_dds__PoseStamped_>(
+        reader_.get(), [&](const geometry_msgs_msg_dds__PoseStamped_& m, const dds_sample_info_t&) {
+          const FloorPose f = FloorPoseFromRos(m, ros2_->frame());
+          ++seq_;
+          if (have_ && !(f.time_s > last_s_)) return;
+          have_ = true;
+          last_s_ = f.time_s;
+          zerog_dds_Pose p{};
+          p.timestamp_s = f.time_s;
+          p.x = f.x;
+          p.y = f.y;
+          p.theta = f.theta;
+          p.seq = seq_;
+          on(p);
+        });
+  }
+
+ private:
+  Entity reader_;
+  const pb::Ros2Topics* ros2_;
+  std::uint64_t seq_ = 0;
+  bool have_ = false;
+  double last_s_ = 0;
+};
 
 // Where the control loop's time comes from, and how it waits for its next moment: one loop, two clocks.
 class LoopClock {
@@ -51,11 +90,11 @@ class LoopClock {
 // --clock wall: the steady clock, `speed` platform seconds per second.
 class WallClock : public LoopClock {
  public:
-  WallClock(double speed, const Participant& participant, dds_entity_t pose_reader)
-      : speed_(speed), origin_(Clock::now()), pose_reader_(pose_reader), waiter_(participant, {pose_reader}) {}
+  WallClock(double speed, const Participant& participant, PoseInput& poses)
+      : speed_(speed), origin_(Clock::now()), poses_(poses), waiter_(participant, {poses.reader()}) {}
   bool Advance(TimePoint next_step, const PoseHandler& on_pose) override {
     waiter_.WaitUntil(next_step > Clock::now() ? ToDdsTime(next_step) : 0);
-    TakeAll<zerog_dds_Pose>(pose_reader_, [&](const zerog_dds_Pose& p, const dds_sample_info_t&) { on_pose(p); });
+    poses_.Take(on_pose);
     return true;
   }
   TimePoint Now() const override { return Clock::now(); }
@@ -69,7 +108,7 @@ class WallClock : public LoopClock {
  private:
   double speed_;
   TimePoint origin_;
-  dds_entity_t pose_reader_;
+  PoseInput& poses_;
   DataWaiter waiter_;
 };
 
@@ -78,11 +117,11 @@ class WallClock : public LoopClock {
 // loop's acknowledgement goes out before the next Clock is read.
 class SimClock : public LoopClock {
  public:
-  SimClock(const Participant& participant, dds_entity_t pose_reader, dds_entity_t clock_reader,
+  SimClock(const Participant& participant, PoseInput& poses, dds_entity_t clock_reader,
            std::function<void(TimePoint)> acknowledge, std::function<void()> ready)
-      : pose_reader_(pose_reader),
+      : poses_(poses),
         clock_reader_(clock_reader),
-        pose_waiter_(participant, {pose_reader}),
+        pose_waiter_(participant, {poses.reader()}),
         clock_waiter_(participant, {clock_reader}),
         acknowledge_(std::move(acknowledge)),
         ready_(std::move(ready)) {}
@@ -97,7 +136,7 @@ class SimClock : public LoopClock {
       acknowledged_ = true;
     }
     if (clocks_.empty()) {
-      if (!granted_ && MatchedWriters(pose_reader_) > 0 && MatchedWriters(clock_reader_) > 0) ready_();
+      if (!granted_ && MatchedWriters(poses_.reader()) > 0 && MatchedWriters(clock_reader_) > 0) ready_();
       clock_waiter_.WaitUntil(dds_time() + DDS_MSECS(50));
       TakeAll<zerog_dds_Clock>(clock_reader_, [&](const zerog_dds_Clock& c, const dds_sample_info_t&) {
         if (Acceptable(c)) clocks_.push_back(c);
@@ -113,7 +152,7 @@ class SimClock : public LoopClock {
     // The master published this clock's poses before it: they arrive now.
     const auto give_up = Clock::now() + std::chrono::seconds(10);
     for (;;) {
-      TakeAll<zerog_dds_Pose>(pose_reader_, [&](const zerog_dds_Pose& p, const dds_sample_info_t&) {
+      poses_.Take([&](const zerog_dds_Pose& p) {
         seen_seq_ = std::max(seen_seq_, p.seq);
         on_pose(p);
       });
@@ -153,7 +192,8 @@ class SimClock : public LoopClock {
     return true;
   }
 
-  dds_entity_t pose_reader_, clock_reader_;
+  PoseInput& poses_;
+  dds_entity_t clock_reader_;
   DataWaiter pose_waiter_, clock_waiter_;
   std::function<void(TimePoint)> acknowledge_;
   std::function<void()> ready_;
@@ -200,8 +240,11 @@ EdgeAgent::~EdgeAgent() = default;
 
 EdgeAgentReport EdgeAgent::Run(const std::function<bool()>& stop) {
   const Participant participant(impl_->options.dds);
-  const Topic policy(participant, TopicKind::kPolicy), status(participant, TopicKind::kPolicyStatus),
-      pose(participant, TopicKind::kPose);
+  const Topic policy(participant, TopicKind::kPolicy), status(participant, TopicKind::kPolicyStatus);
+  const pb::Ros2Topics* ros2 = impl_->options.ros2 ? &impl_->options.ros2->ros2() : nullptr;
+  const Topic pose = ros2 ? Topic(participant, TopicKind::kRosPose, ros2->pose_topic(),
+                                  ros2->pose_reliability() == pb::RELIABLE)
+                          : Topic(participant, TopicKind::kPose);
   std::exception_ptr policy_error;
   std::thread policy_thread([&] {
     try {
@@ -337,9 +380,26 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
                                   const std::function<bool()>& stop) {
   const pb::ExperimentConfig& config = options.config;
   const Topic valves_topic(participant, TopicKind::kValves), telemetry_topic(participant, TopicKind::kTelemetry);
-  const Entity pose_reader = CreateReader(participant, pose_topic);
+  const pb::Ros2Topics* ros2 = options.ros2 ? &options.ros2->ros2() : nullptr;
+  PoseInput poses(participant, pose_topic, ros2);
   const Entity valves_writer = CreateWriter(participant, valves_topic);
   const Entity telemetry_writer = CreateWriter(participant, telemetry_topic);
+  // The lab's ROS 2 topics besides: valves, state estimate, goals.
+  std::optional<Topic> ros_valves_topic, ros_state_topic, ros_goal_topic;
+  Entity ros_valves_writer, ros_state_writer, ros_goal_reader;
+  if (ros2) {
+    ros_valves_topic.emplace(participant, TopicKind::kRosValves, ros2->valve_topic(),
+                             ros2->valve_reliability() != pb::BEST_EFFORT);
+    ros_state_topic.emplace(participant, TopicKind::kRosState, ros2->state_topic(), true);
+    ros_goal_topic.emplace(participant, TopicKind::kRosGoal, ros2->goal_topic(), true);
+    ros_valves_writer = CreateWriter(participant, *ros_valves_topic);
+    ros_state_writer = CreateWriter(participant, *ros_state_topic);
+    ros_goal_reader = CreateReader(participant, *ros_goal_topic);
+    std::fprintf(stderr, "zerog-edge: on the lab's ROS 2 topics: pose %s (%s), valves %s, goal %s, state %s\n",
+                 pose_topic.name.c_str(), pose_topic.reliable ? "reliable" : "best effort",
+                 ros_valves_topic->name.c_str(), ros_goal_topic->name.c_str(), ros_state_topic->name.c_str());
+  }
+  bool air_bearing = true;  // on while the agent runs; off in the last valve message
   std::optional<Topic> clock_topic;
   Entity clock_reader;
   TelemetryLog log(options.log_path);
@@ -370,8 +430,26 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   bool valves_sent = false, last_safe_stop = true;
   double published_through_s = -1;
 
+  // Goals: the waypoints in order (the origin when none), each held hold_s once met; a goal topic message replaces them.
+  std::vector<Goal> goals = options.waypoints.empty() ? std::vector<Goal>{Goal{}} : options.waypoints;
+  std::size_t goal_index = 0;
+  std::optional<double> met_since_s;  // platform time since which the current goal's criteria hold
+  const auto inside_safe_area = [&](double x, double y) {
+    return std::isfinite(x) && std::isfinite(y) && std::abs(x) <= options.safe_x_m && std::abs(y) <= options.safe_y_m;
+  };
+
   std::unique_ptr<LoopClock> clock;
+  const auto publish_ros_valves = [&]() {
+    if (!ros2) return;
+    std::vector<std::uint8_t> bytes = ValveBytes(valves, air_bearing, *ros2);
+    std_msgs_msg_dds__ByteMultiArray_ m{};
+    m.data._length = m.data._maximum = static_cast<std::uint32_t>(bytes.size());
+    m.data._buffer = bytes.data();
+    m.data._release = false;
+    Check(dds_write(ros_valves_writer.get(), &m), "DDS write " + ros_valves_topic->name);
+  };
   const auto publish_valves = [&](bool safe_stop, TimePoint at) {
+    publish_ros_valves();  // first: in lockstep the simulator pairs it with the zerog_valves below
     zerog_dds_Valves v{};
     v.timestamp_s = last_pose.timestamp_s;
     for (int i = 0; i < kNozzleCount; ++i) v.open[i] = (valves >> i) & 1;
@@ -398,9 +476,9 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       v.commanded_for_s = v.computed_through_s = -1;  // ready for the first Clock
       Check(dds_write(valves_writer.get(), &v), "DDS write valves");
     };
-    clock = std::make_unique<SimClock>(participant, pose_reader.get(), clock_reader.get(), acknowledge, ready);
+    clock = std::make_unique<SimClock>(participant, poses, clock_reader.get(), acknowledge, ready);
   } else {
-    clock = std::make_unique<WallClock>(options.speed, participant, pose_reader.get());
+    clock = std::make_unique<WallClock>(options.speed, participant, poses);
   }
   const auto control_period = clock->Period(config.control_period_s());
   const auto modulation_period = clock->Period(1.0 / config.pwpf().rate_hz());
@@ -486,6 +564,49 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
                        failed_nozzle, estimator->evidence(failed_nozzle));
         }
       }
+      if (ros2) {
+        TakeAll<geometry_msgs_msg_dds__Pose2D_>(
+            ros_goal_reader.get(), [&](const geometry_msgs_msg_dds__Pose2D_& g, const dds_sample_info_t&) {
+              if (!inside_safe_area(g.x, g.y) || !std::isfinite(g.theta)) {
+                std::fprintf(stderr, "zerog-edge: goal (%g, %g, %g) refused: outside the safe area |x| <= %g m, "
+                             "|y| <= %g m (or not finite); keeps the goal (%g, %g, %g)\n", g.x, g.y, g.theta,
+                             options.safe_x_m, options.safe_y_m, goals[goal_index].x, goals[goal_index].y,
+                             goals[goal_index].theta);
+                return;
+              }
+              goals = {Goal{g.x, g.y, WrapAngle(g.theta), 0}};
+              goal_index = 0;
+              met_since_s.reset();
+              std::fprintf(stderr, "zerog-edge: goal (%g, %g, %g) from %s\n", g.x, g.y, g.theta,
+                           ros_goal_topic->name.c_str());
+            });
+      }
+      // The error to the goal, in the goal's frame: what the policy flies on.
+      const Goal& goal = goals[goal_index];
+      const double gc = std::cos(goal.theta), gs = std::sin(goal.theta);
+      const auto to_goal = [&](double x, double y) { return Eigen::Vector2d(gc * x + gs * y, -gs * x + gc * y); };
+      State relative = estimate;
+      relative.segment<2>(kX) = to_goal(estimate[kX] - goal.x, estimate[kY] - goal.y);
+      relative.segment<2>(kVx) = to_goal(estimate[kVx], estimate[kVy]);
+      relative[kTheta] = WrapAngle(estimate[kTheta] - goal.theta);
+      Disturbance relative_load = disturbance;
+      relative_load.head<2>() = to_goal(disturbance[0], disturbance[1]);
+      if (have_estimate) {
+        const double t_s = clock->PlatformSeconds(now);
+        const bool last = goal_index + 1 == goals.size();
+        if (!IsStabilized(relative, config.success())) {
+          met_since_s.reset();
+        } else if (!met_since_s) {
+          met_since_s = t_s;
+          std::fprintf(stderr, "zerog-edge: goal %zu (%g, %g, %g) reached at %.1f s; holding %s\n", goal_index + 1,
+                       goal.x, goal.y, goal.theta, t_s, last ? "to the end" : (std::to_string(goal.hold_s) + " s").c_str());
+        } else if (!last && t_s - *met_since_s >= goal.hold_s) {
+          ++goal_index;
+          met_since_s.reset();
+          std::fprintf(stderr, "zerog-edge: goal %zu (%g, %g, %g) from %.1f s\n", goal_index + 1, goals[goal_index].x,
+                       goals[goal_index].y, goals[goal_index].theta, t_s);
+        }
+      }
       std::string verdict = "ok";
       if (!policy && !excitation) {
         verdict = "no policy";
@@ -499,7 +620,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
         // Patterns change only at ticks, one whole control period each.
         excitation_valves =
             excitation->Valves(static_cast<double>(excitation_periods++) * config.control_period_s(), estimate);
-      } else if (!law.Tick(*policy, estimate, disturbance, failed_nozzle, &action)) {
+      } else if (!law.Tick(*policy, relative, relative_load, failed_nozzle, &action)) {
         verdict = "non-finite output";
       }
       if (verdict != "ok") {
@@ -521,11 +642,26 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       t.missed_ticks = report.missed_ticks;
       for (int i = 0; i < 6; ++i) t.state[i] = estimate[i];
       for (int i = 0; i < 3; ++i) t.action[i] = action[i];
-      t.position_error_m = estimate.head<2>().norm();
-      t.attitude_error_deg = std::abs(estimate[kTheta]) * 180.0 / M_PI;
+      t.position_error_m = relative.head<2>().norm();  // to the goal
+      t.attitude_error_deg = std::abs(relative[kTheta]) * 180.0 / M_PI;
       t.policy_version = version;
       t.safety = const_cast<char*>(safety.c_str());
       Check(dds_write(telemetry_writer.get(), &t), "DDS write telemetry");
+      if (ros2) {
+        // The estimate as ROS 2 odometry: the floor frame with z up, the twist in the platform's frame.
+        nav_msgs_msg_dds__Odometry_ odometry{};
+        const double sec = std::floor(last_pose.timestamp_s);
+        odometry.header.stamp.sec = static_cast<std::int32_t>(sec);
+        odometry.header.stamp.nanosec = static_cast<std::uint32_t>(std::min(999999999.0, (last_pose.timestamp_s - sec) * 1e9));
+        odometry.header.frame_id = const_cast<char*>(ros2->state_frame_id().c_str());
+        odometry.child_frame_id = const_cast<char*>(ros2->state_child_frame_id().c_str());
+        odometry.pose.pose.position = {estimate[kX], estimate[kY], 0};
+        odometry.pose.pose.orientation = {0, 0, std::sin(estimate[kTheta] / 2), std::cos(estimate[kTheta] / 2)};
+        const double c = std::cos(estimate[kTheta]), sn = std::sin(estimate[kTheta]);
+        odometry.twist.twist.linear = {c * estimate[kVx] + sn * estimate[kVy], -sn * estimate[kVx] + c * estimate[kVy], 0};
+        odometry.twist.twist.angular = {0, 0, estimate[kOmega]};
+        Check(dds_write(ros_state_writer.get(), &odometry), "DDS write " + ros_state_topic->name);
+      }
       log.Flush();
       next_tick += control_period;
       // A tick that could not run within its period is missed, not made up later.
@@ -563,9 +699,10 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       next_step += modulation_period;
     }
   }
-  // Leave the platform with every valve closed.
+  // Leave the platform with every valve closed (and, on the lab's topics, the air bearing off).
   log_switch(clock->Now(), valves, 0);
   valves = 0;
+  air_bearing = false;
   publish_valves(true, clock->Now());
   write_row();
   log.Flush();

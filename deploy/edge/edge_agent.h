@@ -9,6 +9,19 @@
 //   out  zerog_telemetry      (Telemetry)     one sample per control tick
 //   file --log                CSV, one row per pose received (see README, "Edge: flying the policy over DDS")
 //
+// With options.ros2 (zerog-edge --edge-config FILE, protos/edge_config.proto) the agent speaks the lab's ROS 2
+// topics instead of zerog_pose, and beside its zerog topics:
+//   in   pose_topic   (geometry_msgs/PoseStamped)   the motion capture (vrpn_mocap); the header stamp is the
+//                                                   pose's time, and a pose whose stamp does not advance is dropped
+//   in   goal_topic   (geometry_msgs/Pose2D)        where to go; one outside the safe area is refused, with why
+//   out  valve_topic  (std_msgs/ByteMultiArray)     with every zerog_valves: the air bearing and the 8 valves in
+//                                                   the lab's byte order
+//   out  state_topic  (nav_msgs/Odometry)           the state estimate, each control tick
+//
+// Goals: the policy flies to a goal (x, y, theta) by acting on the error to it, in the goal's frame (the dynamics
+// do not depend on where the platform is). Waypoints are flown in order, each held for its hold_s once the success
+// criteria are met; the last is held to the end. A goal from the goal topic replaces them.
+//
 // With options.excitation the valves play the sysid excitation instead of the policy (for `zerog sysid`).
 //
 // Time: the wall clock (times `speed`), or with sim_clock the Clock topic of a time master
@@ -24,12 +37,20 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include "deploy/edge/dds.h"
+#include "edge_config.pb.h"
 #include "experiment.pb.h"
 
 namespace zerog::edge {
+
+// A place to fly to and how long to hold it once there (the last one is held to the end).
+struct Goal {
+  double x = 0, y = 0, theta = 0, hold_s = 0;
+};
 
 struct EdgeAgentOptions {
   DdsOptions dds;
@@ -44,6 +65,8 @@ struct EdgeAgentOptions {
   // Fly the system identification's excitation (common/sysid/excitation.h) instead of a policy: whole 0.1 s valve
   // patterns from the first tick on, logged for zerog sysid. Safety stays on; policies are still verified.
   bool excitation = false;
+  std::optional<pb::EdgeConfig> ros2;  // the lab's ROS 2 topics (resolved: ResolveEdgeConfig)
+  std::vector<Goal> waypoints;         // empty: the origin, as trained
 };
 
 // Counts over one run, for the exit line and tests.

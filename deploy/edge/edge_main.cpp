@@ -1,23 +1,55 @@
 // zerog-edge: the agent on the platform (deploy/edge/edge_agent.h).
 //   zerog-edge --config FILE [--domain D] [--log CSV] [--speed K] [--duration S] [--pose-timeout S]
 //              [--safe-area X,Y] [--security DIR --identity edge] [--excitation] [--clock wall|sim]
+//              [--edge-config FILE] [--waypoints CSV]
 // --clock sim: platform time is the zerog_clock topic of a time master (zerog-platform-sim --lockstep), not the
 // wall clock times --speed; the agent acknowledges each clock on zerog_valves (deploy/platform_sim/lockstep.h).
 // --excitation: fly the system identification's excitation instead of a policy (common/sysid/excitation.h); the --log
 // is then a recording for zerog sysid.
+// --edge-config: the lab's ROS 2 topics (protos/edge_config.proto; deploy/configs/lab-ros2.pbtxt).
+// --waypoints: rows of x,y,theta,hold_s (m, rad, s): flown in order, each held hold_s once reached, the last to the
+// end; every one must lie inside the safe area.
 #include <cstdio>
 
-#include "common/config.h"
+#include <cmath>
+#include <vector>
+
 #include "common/args.h"
+#include "common/config.h"
+#include "common/files.h"
+#include "common/named_csv.h"
 #include "deploy/edge/edge_agent.h"
 #include "deploy/edge/program_options.h"
+#include "deploy/edge/ros2.h"
 
 namespace {
+
+std::vector<zerog::edge::Goal> ReadWaypoints(const std::string& path, double safe_x, double safe_y) {
+  using zerog::cli::UsageError;
+  std::string text, error;
+  if (!zerog::ReadFile(path, &text, &error)) throw UsageError("--waypoints: " + error);
+  auto csv = zerog::NamedCsv::Open(std::move(text), path, {"x", "y", "theta", "hold_s"},
+                                   "x, y, theta, hold_s (m, m, rad, s)", &error);
+  if (!csv) throw UsageError("--waypoints: " + error);
+  std::vector<zerog::edge::Goal> goals;
+  std::vector<double> v;
+  while (csv->Next(&v, &error)) {
+    if (std::abs(v[0]) > safe_x || std::abs(v[1]) > safe_y)
+      throw UsageError("--waypoints: " + csv->Where() + "goal (" + csv->Cell(0) + ", " + csv->Cell(1) +
+                       ") is outside the safe area |x| <= " + std::to_string(safe_x) + " m, |y| <= " +
+                       std::to_string(safe_y) + " m");
+    if (v[3] < 0) throw UsageError("--waypoints: " + csv->Where() + "hold_s " + csv->Cell(3) + ": expected >= 0");
+    goals.push_back({v[0], v[1], v[2], v[3]});
+  }
+  if (!error.empty()) throw UsageError("--waypoints: " + error);
+  if (goals.empty()) throw UsageError("--waypoints: " + path + ": no rows after the header");
+  return goals;
+}
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   std::set<std::string> names = {"config", "log", "speed", "duration", "pose-timeout", "safe-area", "velocity-window",
-                                 "clock"};
+                                 "clock", "edge-config", "waypoints"};
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
   const zerog::cli::Args args(argv, names, {"excitation"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
@@ -45,6 +77,13 @@ int Run(const std::vector<std::string>& argv) {
     o.safe_x_m = x;
     o.safe_y_m = y;
   }
+  if (const auto file = args.Get("edge-config")) {
+    zerog::pb::EdgeConfig edge;
+    if (const zerog::Status s = zerog::edge::ReadEdgeConfig(*file, &edge); !s.ok())
+      throw UsageError("--edge-config: " + s.message());
+    o.ros2 = edge;
+  }
+  if (const auto file = args.Get("waypoints")) o.waypoints = ReadWaypoints(*file, o.safe_x_m, o.safe_y_m);
   zerog::edge::EdgeAgent agent(o);
   const auto report = agent.Run(zerog::cli::StopRequested);
   std::printf("zerog-edge: %llu ticks, %llu missed, %llu poses, policies accepted %llu rejected %llu, active version %llu\n",

@@ -1,5 +1,7 @@
 #include "deploy/platform_sim/lockstep.h"
 
+#include "deploy/edge/ros2.h"
+
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -30,15 +32,33 @@ std::string Seconds(double s) {
 
 }  // namespace
 
-LockstepMaster::LockstepMaster(const Participant& participant, double silence_s)
+namespace {
+
+// Lockstep counts every pose: on the ROS 2 topic they go out reliably, whatever the edge config says.
+edge::Topic PoseTopic(const Participant& participant, const pb::Ros2Topics* ros2) {
+  return ros2 ? edge::Topic(participant, TopicKind::kRosPose, ros2->pose_topic(), true)
+              : edge::Topic(participant, TopicKind::kPose);
+}
+
+}  // namespace
+
+LockstepMaster::LockstepMaster(const Participant& participant, double silence_s, const pb::Ros2Topics* ros2)
     : silence_s_(silence_s),
-      pose_topic_(participant, TopicKind::kPose),
+      ros2_(ros2),
+      pose_topic_(PoseTopic(participant, ros2)),
       clock_topic_(participant, TopicKind::kClock),
       valves_topic_(participant, TopicKind::kValves),
       pose_writer_(CreateWriter(participant, pose_topic_)),
       clock_writer_(CreateWriter(participant, clock_topic_)),
       valves_reader_(CreateReader(participant, valves_topic_)),
-      waiter_(participant, {valves_reader_.get()}) {}
+      waiter_(participant, {valves_reader_.get()}) {
+  if (ros2_) {
+    ros_valves_topic_.emplace(participant, TopicKind::kRosValves, ros2_->valve_topic(),
+                              ros2_->valve_reliability() != pb::BEST_EFFORT);
+    ros_valves_reader_ = CreateReader(participant, *ros_valves_topic_);
+    waiter_ = edge::DataWaiter(participant, {valves_reader_.get(), ros_valves_reader_.get()});
+  }
+}
 
 bool LockstepMaster::TakeValves() {
   const int n = TakeAll<zerog_dds_Valves>(valves_reader_.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
@@ -50,10 +70,33 @@ bool LockstepMaster::TakeValves() {
     c.from_s = v.commanded_for_s;
     for (int i = 0; i < 8; ++i) c.open |= (v.open[i] ? 1 : 0) << i;
     c.safe_stop = v.safe_stop;
-    commands_.push_back(c);
-    through_s_ = std::max(through_s_, v.computed_through_s);
+    if (ros2_) {
+      unpaired_.emplace_back(c, v.computed_through_s);
+    } else {
+      commands_.push_back(c);
+      through_s_ = std::max(through_s_, v.computed_through_s);
+    }
   });
-  return n > 0;
+  if (!ros2_) return n > 0;
+  const int m = TakeAll<std_msgs_msg_dds__ByteMultiArray_>(
+      ros_valves_reader_.get(), [&](const std_msgs_msg_dds__ByteMultiArray_& msg, const dds_sample_info_t&) {
+        std::uint8_t open = 0;
+        bool air_bearing = false;
+        const bool valid = edge::OpenFromValveBytes(msg.data._buffer, msg.data._length, *ros2_, &open, &air_bearing).ok();
+        ros_bits_.emplace_back(open, valid);
+      });
+  while (!unpaired_.empty() && !ros_bits_.empty()) {
+    auto [command, through] = unpaired_.front();
+    const auto [bits, valid] = ros_bits_.front();
+    unpaired_.pop_front();
+    ros_bits_.pop_front();
+    ++ros_valve_messages_;
+    if (!valid || bits != command.open) ++ros_valve_mismatches_;
+    command.open = bits;  // the platform's valves obey the lab's topic
+    commands_.push_back(command);
+    through_s_ = std::max(through_s_, through);
+  }
+  return n + m > 0;
 }
 
 bool LockstepMaster::WaitForAgent(const std::function<bool()>& stop) {
@@ -85,7 +128,13 @@ zerog_dds_Pose PoseMessage(double t_s, double x, double y, double theta, std::ui
 }
 
 void LockstepMaster::PublishPose(double t_s, double x, double y, double theta) {
-  const zerog_dds_Pose p = PoseMessage(t_s, x, y, theta, ++pose_seq_);
+  ++pose_seq_;
+  if (ros2_) {
+    const auto m = edge::RosPoseFromFloor({t_s, x, y, theta}, ros2_->frame(), pose_frame_id_);
+    Check(dds_write(pose_writer_.get(), &m), "DDS write " + pose_topic_.name);
+    return;
+  }
+  const zerog_dds_Pose p = PoseMessage(t_s, x, y, theta, pose_seq_);
   Check(dds_write(pose_writer_.get(), &p), "DDS write pose");
 }
 

@@ -8,14 +8,22 @@
 //
 // One round trip per Clock: nothing is published until the agent has answered, so the agent's commands do not
 // depend on how either process is scheduled.
+//
+// On the lab's ROS 2 topics (ros2 given): the poses go out as PoseStamped on its pose topic, and each command's bits
+// are those of the agent's ByteMultiArray twin on its valve topic, paired in order with the zerog_valves message
+// that carries the timing and the acknowledgement. A command counts as received once both have come.
 #pragma once
 
 #include <cstdint>
 #include <deque>
 #include <functional>
+#include <optional>
 #include <stdexcept>
+#include <string>
+#include <utility>
 
 #include "deploy/edge/dds.h"
+#include "edge_config.pb.h"
 
 namespace zerog::platform_sim {
 
@@ -37,7 +45,7 @@ struct ValveCommand {
 class LockstepMaster {
  public:
   // silence_s: how long (wall clock) the agent may be silent before the master gives up with LockstepError.
-  LockstepMaster(const edge::Participant& participant, double silence_s = 30);
+  LockstepMaster(const edge::Participant& participant, double silence_s = 30, const pb::Ros2Topics* ros2 = nullptr);
   // Waits until a --clock sim agent says it is ready and this master's pose and clock writers reach it.
   // False when `stop` returned true first; LockstepError after silence_s.
   bool WaitForAgent(const std::function<bool()>& stop);
@@ -49,15 +57,26 @@ class LockstepMaster {
   bool Advance(double time_s, double until_s, const std::function<bool()>& stop);
   // The commands received and not yet consumed, in the order sent.
   std::deque<ValveCommand>& commands() { return commands_; }
+  // On the ROS 2 topics: the valve messages paired, and those whose bits differed from their zerog_valves twin or
+  // that were not a valid valve message (both should stay 0).
+  std::uint64_t ros_valve_messages() const { return ros_valve_messages_; }
+  std::uint64_t ros_valve_mismatches() const { return ros_valve_mismatches_; }
 
  private:
   // Takes the valves messages there are; true when one arrived.
   bool TakeValves();
 
   double silence_s_;
+  const pb::Ros2Topics* ros2_;
   edge::Topic pose_topic_, clock_topic_, valves_topic_;
-  edge::Entity pose_writer_, clock_writer_, valves_reader_;
+  std::optional<edge::Topic> ros_valves_topic_;
+  edge::Entity pose_writer_, clock_writer_, valves_reader_, ros_valves_reader_;
   edge::DataWaiter waiter_;
+  std::string pose_frame_id_ = "mocap";
+  // ROS 2: zerog_valves commands waiting for their twin (with the time they acknowledge), and twins waiting.
+  std::deque<std::pair<ValveCommand, double>> unpaired_;
+  std::deque<std::pair<std::uint8_t, bool>> ros_bits_;  // bits, valid
+  std::uint64_t ros_valve_messages_ = 0, ros_valve_mismatches_ = 0;
   std::uint64_t pose_seq_ = 0;
   bool agent_ready_ = false;
   double through_s_ = -1;

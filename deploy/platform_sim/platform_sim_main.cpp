@@ -1,9 +1,10 @@
 // zerog-platform-sim: the platform and the motion capture on DDS (deploy/platform_sim/platform_simulator.h).
-//   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid] [--seed N] [--domain D] [--speed K]
+//   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid|hold] [--seed N] [--domain D] [--speed K]
 //                      [--duration S] [--out DIR] [--truth CALIBRATION] [--security DIR --identity sim]
-//                      [--lockstep [--lockstep-clock per-pose|per-step] [--agent-silence S]]
+//                      [--lockstep [--lockstep-clock per-pose|per-step] [--agent-silence S]] [--edge-config FILE]
 // --truth: the platform of a calibration text (mass, inertia, floor tilt, nozzle thrust) instead of the scenario's.
 // --lockstep: the clock master of a zerog-edge --clock sim (deploy/platform_sim/lockstep.h), instead of the wall clock.
+// --edge-config: speak the lab's ROS 2 topics (protos/edge_config.proto), as the platform and vrpn_mocap would.
 #include <cstdio>
 #include <filesystem>
 
@@ -15,19 +16,20 @@
 #include "common/scenario_report.h"
 #include "deploy/platform_sim/platform_simulator.h"
 #include "deploy/edge/program_options.h"
+#include "deploy/edge/ros2.h"
 
 namespace {
 
 int Run(const std::vector<std::string>& argv) {
   using zerog::cli::UsageError;
   std::set<std::string> names = {"config", "scenario", "seed", "speed", "duration", "out", "pose-rate", "lockstep-clock",
-                                 "agent-silence", "truth"};
+                                 "agent-silence", "truth", "edge-config"};
   names.insert(zerog::edge::kDdsOptionNames.begin(), zerog::edge::kDdsOptionNames.end());
   const zerog::cli::Args args(argv, names, {"lockstep"});
   if (!args.positional().empty()) throw UsageError("unexpected argument '" + args.positional()[0] + "'");
   zerog::platform_sim::PlatformSimulatorOptions o;
   o.config = zerog::LoadConfig(args.Require("config"));
-  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random", "sysid"}, "paper-disturbance");
+  const std::string scenario = args.GetChoice("scenario", {"paper-disturbance", "random", "sysid", "hold"}, "paper-disturbance");
   o.seed = args.GetUint("seed", o.config.seed());
   o.conditions = zerog::ScenarioByName(scenario, o.config, o.seed);
   if (const auto file = args.Get("truth")) {
@@ -46,10 +48,21 @@ int Run(const std::vector<std::string>& argv) {
   if (o.lockstep && args.Get("speed")) throw UsageError("--speed is for the wall clock: --lockstep runs as fast as the agent answers");
   o.clock_every_step = args.GetChoice("lockstep-clock", {"per-pose", "per-step"}, "per-pose") == "per-step";
   o.agent_silence_s = args.GetNumber("agent-silence", 30, 0.1, 3600);
+  if (const auto file = args.Get("edge-config")) {
+    zerog::pb::EdgeConfig edge;
+    if (const zerog::Status s = zerog::edge::ReadEdgeConfig(*file, &edge); !s.ok())
+      throw UsageError("--edge-config: " + s.message());
+    o.ros2 = edge;
+  }
   const std::string out = args.GetOr("out", "");
   if (!out.empty()) std::filesystem::create_directories(out);
   zerog::platform_sim::PlatformSimulator simulator(o);
   const zerog::EpisodeResult result = simulator.Run(zerog::cli::StopRequested);
+  if (o.ros2)
+    std::printf("valve messages on %s: %llu, invalid or unlike their zerog_valves twin: %llu\n",
+                o.ros2->ros2().valve_topic().c_str(),
+                static_cast<unsigned long long>(simulator.ros2_valves().messages),
+                static_cast<unsigned long long>(simulator.ros2_valves().mismatches));
   if (!out.empty()) zerog::ReportScenario(result, o.conditions, o.config, scenario, out, /*json=*/false);
   else std::printf("%s\n", zerog::EpisodeSummaryLine(result).c_str());
   return 0;

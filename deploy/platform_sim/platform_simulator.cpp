@@ -7,6 +7,7 @@
 #include <thread>
 
 #include "common/platform.h"
+#include "deploy/edge/ros2.h"
 #include "deploy/platform_sim/lockstep.h"
 
 namespace zerog::platform_sim {
@@ -26,12 +27,20 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
   const pb::ExperimentConfig& config = options_.config;
   const EpisodeConditions& cond = options_.conditions;
   const Participant participant(options_.dds);
+  const pb::Ros2Topics* ros2 = options_.ros2 ? &options_.ros2->ros2() : nullptr;
+  const std::string pose_frame_id = "mocap";
   std::optional<LockstepMaster> master;
   std::optional<Topic> pose_topic, valves_topic;  // the wall clock's; the master has its own
   Entity pose_writer, valves_reader;
   if (options_.lockstep) {
-    master.emplace(participant, options_.agent_silence_s);
+    master.emplace(participant, options_.agent_silence_s, ros2);
     if (!master->WaitForAgent(stop)) return EpisodeResult{};
+  } else if (ros2) {
+    pose_topic.emplace(participant, TopicKind::kRosPose, ros2->pose_topic(), ros2->pose_reliability() == pb::RELIABLE);
+    valves_topic.emplace(participant, TopicKind::kRosValves, ros2->valve_topic(),
+                         ros2->valve_reliability() != pb::BEST_EFFORT);
+    pose_writer = CreateWriter(participant, *pose_topic);
+    valves_reader = CreateReader(participant, *valves_topic);
   } else {
     pose_topic.emplace(participant, TopicKind::kPose);
     valves_topic.emplace(participant, TopicKind::kValves);
@@ -67,10 +76,23 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
     if (!master) {
       // Time runs on the wall clock: wait for this step's moment (or run late steps at once, catching up).
       std::this_thread::sleep_until(start + k * wall_step);
-      TakeAll<zerog_dds_Valves>(valves_reader.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
-        valves = 0;
-        for (int i = 0; i < kNozzleCount; ++i) valves |= (v.open[i] ? 1 : 0) << i;
-      });
+      if (ros2) {
+        TakeAll<std_msgs_msg_dds__ByteMultiArray_>(
+            valves_reader.get(), [&](const std_msgs_msg_dds__ByteMultiArray_& m, const dds_sample_info_t&) {
+              std::uint8_t open = 0;
+              bool air_bearing = false;
+              ++ros2_valves_.messages;
+              if (edge::OpenFromValveBytes(m.data._buffer, m.data._length, *ros2, &open, &air_bearing).ok())
+                valves = open;
+              else
+                ++ros2_valves_.mismatches;
+            });
+      } else {
+        TakeAll<zerog_dds_Valves>(valves_reader.get(), [&](const zerog_dds_Valves& v, const dds_sample_info_t&) {
+          valves = 0;
+          for (int i = 0; i < kNozzleCount; ++i) valves |= (v.open[i] ? 1 : 0) << i;
+        });
+      }
     }
     while (next_push < cond.pushes.size() && cond.pushes[next_push].time_s <= t) {
       sim.Kick(cond.pushes[next_push].dv_mps, cond.pushes[next_push].dw_radps);
@@ -83,6 +105,9 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
       const double x = measured[0], y = measured[1], theta = WrapAngle(measured[2]);
       if (master) {
         master->PublishPose(t, x, y, theta);
+      } else if (ros2) {
+        const auto m = edge::RosPoseFromFloor({t, x, y, theta}, ros2->frame(), pose_frame_id);
+        Check(dds_write(pose_writer.get(), &m), "DDS write " + pose_topic->name);
       } else {
         const zerog_dds_Pose p = PoseMessage(t, x, y, theta, ++seq);
         Check(dds_write(pose_writer.get(), &p), "DDS write pose");
@@ -112,6 +137,7 @@ EpisodeResult PlatformSimulator::Run(const std::function<bool()>& stop) {
       step.nozzle_open.setZero();
     }
   }
+  if (master) ros2_valves_ = {master->ros_valve_messages(), master->ros_valve_mismatches()};
   result.duration_s = k * h;
   result.final_state = sim.state();
   result.final_position_error_m = result.final_state.head<2>().norm();

@@ -11,16 +11,20 @@
 //   out  zerog_clock   (Clock)   lockstep: after each pose, "run up to the step before the next pose"
 //   in   zerog_valves  (Valves)  lockstep: every command applies from its commanded_for_s step on
 //
-// so that the flight does not depend on how the two processes are scheduled.
+// so that the flight does not depend on how the two processes are scheduled. With `ros2` the poses go out on the
+// lab's pose topic (PoseStamped in the motion capture's frame) and the valves come from its valve topic
+// (ByteMultiArray); lockstep pairs each with its zerog_valves twin for the timing.
 #pragma once
 
 #include <cstdint>
 #include <functional>
+#include <optional>
 #include <string>
 
 #include "common/episode.h"
 #include "common/uncertainty.h"
 #include "deploy/edge/dds.h"
+#include "edge_config.pb.h"
 #include "experiment.pb.h"
 
 namespace zerog::platform_sim {
@@ -36,6 +40,15 @@ struct PlatformSimulatorOptions {
   bool lockstep = false;       // the clock master of a --clock sim agent; `speed` is then unused
   bool clock_every_step = false;  // lockstep: a Clock per modulation step instead of per pose (same flight)
   double agent_silence_s = 30;    // lockstep: give up (LockstepError) after this long without an answer
+  // Speak the lab's ROS 2 topics (resolved, deploy/edge/ros2.h): poses as PoseStamped on its pose topic, valves
+  // from its ByteMultiArray valve topic.
+  std::optional<pb::EdgeConfig> ros2;
+};
+
+// What came on the lab's valve topic (ros2 only): messages, and those that were no valid valve message or (in
+// lockstep) whose bits differed from their zerog_valves twin.
+struct Ros2ValveCounts {
+  std::uint64_t messages = 0, mismatches = 0;
 };
 
 class PlatformSimulator {
@@ -44,9 +57,11 @@ class PlatformSimulator {
   // Runs until the duration is over or `stop` returns true; the result holds one step per control period of
   // the true state and the nozzles' open fractions. Lockstep: throws LockstepError when the agent is silent.
   EpisodeResult Run(const std::function<bool()>& stop);
+  const Ros2ValveCounts& ros2_valves() const { return ros2_valves_; }
 
  private:
   PlatformSimulatorOptions options_;
+  Ros2ValveCounts ros2_valves_;
 };
 
 }  // namespace zerog::platform_sim
