@@ -196,5 +196,49 @@ TEST(Ros2Edge, PoseStampedInValvesOutAsNineBytesInTheLabsOrder) {
   EXPECT_NEAR(taps.odometry.back()[2], 0.1, 1e-6);
 }
 
+// A goal on the goal topic: one outside the safe area is refused with the reason; one inside is flown, so that the
+// agent's error (telemetry) is to the goal, not to the origin.
+TEST(Ros2Edge, AGoalFromTheGoalTopicIsFlownAndOneOutsideTheSafeAreaRefused) {
+  const std::uint32_t domain = 124;
+  const std::string dir = TempDir("ros2_goal");
+  const pb::EdgeConfig lab = edge::LabEdgeConfig();
+  ChildProcess agent({ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--domain", std::to_string(domain), "--clock",
+                      "sim", "--edge-config", std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-ros2.pbtxt",
+                      "--safe-area", "1.5,1.5"},
+                     dir + "/edge.log");
+  const edge::Participant peer(Domain(domain));
+  const edge::Topic goal_topic(peer, edge::TopicKind::kRosGoal, lab.ros2().goal_topic(), true);
+  const edge::Topic telemetry_topic(peer, edge::TopicKind::kTelemetry);
+  const edge::Entity goal_writer = edge::CreateWriter(peer, goal_topic);
+  const edge::Entity telemetry_reader = edge::CreateReader(peer, telemetry_topic);
+  LockstepMocap mocap(peer, 0.6, -0.4, 0.3, 1e-3, 240, &lab.ros2());
+  const auto push = Zerog("push " + WriteText(dir, "policy.pb", TestPolicy(4).SerializeAsString()) + " --domain " +
+                          std::to_string(domain) + " --timeout 30");
+  ASSERT_EQ(push.code, 0) << push.out;
+  for (int i = 0; i < 500 && edge::MatchedReaders(goal_writer.get()) == 0; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  ASSERT_GT(edge::MatchedReaders(goal_writer.get()), 0u) << "the agent's goal reader never matched";
+  const geometry_msgs_msg_dds__Pose2D_ outside{4.0, 0.0, 0.0}, inside{0.6, -0.4, 0.3};
+  ASSERT_GE(dds_write(goal_writer.get(), &outside), 0);
+  mocap.RunUntil(0.5);
+  ASSERT_GE(dds_write(goal_writer.get(), &inside), 0);
+  double error_m = -1, error_deg = -1;
+  for (double t = 0.6; t <= 2.0 + 1e-9; t += 0.1) {
+    mocap.RunUntil(t);
+    edge::TakeAll<zerog_dds_Telemetry>(telemetry_reader.get(), [&](const zerog_dds_Telemetry& tm, const dds_sample_info_t&) {
+      error_m = tm.position_error_m;
+      error_deg = tm.attitude_error_deg;
+    });
+  }
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string log = ReadText(dir + "/edge.log");
+  EXPECT_NE(log.find("goal (4, 0, 0) refused: outside the safe area |x| <= 1.5 m, |y| <= 1.5 m"), std::string::npos) << log;
+  EXPECT_NE(log.find("goal (0.6, -0.4, 0.3) from rt/spacer_floating_platform/goal"), std::string::npos) << log;
+  // The platform sits where the capture says, which is the accepted goal: no error left (it was 0.72 m, 17 deg).
+  EXPECT_GE(error_m, 0);
+  EXPECT_LT(error_m, 1e-6);
+  EXPECT_LT(error_deg, 1e-4);
+}
+
 }  // namespace
 }  // namespace zerog::testing
