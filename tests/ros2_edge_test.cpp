@@ -10,7 +10,10 @@
 
 #include <google/protobuf/text_format.h>
 
+#include <algorithm>
 #include <array>
+#include <chrono>
+#include <thread>
 #include <tuple>
 
 #include "deploy/edge/ros2.h"
@@ -238,6 +241,52 @@ TEST(Ros2Edge, AGoalFromTheGoalTopicIsFlownAndOneOutsideTheSafeAreaRefused) {
   EXPECT_GE(error_m, 0);
   EXPECT_LT(error_m, 1e-6);
   EXPECT_LT(error_deg, 1e-4);
+}
+
+// On the wall clock, with poses written by hand as vrpn_mocap sends them (Y-up, epoch stamps, 100 Hz): while the
+// stamps advance the agent flies; when they freeze, though messages keep coming, the pose is stale and every valve
+// closes.
+TEST(Ros2Edge, PosesWhoseStampStopsAdvancingAreStale) {
+  const std::uint32_t domain = 125;
+  const std::string dir = TempDir("ros2_stale");
+  const pb::EdgeConfig lab = edge::LabEdgeConfig();
+  ChildProcess agent({ZEROG_EDGE_BIN, "--config", PaperConfigPath(), "--domain", std::to_string(domain),
+                      "--edge-config", std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-ros2.pbtxt"},
+                     dir + "/edge.log");
+  const auto push = Zerog("push " + WriteText(dir, "policy.pb", TestPolicy(5).SerializeAsString()) + " --domain " +
+                          std::to_string(domain) + " --timeout 30");
+  ASSERT_EQ(push.code, 0) << push.out;
+  const edge::Participant peer(Domain(domain));
+  const edge::Topic pose_topic(peer, edge::TopicKind::kRosPose, lab.ros2().pose_topic(), false);
+  const edge::Topic telemetry_topic(peer, edge::TopicKind::kTelemetry);
+  const edge::Entity writer = edge::CreateWriter(peer, pose_topic);
+  const edge::Entity telemetry_reader = edge::CreateReader(peer, telemetry_topic);
+  std::vector<std::string> before, after;
+  double stamp = 1.7e9;  // seconds since the epoch, as ROS time
+  const auto feed = [&](double seconds, bool advance, std::vector<std::string>* safety) {
+    const auto start = std::chrono::steady_clock::now();
+    for (int k = 0; std::chrono::steady_clock::now() - start < std::chrono::duration<double>(seconds); ++k) {
+      if (advance) stamp += 0.01;
+      geometry_msgs_msg_dds__PoseStamped_ m{};
+      m.header.stamp.sec = static_cast<std::int32_t>(stamp);
+      m.header.stamp.nanosec = static_cast<std::uint32_t>((stamp - std::floor(stamp)) * 1e9);
+      m.header.frame_id = const_cast<char*>("world");
+      m.pose.position = {0.3, 0.0, 0.2};  // floor (0.3, -0.2)
+      m.pose.orientation = {0, 0, 0, 1};
+      dds_write(writer.get(), &m);
+      edge::TakeAll<zerog_dds_Telemetry>(telemetry_reader.get(), [&](const zerog_dds_Telemetry& t, const dds_sample_info_t&) {
+        safety->push_back(t.safety);
+      });
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+  };
+  feed(3.0, true, &before);
+  feed(1.5, false, &after);
+  EXPECT_EQ(agent.Stop(), 0);
+  const std::string log = ReadText(dir + "/edge.log");
+  EXPECT_NE(std::find(before.begin(), before.end(), "ok"), before.end()) << log;
+  ASSERT_FALSE(after.empty()) << log;
+  EXPECT_EQ(after.back(), "stale pose") << log;
 }
 
 }  // namespace
