@@ -49,13 +49,13 @@ set arrow 6 from 76,28 to 64,22 as 2
 set label 14 "zerog\\_policy" at 69.5,31 center tc rgb dds rotate by 25 font ",11"
 set label 15 "zerog\\_policy\\_status" at 70.5,22.3 center tc rgb dds rotate by 25 font ",11"
 set arrow 7 from 80,25 to 64,7 as 2
-set label 16 "zerog\\_telemetry" at 70.3,17.5 center tc rgb dds rotate by 47 font ",11"
+set label 16 "zerog\\_telemetry, odometry" at 70.3,17.5 center tc rgb dds rotate by 47 font ",11"
 set arrow 8 from 84,14 to 84,25 as 2
 set arrow 9 from 97,25 to 97,14 as 2
-set label 17 "zerog\\_pose (240 Hz),\nzerog\\_clock (lockstep)" at 85,19.5 left tc rgb dds font ",11"
-set label 18 "zerog\\_valves" at 98,19.5 left tc rgb dds font ",11"
+set label 17 "zerog\\_pose or the lab's\nPoseStamped (ROS 2),\nzerog\\_clock (lockstep)" at 85,19.5 left tc rgb dds font ",10"
+set label 18 "zerog\\_valves,\nthe lab's\nbyte array" at 98,19.5 left tc rgb dds font ",10"
 set arrow 10 from 36,52 to 76,43 as 4
 set label 19 "zerog\\_policy, at the end of training (zerog-learner --publish-domain)" at 58,51 center tc rgb dds font ",11" rotate by -12
 
-set label 20 "blue: ZeroMQ (protos/distributed.proto)     red: Cyclone DDS (protos/edge\\_topics.idl)     grey: files" at 54,0.9 center font ",11"
+set label 20 "blue: ZeroMQ (protos/distributed.proto)     red: Cyclone DDS (protos/edge\\_topics.idl; the lab's ROS 2 topics, protos/ros2\\_messages.idl)     grey: files" at 54,0.9 center font ",11"
 plot NaN
