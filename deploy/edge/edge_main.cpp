@@ -20,7 +20,6 @@
 #include "common/named_csv.h"
 #include "deploy/edge/edge_agent.h"
 #include "deploy/edge/program_options.h"
-#include "deploy/edge/ros2.h"
 
 namespace {
 
@@ -77,12 +76,7 @@ int Run(const std::vector<std::string>& argv) {
     o.safe_x_m = x;
     o.safe_y_m = y;
   }
-  if (const auto file = args.Get("edge-config")) {
-    zerog::pb::EdgeConfig edge;
-    if (const zerog::Status s = zerog::edge::ReadEdgeConfig(*file, &edge); !s.ok())
-      throw UsageError("--edge-config: " + s.message());
-    o.ros2 = edge;
-  }
+  o.ros2 = zerog::edge::EdgeConfigFromArgs(args);
   if (const auto file = args.Get("waypoints")) o.waypoints = ReadWaypoints(*file, o.safe_x_m, o.safe_y_m);
   zerog::edge::EdgeAgent agent(o);
   const auto report = agent.Run(zerog::cli::StopRequested);

@@ -1,5 +1,7 @@
 #include "deploy/edge/program_options.h"
 
+#include "deploy/edge/ros2.h"
+
 
 namespace zerog::edge {
 
@@ -21,6 +23,14 @@ DdsOptions DdsFromArgs(const cli::Args& args, const std::string& default_identit
     }
   }
   return o;
+}
+
+std::optional<pb::EdgeConfig> EdgeConfigFromArgs(const cli::Args& args) {
+  const auto file = args.Get("edge-config");
+  if (!file) return std::nullopt;
+  pb::EdgeConfig edge;
+  if (const Status s = ReadEdgeConfig(*file, &edge); !s.ok()) throw cli::UsageError("--edge-config: " + s.message());
+  return edge;
 }
 
 }  // namespace zerog::edge

@@ -16,7 +16,6 @@
 #include "common/scenario_report.h"
 #include "deploy/platform_sim/platform_simulator.h"
 #include "deploy/edge/program_options.h"
-#include "deploy/edge/ros2.h"
 
 namespace {
 
@@ -48,12 +47,7 @@ int Run(const std::vector<std::string>& argv) {
   if (o.lockstep && args.Get("speed")) throw UsageError("--speed is for the wall clock: --lockstep runs as fast as the agent answers");
   o.clock_every_step = args.GetChoice("lockstep-clock", {"per-pose", "per-step"}, "per-pose") == "per-step";
   o.agent_silence_s = args.GetNumber("agent-silence", 30, 0.1, 3600);
-  if (const auto file = args.Get("edge-config")) {
-    zerog::pb::EdgeConfig edge;
-    if (const zerog::Status s = zerog::edge::ReadEdgeConfig(*file, &edge); !s.ok())
-      throw UsageError("--edge-config: " + s.message());
-    o.ros2 = edge;
-  }
+  o.ros2 = zerog::edge::EdgeConfigFromArgs(args);
   const std::string out = args.GetOr("out", "");
   if (!out.empty()) std::filesystem::create_directories(out);
   zerog::platform_sim::PlatformSimulator simulator(o);
