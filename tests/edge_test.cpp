@@ -5,7 +5,13 @@
 // then the same however the machine is loaded. One test flies the real-time (wall clock) chain.
 #include <gtest/gtest.h>
 
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
+#include <cerrno>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <future>
 #include <fstream>
@@ -345,10 +351,16 @@ std::string TrainedPolicy(const std::string& config = PaperConfigPath(), const s
   std::snprintf(key, sizeof key, "-%016zx", std::hash<std::string>{}(ReadText(config)));
   const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/" + cache + key;
   const std::string policy = dir + "/policy.pb";
+  // Several tests share one cached run and ctest runs them in parallel: the first trains, the others wait for it.
+  fs::create_directories(ZEROG_TEST_CACHE_DIR);
+  const int lock = open((dir + ".lock").c_str(), O_CREAT | O_RDWR, 0644);
+  EXPECT_GE(lock, 0) << dir << ".lock: " << std::strerror(errno);
+  if (lock >= 0) flock(lock, LOCK_EX);
   if (!fs::exists(policy)) {
     const auto run = Zerog("train --config " + config + " --out " + dir + " --episodes 20000");
     EXPECT_EQ(run.code, 0) << run.out;
   }
+  if (lock >= 0) close(lock);  // and with it the lock
   return policy;
 }
 
