@@ -23,6 +23,7 @@ packages=(
   libprotobuf-dev protobuf-compiler
   libceres-dev
   cyclonedds-dev cyclonedds-tools libssl-dev openssl
+  iproute2  # ip netns and veth pairs: the DdsNetwork tests' multicast link
   libgtest-dev libgmock-dev libbenchmark-dev
   gnuplot-nox
   libonnx-dev python3-onnx nodejs

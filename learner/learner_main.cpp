@@ -7,7 +7,8 @@
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB] [--max-workers N]
 //                 [--backup-factor F] [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
 //                 [--wait-workers N [--wait-timeout SECONDS]] [--calibration FILE]
-//                 [--publish-domain D [--publish-every] [--publish-timeout S] [--security DIR --identity NAME]]
+//                 [--publish-domain D [--publish-every] [--publish-timeout S] [--security DIR --identity NAME]
+//                  [--network loopback|interface|environment] [--interface ADDRESS|NAME]]
 //
 // --max-message-mib: the largest message a worker may send, 1..1024 (default: twice the config's largest
 // valid episode, at least 64 KiB). --max-workers: Hellos beyond this many workers are refused (1024).

@@ -53,6 +53,7 @@ constexpr const char* kUsage =
     "  keygen    --out DIR [--force]                 CURVE keys for distributed training: learner.key/.pub,\n"
     "                                                worker.key/.pub\n"
     "  push      POLICY [--domain D] [--timeout S] [--hold] [--security DIR --identity ground]\n"
+    "            [--network loopback|interface|environment] [--interface ADDRESS|NAME]\n"
     "                                                sends a policy to zerog-edge over DDS; exit 0 active,\n"
     "                                                1 rejected, 3 no answer\n"
     "  export    POLICY --onnx FILE                  the deterministic policy as an ONNX model (input obs [N, D],\n"

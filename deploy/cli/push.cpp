@@ -1,4 +1,6 @@
 // zerog push POLICY [--domain D] [--timeout S] [--hold] [--no-check] [--security DIR --identity ground]
+//                   [--network loopback|interface|environment] [--interface ADDRESS|NAME]
+// (the DDS options as deploy/edge/program_options.h reads them)
 #include <set>
 #include <string>
 #include <vector>

@@ -1,5 +1,8 @@
 #include "deploy/edge/dds.h"
 
+#include <arpa/inet.h>
+
+#include <cstdlib>
 #include <filesystem>
 #include <sstream>
 
@@ -10,48 +13,110 @@ dds_return_t Check(dds_return_t rc, const std::string& what) {
   return rc;
 }
 
+namespace {
+
+// An attribute value as XML writes it.
+std::string XmlEscaped(const std::string& text) {
+  std::string out;
+  for (const char c : text) {
+    switch (c) {
+      case '&': out += "&amp;"; break;
+      case '<': out += "&lt;"; break;
+      case '>': out += "&gt;"; break;
+      case '"': out += "&quot;"; break;
+      case '\'': out += "&apos;"; break;
+      default: out += c;
+    }
+  }
+  return out;
+}
+
+bool IsIpAddress(const std::string& text) {
+  unsigned char buf[sizeof(in6_addr)];
+  const std::string host = text.substr(0, text.find('%'));  // fe80::1%eth0: the scope is not part of the address
+  return inet_pton(AF_INET, text.c_str(), buf) == 1 || inet_pton(AF_INET6, host.c_str(), buf) == 1;
+}
+
+// The <Security> section of `o` (security_dir set).
+std::string SecurityXml(const DdsOptions& o) {
+  std::ostringstream x;
+  const std::filesystem::path dir = std::filesystem::absolute(o.security_dir);
+  const auto file = [&](const std::string& name) {
+    const auto path = dir / name;
+    if (!std::filesystem::exists(path))
+      throw DdsError("security: missing " + path.string() + " (make it with deploy/dds-security/make-test-pki.sh)");
+    return "file:" + path.string();
+  };
+  if (o.identity.empty()) throw DdsError("security: no identity given (expected ground, edge, sim or rogue)");
+  x << "<Security><Authentication>"
+    << "<Library path=\"dds_security_auth\" initFunction=\"init_authentication\" "
+       "finalizeFunction=\"finalize_authentication\"/>"
+    << "<IdentityCertificate>" << file(o.identity + "_cert.pem") << "</IdentityCertificate>"
+    << "<PrivateKey>" << file(o.identity + "_key.pem") << "</PrivateKey>"
+    << "<IdentityCA>" << file("ca_cert.pem") << "</IdentityCA></Authentication>"
+    << "<AccessControl><Library path=\"dds_security_ac\" initFunction=\"init_access_control\" "
+       "finalizeFunction=\"finalize_access_control\"/>"
+    << "<PermissionsCA>" << file("ca_cert.pem") << "</PermissionsCA>"
+    << "<Governance>" << file("governance.p7s") << "</Governance>"
+    << "<Permissions>" << file(o.identity + "_permissions.p7s") << "</Permissions></AccessControl>"
+    << "<Cryptographic><Library path=\"dds_security_crypto\" initFunction=\"init_crypto\" "
+       "finalizeFunction=\"finalize_crypto\"/></Cryptographic></Security>";
+  return x.str();
+}
+
+}  // namespace
+
 std::string DdsConfigXml(const DdsOptions& o) {
   std::ostringstream x;
-  // Unicast discovery on one interface: multicast on loopback is off on Linux, and tests must not leak onto
-  // the lab network. Participant indices make the peers' ports predictable, so that 127.0.0.1 finds them.
-  x << "<CycloneDDS><Domain id=\"any\"><General><Interfaces><NetworkInterface address=\"" << o.interface_address
-    << "\"/></Interfaces><AllowMulticast>false</AllowMulticast></General>"
-    << "<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>40</MaxAutoParticipantIndex>"
-    << "<Peers><Peer address=\"" << o.interface_address << "\"/></Peers></Discovery>";
-  if (!o.security_dir.empty()) {
-    const std::filesystem::path dir = std::filesystem::absolute(o.security_dir);
-    const auto file = [&](const std::string& name) {
-      const auto path = dir / name;
-      if (!std::filesystem::exists(path))
-        throw DdsError("security: missing " + path.string() + " (make it with deploy/dds-security/make-test-pki.sh)");
-      return "file:" + path.string();
-    };
-    if (o.identity.empty()) throw DdsError("security: no identity given (expected ground, edge, sim or rogue)");
-    x << "<Security><Authentication>"
-      << "<Library path=\"dds_security_auth\" initFunction=\"init_authentication\" "
-         "finalizeFunction=\"finalize_authentication\"/>"
-      << "<IdentityCertificate>" << file(o.identity + "_cert.pem") << "</IdentityCertificate>"
-      << "<PrivateKey>" << file(o.identity + "_key.pem") << "</PrivateKey>"
-      << "<IdentityCA>" << file("ca_cert.pem") << "</IdentityCA></Authentication>"
-      << "<AccessControl><Library path=\"dds_security_ac\" initFunction=\"init_access_control\" "
-         "finalizeFunction=\"finalize_access_control\"/>"
-      << "<PermissionsCA>" << file("ca_cert.pem") << "</PermissionsCA>"
-      << "<Governance>" << file("governance.p7s") << "</Governance>"
-      << "<Permissions>" << file(o.identity + "_permissions.p7s") << "</Permissions></AccessControl>"
-      << "<Cryptographic><Library path=\"dds_security_crypto\" initFunction=\"init_crypto\" "
-         "finalizeFunction=\"finalize_crypto\"/></Cryptographic></Security>";
+  switch (o.network) {
+    case DdsNetwork::kEnvironment:
+      return "";  // Cyclone's own: CYCLONEDDS_URI or its defaults (Participant creates no domain)
+    case DdsNetwork::kLoopback:
+      // Unicast discovery on one interface: multicast on loopback is off on Linux, and tests must not leak onto
+      // the lab network. Participant indices make the peers' ports predictable, so that 127.0.0.1 finds them.
+      x << "<CycloneDDS><Domain id=\"any\"><General><Interfaces><NetworkInterface address=\"" << o.network_interface
+        << "\"/></Interfaces><AllowMulticast>false</AllowMulticast></General>"
+        << "<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>40</MaxAutoParticipantIndex>"
+        << "<Peers><Peer address=\"" << o.network_interface << "\"/></Peers></Discovery>";
+      break;
+    case DdsNetwork::kInterface:
+      // Only the interface: discovery, multicast and ports stay Cyclone's defaults, as for a stock ROS 2 node.
+      x << "<CycloneDDS><Domain id=\"any\"><General><Interfaces><NetworkInterface "
+        << (IsIpAddress(o.network_interface) ? "address" : "name") << "=\"" << XmlEscaped(o.network_interface)
+        << "\"/></Interfaces></General>";
+      break;
   }
+  if (!o.security_dir.empty()) x << SecurityXml(o);
   x << "</Domain></CycloneDDS>";
   return x.str();
 }
 
 Participant::Participant(const DdsOptions& options) {
-  if (options.domain > 230) throw DdsError("--domain " + std::to_string(options.domain) + ": expected 0..230");
-  domain_ = Entity(Check(dds_create_domain(options.domain, DdsConfigXml(options).c_str()),
-                         "DDS domain " + std::to_string(options.domain)));
+  const std::string domain = std::to_string(options.domain);
+  if (options.domain > 230) throw DdsError("--domain " + domain + ": expected 0..230");
+  const std::string security = options.security_dir.empty() ? "" : " (security: identity " + options.identity + ")";
+  std::string configured_by;
+  if (options.network == DdsNetwork::kEnvironment) {
+    if (!options.security_dir.empty())
+      throw DdsError("--network environment adds no configuration of zerog's, so no DDS Security either: put the "
+                     "<Security> section into the CYCLONEDDS_URI configuration, or use --network interface");
+    // dds_create_domain with no configuration would take Cyclone's defaults and ignore CYCLONEDDS_URI; the
+    // participant's implicit domain reads it.
+    const char* uri = std::getenv("CYCLONEDDS_URI");
+    configured_by = uri && *uri ? std::string(" (--network environment: CYCLONEDDS_URI=") + uri + ")"
+                                : " (--network environment: Cyclone's defaults, CYCLONEDDS_URI is not set)";
+  } else {
+    const dds_entity_t created = dds_create_domain(options.domain, DdsConfigXml(options).c_str());
+    // Cyclone says why on stderr (an interface that is not there: "X: does not match an available interface");
+    // its return code alone says only "Error".
+    if (created == DDS_RETCODE_ERROR)
+      throw DdsError("--interface " + options.network_interface + ": Cyclone DDS cannot create domain " + domain +
+                     " on it (its reason is on the line above): " + dds_strretcode(created));
+    Check(created, "DDS domain " + domain);
+    domain_ = Entity(created);
+  }
   participant_ = Entity(Check(dds_create_participant(options.domain, nullptr, nullptr),
-                              "DDS participant on domain " + std::to_string(options.domain) +
-                                  (options.security_dir.empty() ? "" : " (security: identity " + options.identity + ")")));
+                              "DDS participant on domain " + domain + security + configured_by));
 }
 
 namespace {

@@ -1,5 +1,6 @@
-// Cyclone DDS for the edge programs: RAII handles, the domain configuration (loopback or a named interface,
-// optional DDS Security) and the QoS of each topic (protos/edge_topics.idl).
+// Cyclone DDS for the edge programs: RAII handles, the domain configuration (loopback, Cyclone's multicast
+// discovery on one named interface, or Cyclone's own CYCLONEDDS_URI/defaults; optional DDS Security) and the QoS
+// of each topic (protos/edge_topics.idl).
 #pragma once
 
 #include <dds/dds.h>
@@ -48,20 +49,45 @@ class Entity {
   dds_entity_t handle_ = 0;
 };
 
+// How a program finds its peers (--network).
+enum class DdsNetwork {
+  // Unicast discovery to one address (`network_interface`, default 127.0.0.1), multicast off, participant
+  // indices so that the peers' ports are predictable: one machine, the tests; nothing leaks onto a network.
+  kLoopback,
+  // Cyclone's default discovery (SPDP multicast, AllowMulticast default) on the one interface named by
+  // `network_interface` (an address or an interface name such as eth0): the lab network, where stock ROS 2 nodes
+  // over Cyclone discover each other the same way.
+  kInterface,
+  // No configuration of zerog's at all: the domain is created implicitly by the participant, so Cyclone reads
+  // CYCLONEDDS_URI when it is set and uses its built-in defaults (multicast discovery on the interface it picks)
+  // when not, exactly as a stock ROS 2 node does. Security then belongs in that configuration: with
+  // `security_dir` set, Participant throws.
+  kEnvironment,
+};
+
 // How a program joins DDS. Security is on when security_dir is set: DIR holds the files that
 // deploy/dds-security/make-test-pki.sh writes, and `identity` picks IDENTITY_cert.pem, IDENTITY_key.pem and
 // IDENTITY_permissions.p7s.
 struct DdsOptions {
   std::uint32_t domain = 0;
-  std::string interface_address = "127.0.0.1";  // unicast discovery to this address, multicast off
+  DdsNetwork network = DdsNetwork::kLoopback;
+  // kLoopback: the address to discover on (unicast); kInterface: the interface, an IPv4/IPv6 address or a name;
+  // unused by kEnvironment.
+  std::string network_interface = "127.0.0.1";
   std::string security_dir;
   std::string identity;
 };
 
-// The Cyclone XML configuration of `options` (what CYCLONEDDS_URI would hold).
+// The Cyclone XML configuration of `options` (what CYCLONEDDS_URI would hold); empty for kEnvironment, which
+// adds none. kLoopback: <Interfaces><NetworkInterface address=A/></Interfaces>, AllowMulticast false,
+// ParticipantIndex auto (at most 40), Peers A. kInterface: only <Interfaces><NetworkInterface address=A/> or
+// name=N/></Interfaces> (address when it parses as an IP address); discovery is Cyclone's default. Either with
+// the <Security> section when security_dir is set (throws DdsError naming a missing file).
 std::string DdsConfigXml(const DdsOptions& options);
 
-// A domain configured by DdsConfigXml and one participant on it.
+// A domain configured by DdsConfigXml and one participant on it (kEnvironment: the participant alone, on the
+// domain Cyclone configures itself). Throws DdsError: a domain above 230, security with kEnvironment, or what
+// Cyclone refuses (an interface that is not there: the error names it, Cyclone's own line is on stderr).
 class Participant {
  public:
   explicit Participant(const DdsOptions& options);

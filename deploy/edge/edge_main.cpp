@@ -1,6 +1,11 @@
 // zerog-edge: the agent on the platform (deploy/edge/edge_agent.h).
 //   zerog-edge --config FILE [--domain D] [--log CSV] [--speed K] [--duration S] [--pose-timeout S]
 //              [--safe-area X,Y] [--security DIR --identity edge] [--excitation] [--clock wall|sim]
+//              [--network loopback|interface|environment] [--interface ADDRESS|NAME]
+// --network (deploy/edge/program_options.h): loopback (default) discovers by unicast on --interface (default
+// 127.0.0.1) only; interface: Cyclone's multicast discovery on the interface --interface names (eth0, or its
+// address), as stock ROS 2 nodes on the lab network; environment: Cyclone's own configuration, CYCLONEDDS_URI or
+// its defaults (no --interface, no --security). Without --domain, ROS_DOMAIN_ID is the domain when set.
 // --clock sim: platform time is the zerog_clock topic of a time master (zerog-platform-sim --lockstep), not the
 // wall clock times --speed; the agent acknowledges each clock on zerog_valves (deploy/platform_sim/lockstep.h).
 // --excitation: fly the system identification's excitation instead of a policy (common/sysid/excitation.h); the --log

@@ -10,9 +10,13 @@
 namespace zerog::edge {
 
 // The option names DdsFromArgs reads, to add to a program's Args.
-inline const std::set<std::string> kDdsOptionNames = {"domain", "interface", "security", "identity"};
+inline const std::set<std::string> kDdsOptionNames = {"domain", "network", "interface", "security", "identity"};
 
-// --domain D (0..230), --interface ADDRESS (default 127.0.0.1), --security DIR --identity NAME.
+// --domain D (0..230; without it the environment variable ROS_DOMAIN_ID when set and not empty, as in ROS 2,
+// else 0), --network loopback|interface|environment (DdsNetwork, default loopback), --interface ADDRESS|NAME
+// (loopback: an address, default 127.0.0.1; interface: required, an address or a name such as eth0;
+// environment: refused), --security DIR --identity NAME (refused with --network environment: the security
+// then belongs in CYCLONEDDS_URI). Every bad value is a UsageError naming the option (or ROS_DOMAIN_ID).
 DdsOptions DdsFromArgs(const cli::Args& args, const std::string& default_identity);
 
 }  // namespace zerog::edge

@@ -125,11 +125,12 @@ PolicyFilePublisher::~PolicyFilePublisher() = default;
 PolicyPublication::PolicyPublication(const Args& args, std::string policy_path) : path_(std::move(policy_path)) {
   if (const auto domain = args.Get("publish-domain")) {
     std::vector<std::string> dds_args = {"--domain", *domain};
-    for (const char* name : {"security", "identity"})
+    for (const char* name : {"network", "interface", "security", "identity"})
       if (const auto v = args.Get(name)) dds_args.insert(dds_args.end(), {std::string("--") + name, *v});
     dds_ = edge::DdsFromArgs(Args(dds_args, edge::kDdsOptionNames, {}), "ground");
-  } else if (args.Has("publish-every") || args.Get("publish-timeout") || args.Get("security")) {
-    throw UsageError("--publish-every, --publish-timeout and --security need --publish-domain D");
+  } else if (args.Has("publish-every") || args.Get("publish-timeout") || args.Get("security") || args.Get("network") ||
+             args.Get("interface")) {
+    throw UsageError("--publish-every, --publish-timeout, --network, --interface and --security need --publish-domain D");
   }
   timeout_s_ = args.GetNumber("publish-timeout", 30, 0.1, 86400);
   if (dds_ && args.Has("publish-every")) every_.emplace(path_, *dds_);

@@ -30,10 +30,12 @@ class PolicyFilePublisher {
 };
 
 // How a training run (zerog train, zerog-learner) hands its policy to the edge agent:
-//   --publish-domain D [--publish-every] [--publish-timeout S] [--security DIR --identity NAME]
+//   --publish-domain D [--publish-every] [--publish-timeout S] [--network loopback|interface|environment]
+//   [--interface ADDRESS|NAME] [--security DIR --identity NAME]   (the DDS options as DdsFromArgs reads them)
 // The final policy.pb is always pushed (and its answer awaited) when the run ends; with --publish-every each new
 // best policy is published as it is written.
-inline const std::set<std::string> kPublishOptionNames = {"publish-domain", "publish-timeout", "security", "identity"};
+inline const std::set<std::string> kPublishOptionNames = {"publish-domain", "publish-timeout", "network", "interface",
+                                                          "security", "identity"};
 inline const std::set<std::string> kPublishSwitchNames = {"publish-every"};
 
 class PolicyPublication {

@@ -2,6 +2,8 @@
 //   zerog-platform-sim --config FILE [--scenario paper-disturbance|random|sysid] [--seed N] [--domain D] [--speed K]
 //                      [--duration S] [--out DIR] [--truth CALIBRATION] [--security DIR --identity sim]
 //                      [--lockstep [--lockstep-clock per-pose|per-step] [--agent-silence S]]
+//                      [--network loopback|interface|environment] [--interface ADDRESS|NAME]
+// --network, --interface, and ROS_DOMAIN_ID without --domain: as for zerog-edge (deploy/edge/program_options.h).
 // --truth: the platform of a calibration text (mass, inertia, floor tilt, nozzle thrust) instead of the scenario's.
 // --lockstep: the clock master of a zerog-edge --clock sim (deploy/platform_sim/lockstep.h), instead of the wall clock.
 #include <cstdio>
