@@ -18,6 +18,7 @@
 #include "deploy/edge/dds.h"
 #include "tests/edge_test_util.h"
 #include "tests/test_util.h"
+#include "tests/trained_policy.h"
 
 namespace zerog::testing {
 namespace {
@@ -290,6 +291,42 @@ TEST(DdsNetwork, InterfaceAgentAndAStockCyclonePeerDiscoverEachOtherOverMulticas
   EXPECT_EQ(agent.Stop(), 0) << agent.log();
   EXPECT_TRUE(Contains(agent.log(), "policy version 1 active")) << agent.log();
   EXPECT_FALSE(Contains(agent.log(), "policy version 2")) << agent.log();
+}
+
+// The lab's setting end to end: on one side of the link zerog-edge on --network interface, on the lab's ROS 2
+// topics; on the other the platform and its motion capture (zerog-platform-sim, PoseStamped out, the 9-byte valve
+// array in) and the push, both on Cyclone's stock configuration with multicast discovery. The agent finds them
+// and flies the paper's four pushes.
+TEST(DdsNetwork, TheAgentFliesTheLabsRos2TopicsWithAStockCyclonePlatformAcrossTheLink) {
+  const std::string problem = NetnsProblem();
+  ASSERT_TRUE(problem.empty()) << problem;
+  const std::string policy = TrainedPolicy();
+  ASSERT_TRUE(fs::exists(policy));
+  const VethLink link;
+  ASSERT_TRUE(link.error().empty()) << link.error();
+  const std::string dir = TempDir("dds_network_ros2");
+  const std::uint32_t domain = 9;
+  const std::string edge_config = std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-ros2.pbtxt";
+  ChildProcess agent(InNamespace(link.ns_a(), EdgeCommand(domain, dir, "--network interface --interface " + link.if_a() +
+                                                                          " --clock sim --edge-config " + edge_config)),
+                     dir + "/edge.log");
+  const auto push = Shell(VethLink::In(link.ns_b(), PushCommand(policy, domain, "--network environment", 60)));
+  ASSERT_EQ(push.code, 0) << push.out << "\nagent:\n" << agent.log();
+  ChildProcess sim(InNamespace(link.ns_b(), std::string(ZEROG_PLATFORM_SIM_BIN) + " --config " + PaperConfigPath() +
+                                                " --scenario paper-disturbance --domain " + std::to_string(domain) +
+                                                " --network environment --lockstep --edge-config " + edge_config +
+                                                " --out " + dir + "/truth"),
+                   dir + "/sim.log");
+  ASSERT_EQ(sim.Wait(600), 0) << sim.log() << "\nagent:\n" << agent.log();
+  EXPECT_EQ(agent.Stop(), 0) << agent.log();
+  std::printf("%s", sim.log().c_str());
+  EXPECT_TRUE(Contains(agent.log(), "on the lab's ROS 2 topics: pose rt/vrpn_mocap/RigidBody_005/pose")) << agent.log();
+  EXPECT_TRUE(Contains(sim.log(), "invalid or unlike their zerog_valves twin: 0")) << sim.log();
+  const std::string summary = ReadText(dir + "/truth/summary.json");
+  int recovered = 0;
+  for (auto at = summary.find("\"recovered\":true"); at != std::string::npos; at = summary.find("\"recovered\":true", at + 1))
+    ++recovered;
+  EXPECT_EQ(recovered, 4) << summary;
 }
 
 // The roles the other way round: the agent on Cyclone's stock configuration, the push on --network interface

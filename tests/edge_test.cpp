@@ -5,13 +5,7 @@
 // then the same however the machine is loaded. One test flies the real-time (wall clock) chain.
 #include <gtest/gtest.h>
 
-#include <fcntl.h>
-#include <sys/file.h>
-#include <unistd.h>
-
-#include <cerrno>
 #include <cstdlib>
-#include <cstring>
 #include <filesystem>
 #include <future>
 #include <fstream>
@@ -26,6 +20,7 @@
 #include "deploy/edge/policy_message.h"
 #include "tests/edge_test_util.h"
 #include "tests/test_util.h"
+#include "tests/trained_policy.h"
 
 namespace zerog::testing {
 namespace {
@@ -342,29 +337,6 @@ TEST(Edge, NonFinitePolicyOutputClosesAllValves) {
   EXPECT_NE(ReadText(dir + "/edge.log").find("safety: non-finite output (all valves closed)"), std::string::npos);
 }
 
-// The trained policy of the paper config, trained once into the build's test cache (about 2 to 6 minutes on
-// this machine, a minute on 16 idle cores) and reused by later runs.
-// A default run of `config` (20,000 episodes), trained once per build folder and config text: an edited config
-// trains again.
-std::string TrainedPolicy(const std::string& config = PaperConfigPath(), const std::string& cache = "hil-run") {
-  char key[32];
-  std::snprintf(key, sizeof key, "-%016zx", std::hash<std::string>{}(ReadText(config)));
-  const std::string dir = std::string(ZEROG_TEST_CACHE_DIR) + "/" + cache + key;
-  const std::string policy = dir + "/policy.pb";
-  // Several tests share one cached run and ctest runs them in parallel: the first trains, the others wait for it.
-  fs::create_directories(ZEROG_TEST_CACHE_DIR);
-  const int lock = open((dir + ".lock").c_str(), O_CREAT | O_RDWR, 0644);
-  EXPECT_GE(lock, 0) << dir << ".lock: " << std::strerror(errno);
-  if (lock >= 0) flock(lock, LOCK_EX);
-  if (!fs::exists(policy)) {
-    const auto run = Zerog("train --config " + config + " --out " + dir + " --episodes 20000");
-    EXPECT_EQ(run.code, 0) << run.out;
-  }
-  if (lock >= 0) close(lock);  // and with it the lock
-  return policy;
-}
-
-std::string LabConfigPath() { return std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt"; }
 
 // Every push of summary.json: recovered, and the errors at the end of its window.
 struct Recovery {
