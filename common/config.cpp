@@ -40,7 +40,7 @@ std::string Num(double v) {
 class Checker {
  public:
   bool ok() const { return error_.empty(); }
-  const std::string& error() const { return error_; }
+  Status status() const { return ok() ? Status::Ok() : Status::Error(error_); }
 
   void Fail(const std::string& field, const std::string& value, const std::string& expected) {
     if (error_.empty()) error_ = field + ": " + value + ": expected " + expected;
@@ -237,7 +237,7 @@ void CheckPpo(const pb::PpoParams& p, Checker& c) {
 
 }  // namespace
 
-bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
+Status ValidateConfig(const pb::ExperimentConfig& config) {
   Checker c;
   if (config.name().empty()) c.Fail("name", "\"\"", "a non-empty run name");
   c.Positive("control_period_s", config.control_period_s());
@@ -289,16 +289,13 @@ bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error) {
   c.InRange("success.train_hold_s", s.train_hold_s(), 0, s.train_time_limit_s());
 
   CheckPpo(config.ppo(), c);
-
-  if (!c.ok() && error) *error = c.error();
-  return c.ok();
+  return c.status();
 }
 
-bool ValidatePpoParams(const pb::PpoParams& ppo, std::string* error) {
+Status ValidatePpoParams(const pb::PpoParams& ppo) {
   Checker c;
   CheckPpo(ppo, c);
-  if (!c.ok() && error) *error = c.error();
-  return c.ok();
+  return c.status();
 }
 
 pb::ExperimentConfig ParseConfig(const std::string& text, const std::string& source) {
@@ -308,15 +305,14 @@ pb::ExperimentConfig ParseConfig(const std::string& text, const std::string& sou
   parser.RecordErrorsTo(&errors);
   if (!parser.ParseFromString(text, &config))
     throw ConfigError(source + ": " + (errors.text().empty() ? "not a valid ExperimentConfig" : errors.text()));
-  std::string error;
-  if (!ValidateConfig(config, &error)) throw ConfigError(source + ": " + error);
+  if (const Status s = ValidateConfig(config); !s.ok()) throw ConfigError(source + ": " + s.message());
   return config;
 }
 
 pb::ExperimentConfig LoadConfig(const std::string& path) {
-  std::string text, error;
-  if (!ReadFile(path, &text, &error))
-    throw ConfigError(error + " (expected a readable text-format ExperimentConfig)");
+  std::string text;
+  if (const Status s = ReadFile(path, &text); !s.ok())
+    throw ConfigError(s.message() + " (expected a readable text-format ExperimentConfig)");
   return ParseConfig(text, path);
 }
 

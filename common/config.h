@@ -4,6 +4,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "common/status.h"
 #include "experiment.pb.h"
 
 namespace zerog {
@@ -20,11 +21,11 @@ pb::ExperimentConfig LoadConfig(const std::string& path);
 // Same for text already in memory; `source` names it in errors.
 pb::ExperimentConfig ParseConfig(const std::string& text, const std::string& source);
 
-// Checks every field; on failure returns false and sets *error to "field: value: expected".
-bool ValidateConfig(const pb::ExperimentConfig& config, std::string* error);
+// Checks every field; the first invalid one comes back as the error "field: value: expected".
+Status ValidateConfig(const pb::ExperimentConfig& config);
 
 // The ppo section alone, by the same rules (the learner checks its options with it).
-bool ValidatePpoParams(const pb::PpoParams& ppo, std::string* error);
+Status ValidatePpoParams(const pb::PpoParams& ppo);
 
 // The config as text format (resolved config in a run folder) and a stable hash of it.
 std::string ConfigToText(const pb::ExperimentConfig& config);

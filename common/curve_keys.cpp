@@ -36,64 +36,53 @@ bool IsZ85Key(std::string_view text) {
   return true;
 }
 
-bool ReadCurveKeys(const std::string& path, std::vector<std::string>* keys, std::string* error) {
+Status ReadCurveKeys(const std::string& path, std::vector<std::string>* keys) {
   std::string text;
-  if (!ReadFile(path, &text, error)) return false;
+  if (Status s = ReadFile(path, &text); !s.ok()) return s;
   keys->clear();
   std::istringstream lines(text);
   std::string line;
   for (int number = 1; std::getline(lines, line); ++number) {
     const std::string t = Trim(line);
     if (t.empty() || t == "#" || t.rfind("# ", 0) == 0) continue;
-    if (!IsZ85Key(t)) {
-      *error = path + ":" + std::to_string(number) + ": not a CURVE key (" + std::to_string(t.size()) +
-               " characters); " + kExpected;
-      return false;
-    }
+    if (!IsZ85Key(t))
+      return Status::Error(path + ":" + std::to_string(number) + ": not a CURVE key (" + std::to_string(t.size()) +
+                           " characters); " + kExpected);
     keys->push_back(t);
   }
-  if (keys->empty()) {
-    *error = path + ": no CURVE key; " + kExpected;
-    return false;
-  }
-  return true;
+  if (keys->empty()) return Status::Error(path + ": no CURVE key; " + kExpected);
+  return Status::Ok();
 }
 
-bool ReadCurveKey(const std::string& path, const std::string& what, std::string* key, std::string* error) {
+Status ReadCurveKey(const std::string& path, const std::string& what, std::string* key) {
   std::vector<std::string> keys;
-  if (!ReadCurveKeys(path, &keys, error)) return false;
-  if (keys.size() != 1) {
-    *error = path + ": " + std::to_string(keys.size()) + " keys, expected one " + what +
-             " (40 Z85 characters, as zerog keygen writes)";
-    return false;
-  }
+  if (Status s = ReadCurveKeys(path, &keys); !s.ok()) return s;
+  if (keys.size() != 1)
+    return Status::Error(path + ": " + std::to_string(keys.size()) + " keys, expected one " + what +
+                         " (40 Z85 characters, as zerog keygen writes)");
   *key = keys[0];
-  return true;
+  return Status::Ok();
 }
 
-bool ReadAuthorizedKeys(const std::string& file_or_dir, std::vector<std::string>* keys, std::string* error) {
+Status ReadAuthorizedKeys(const std::string& file_or_dir, std::vector<std::string>* keys) {
   namespace fs = std::filesystem;
   std::error_code ec;
-  if (!fs::is_directory(file_or_dir, ec)) return ReadCurveKeys(file_or_dir, keys, error);
+  if (!fs::is_directory(file_or_dir, ec)) return ReadCurveKeys(file_or_dir, keys);
   std::vector<std::string> files;
   for (const auto& entry : fs::directory_iterator(file_or_dir, ec))
     if (entry.path().extension() == ".pub" && entry.is_regular_file()) files.push_back(entry.path().string());
-  if (ec) {
-    *error = "cannot list " + file_or_dir + ": " + ec.message();
-    return false;
-  }
-  if (files.empty()) {
-    *error = file_or_dir + ": no *.pub file; expected the authorized workers' public keys (zerog keygen writes them)";
-    return false;
-  }
+  if (ec) return Status::Error("cannot list " + file_or_dir + ": " + ec.message());
+  if (files.empty())
+    return Status::Error(file_or_dir +
+                         ": no *.pub file; expected the authorized workers' public keys (zerog keygen writes them)");
   std::sort(files.begin(), files.end());
   keys->clear();
   for (const auto& f : files) {
     std::vector<std::string> some;
-    if (!ReadCurveKeys(f, &some, error)) return false;
+    if (Status s = ReadCurveKeys(f, &some); !s.ok()) return s;
     keys->insert(keys->end(), some.begin(), some.end());
   }
-  return true;
+  return Status::Ok();
 }
 
 std::string CurveKeyFileText(std::string_view key, std::string_view comment) {

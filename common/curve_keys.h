@@ -11,6 +11,8 @@
 #include <string_view>
 #include <vector>
 
+#include "common/status.h"
+
 namespace zerog {
 
 constexpr std::size_t kZ85KeyLength = 40;
@@ -18,15 +20,15 @@ constexpr std::size_t kZ85KeyLength = 40;
 // 40 Z85 characters whose groups decode (each 5-character group is below 2^32).
 bool IsZ85Key(std::string_view text);
 
-// The keys in a key file. False, with *error naming the file and what was expected, when it cannot be read,
-// holds no key, or has a line that is not a key.
-bool ReadCurveKeys(const std::string& path, std::vector<std::string>* keys, std::string* error);
+// The keys in a key file. An error naming the file and what was expected when it cannot be read, holds no key,
+// or has a line that is not a key.
+Status ReadCurveKeys(const std::string& path, std::vector<std::string>* keys);
 
 // A file holding exactly one key (`what`, e.g. "secret key", goes into the error).
-bool ReadCurveKey(const std::string& path, const std::string& what, std::string* key, std::string* error);
+Status ReadCurveKey(const std::string& path, const std::string& what, std::string* key);
 
 // A key file, or a folder of *.pub files; at least one key.
-bool ReadAuthorizedKeys(const std::string& file_or_dir, std::vector<std::string>* keys, std::string* error);
+Status ReadAuthorizedKeys(const std::string& file_or_dir, std::vector<std::string>* keys);
 
 // The text of a key file: the comment, then the key.
 std::string CurveKeyFileText(std::string_view key, std::string_view comment);

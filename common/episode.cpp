@@ -82,10 +82,11 @@ EpisodeResult EpisodeRunner::Run(const EpisodeConditions& cond, const Controller
     const double t = k * dt;
     const State s = sim.state();
     const Sensed sensed = sense(s);
+    // A solve that fails leaves its best feasible iterate (a non-finite state: the last plan), which is used as it is.
     if (offset_free)
-      mpc_.SolveWarm(sensed.state, sensed.disturbance, &mpc);
+      (void)mpc_.SolveWarm(sensed.state, sensed.disturbance, &mpc);
     else
-      mpc_.SolveWarm(sensed.state, &mpc);
+      (void)mpc_.SolveWarm(sensed.state, &mpc);
     const Actuation act = actuator_(controller(sensed, mpc, t), estimating ? monitor_->failed_nozzle() : -1);
     const Action& action = act.action;
     NozzleDuty duty = act.duty;

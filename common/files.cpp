@@ -34,24 +34,22 @@ class FileDescriptor {
   int fd_;
 };
 
-bool Fail(std::string* error, const std::string& what) {
-  if (error) *error = what + ": " + std::strerror(errno);
-  return false;
-}
+// `what`, then the reason errno gives.
+Status Fail(const std::string& what) { return Status::Error(what + ": " + std::strerror(errno)); }
 
 }  // namespace
 
-bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::string* error, unsigned mode) {
+Status WriteFileAtomically(const std::string& path, std::string_view bytes, unsigned mode) {
   const std::filesystem::path target(path);
   const std::filesystem::path dir = target.has_parent_path() ? target.parent_path() : ".";
   std::string pattern = (dir / ("." + target.filename().string() + ".tmp.XXXXXX")).string();
   std::vector<char> name(pattern.begin(), pattern.end());
   name.push_back('\0');
   FileDescriptor fd(::mkstemp(name.data()));
-  if (fd.get() < 0) return Fail(error, "cannot create a temporary file for " + path);
+  if (fd.get() < 0) return Fail("cannot create a temporary file for " + path);
   const std::string temp(name.data());
   auto abandon = [&](const std::string& what) {
-    const bool r = Fail(error, what);
+    Status r = Fail(what);
     fd.Close();
     ::unlink(temp.c_str());
     return r;
@@ -66,29 +64,29 @@ bool WriteFileAtomically(const std::string& path, std::string_view bytes, std::s
   if (::fchmod(fd.get(), static_cast<mode_t>(mode)) != 0) return abandon("cannot set the mode of " + temp);
   if (::fsync(fd.get()) != 0) return abandon("cannot fsync " + temp);
   if (fd.Close() != 0) {
-    const bool r = Fail(error, "cannot close " + temp);
+    Status r = Fail("cannot close " + temp);
     ::unlink(temp.c_str());
     return r;
   }
   if (::rename(temp.c_str(), path.c_str()) != 0) {
-    const bool r = Fail(error, "cannot rename " + temp + " to " + path);
+    Status r = Fail("cannot rename " + temp + " to " + path);
     ::unlink(temp.c_str());
     return r;
   }
   // The rename itself is durable only once the directory entry is on disk.
   FileDescriptor dir_fd(::open(dir.c_str(), O_RDONLY | O_DIRECTORY));
   if (dir_fd.get() >= 0) ::fsync(dir_fd.get());
-  return true;
+  return Status::Ok();
 }
 
-bool ReadFile(const std::string& path, std::string* bytes, std::string* error) {
+Status ReadFile(const std::string& path, std::string* bytes) {
   std::ifstream in(path, std::ios::binary);
-  if (!in) return Fail(error, "cannot open " + path);
+  if (!in) return Fail("cannot open " + path);
   std::ostringstream buffer;
   buffer << in.rdbuf();
-  if (in.bad()) return Fail(error, "cannot read " + path);
+  if (in.bad()) return Fail("cannot read " + path);
   *bytes = std::move(buffer).str();
-  return true;
+  return Status::Ok();
 }
 
 }  // namespace zerog
@@ -98,8 +96,7 @@ namespace zerog {
 void WriteFileOrThrow(const std::string& path, std::string_view bytes) {
   const std::filesystem::path target(path);
   if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
-  std::string error;
-  if (!WriteFileAtomically(path, bytes, &error)) throw std::runtime_error(error);
+  if (const Status s = WriteFileAtomically(path, bytes); !s.ok()) throw std::runtime_error(s.message());
 }
 
 }  // namespace zerog

@@ -356,7 +356,7 @@ class DenseQp {
   DenseQp(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s)
       : ax_(ax), box_(box), p0_(p0), v0_(v0), s_(s) {}
 
-  bool Solve(int* iterations, std::string* why) {
+  Status Solve(int* iterations) {
     const int n = ax_.n;
     auto j = s_.j.topLeftCorner(n, n);
     j = ax_.j0;
@@ -377,15 +377,12 @@ class DenseQp {
           const double viol = -Slack(4 * k + t, x) / (t < 2 ? 1.0 : ax_.gp_norm[k]);
           if (viol > worst && viol > Tolerance(t)) worst = viol, id = 4 * k + t;
         }
-      if (id < 0) return true;
+      if (id < 0) return Status::Ok();
       Normal(id, s_.np.head(n));
       double slack = Slack(id, x);
       double mult_new = 0;
       for (;;) {
-        if (++it > cap) {
-          *why = "walls QP: iteration cap reached";
-          return false;
-        }
+        if (++it > cap) return Status::Error("walls QP: iteration cap reached");
         ++*iterations;
         auto d = s_.d.head(n);
         d.noalias() = j.transpose() * s_.np.head(n);
@@ -400,10 +397,7 @@ class DenseQp {
         const double zz = d.tail(n - q_).squaredNorm();
         const double t2 = zz > 1e-24 * d.squaredNorm() ? -slack / zz : kInf;
         const double t = std::min(t1, t2);
-        if (t == kInf) {
-          *why = "walls QP is infeasible from this state";
-          return false;
-        }
+        if (t == kInf) return Status::Error("walls QP is infeasible from this state");
         s_.mult.head(q_) -= t * r;
         mult_new += t;
         if (t2 < kInf) x += t * z;
@@ -540,22 +534,23 @@ void ClippedRolloutGuess(const Axis& ax, const Box& box, double p, double v, Axi
 struct AxisResult {
   double u0 = 0;
   bool constrained = false;
-  bool ok = true;
 };
 
 // Solves one axis. `warm` (size n or null) is the previous solve's final active set; on return s.act holds
-// this solve's.
-AxisResult SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s, const int8_t* warm,
-                     int* iterations, std::string* why) {
+// this solve's. On an error (the solver did not converge) *out is the best feasible iterate.
+Status SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisScratch& s, const int8_t* warm,
+                 int* iterations, AxisResult* out) {
   const int n = ax.n;
   const double ap = std::abs(p0), av = std::abs(v0);
   const bool walls_clear = !ax.walls || ax.m0_max * ap + ax.m1_max * av <= ax.pos_bound;
   // The plan's |w_k| is at most l0_max |p0| + l1_max |v0|; inside [-r, r] with r = half - |center| it is in the box.
   if (walls_clear && ax.l0_max * ap + ax.l1_max * av <= box.half - std::abs(box.center)) {
     std::fill(s.act.begin(), s.act.begin() + n, int8_t{0});
-    return {-(ax.kp[0] * p0 + ax.kv[0] * v0), false, true};
+    *out = {-(ax.kp[0] * p0 + ax.kv[0] * v0), false};
+    return Status::Ok();
   }
-  AxisResult res;
+  AxisResult& res = *out;
+  res = {};
   if (TailPlan(ax, 0, p0, v0, box.center, s) <= box.half * (1 + 1e-10)) {
     std::fill(s.act.begin(), s.act.begin() + n, int8_t{0});
   } else {
@@ -573,14 +568,14 @@ AxisResult SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisS
                 SolvePrimalActiveSet(ax, box, p0, v0, s, iterations);
     }
     if (!settled) {
-      *why = "input-box active set did not converge";
       for (int k = 0; k < n; ++k) s.u[k] = std::clamp(s.u[k], box.lo, box.hi);
-      return {s.u[0], true, false};
+      res = {s.u[0], true};
+      return Status::Error("input-box active set did not converge");
     }
     res.constrained = std::any_of(s.act.begin(), s.act.begin() + n, [](int8_t a) { return a != 0; });
   }
   res.u0 = s.u[0];
-  if (!ax.walls) return res;
+  if (!ax.walls) return Status::Ok();
 
   Positions(ax, p0, v0, s);
   auto inside = [&](const double* lo, const double* hi) {
@@ -590,7 +585,7 @@ AxisResult SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisS
   };
   std::fill(s.lo.begin(), s.lo.begin() + n, -ax.pos_bound);
   std::fill(s.hi.begin(), s.hi.begin() + n, ax.pos_bound);
-  if (inside(s.lo.data(), s.hi.data())) return res;
+  if (inside(s.lo.data(), s.hi.data())) return Status::Ok();
   // Where even full braking (every coefficient of p_{k+1} in w is positive, so all inputs at box.lo give the least
   // p_{k+1} and all at box.hi the greatest) leaves the floor, move the wall.
   for (int k = 0; k < n; ++k) {
@@ -598,11 +593,10 @@ AxisResult SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisS
     s.hi[k] = std::max(ax.pos_bound, coast + reach * box.lo + kWallRelaxMarginM);
     s.lo[k] = std::min(-ax.pos_bound, coast + reach * box.hi - kWallRelaxMarginM);
   }
-  if (inside(s.lo.data(), s.hi.data())) return res;
+  if (inside(s.lo.data(), s.hi.data())) return Status::Ok();
   DenseQp qp(ax, box, p0, v0, s);
-  std::string first_why;
-  bool ok = qp.Solve(iterations, &first_why);
-  if (!ok) {
+  Status status = qp.Solve(iterations);
+  if (!status.ok()) {
     // Only when the platform cannot stop (a box without 0) can walls on both sides bind in one horizon. Then the
     // walls are moved out past a plan inside the box, which makes the QP feasible: brake as hard as the box allows
     // while moving, and once the rate has turned, push with the least input against the drift.
@@ -614,13 +608,16 @@ AxisResult SolveAxis(const Axis& ax, const Box& box, double p0, double v0, AxisS
       s.hi[k] = std::max(s.hi[k], p + kWallRelaxMarginM);
       s.lo[k] = std::min(s.lo[k], p - kWallRelaxMarginM);
     }
-    ok = DenseQp(ax, box, p0, v0, s).Solve(iterations, why);
-    if (!ok) *why = first_why + "; with the walls moved past the braking plan: " + *why;
+    const Status moved = DenseQp(ax, box, p0, v0, s).Solve(iterations);
+    status = moved.ok() ? moved
+                        : Status::Error(status.message() + "; with the walls moved past the braking plan: " +
+                                        moved.message());
   }
   const auto x = s.x.head(n);
   const double tol_u = 1e-9 * box.half;
   for (int k = 0; k < n; ++k) s.act[k] = x[k] >= box.hi - tol_u ? 1 : (x[k] <= box.lo + tol_u ? -1 : 0);
-  return {ok ? x[0] : std::clamp(res.u0, box.lo, box.hi), true, ok};
+  res = {status.ok() ? x[0] : std::clamp(res.u0, box.lo, box.hi), true};
+  return status;
 }
 
 }  // namespace
@@ -632,22 +629,16 @@ struct MpcReference::Impl {
   std::array<std::vector<int8_t>, kAxes> warm_act;
 
   // Plans the net input v = w + d in the box [-ub + d, ub + d] and reports w = v - d.
-  bool Solve(const State& s_in, const Disturbance& d, MpcSolution* out, std::string* error, Workspace& ws,
-             bool warm) {
-    if (!s_in.allFinite()) {
-      if (error) *error = "MpcReference: state is not finite";
-      return false;
-    }
-    if (!d.allFinite()) {
-      if (error) *error = "MpcReference: disturbance is not finite (expected lab-frame Fx, Fy in N and M in N m)";
-      return false;
-    }
+  Status Solve(const State& s_in, const Disturbance& d, MpcSolution* out, Workspace& ws, bool warm) {
+    if (!s_in.allFinite()) return Status::Error("MpcReference: state is not finite");
+    if (!d.allFinite())
+      return Status::Error("MpcReference: disturbance is not finite (expected lab-frame Fx, Fy in N and M in N m)");
     State s = s_in;
     s[kTheta] = WrapAngle(s[kTheta]);
     static constexpr int kPos[kAxes] = {kX, kY, kTheta}, kVel[kAxes] = {kVx, kVy, kOmega};
     Wrench u;
     bool ok = true;
-    std::string why;
+    std::string why;  // of the last axis that failed
     out->constrained = false;
     out->disturbance_beyond_box = false;
     out->iterations = 0;
@@ -655,11 +646,12 @@ struct MpcReference::Impl {
       auto& scratch = ws.axes[a];
       const Box box = ShiftedBox(axes[a].ub, d[a]);
       out->disturbance_beyond_box |= std::abs(d[a]) >= axes[a].ub;
-      const AxisResult r = SolveAxis(axes[a], box, s[kPos[a]], s[kVel[a]], scratch,
-                                     warm ? warm_act[a].data() : nullptr, &out->iterations, &why);
+      AxisResult r;
+      const Status axis = SolveAxis(axes[a], box, s[kPos[a]], s[kVel[a]], scratch,
+                                    warm ? warm_act[a].data() : nullptr, &out->iterations, &r);
       u[a] = r.u0;
       out->constrained |= r.constrained;
-      ok &= r.ok;
+      if (!axis.ok()) ok = false, why = axis.message();
       if (warm) std::copy(scratch.act.begin(), scratch.act.begin() + model.horizon, warm_act[a].begin());
     }
     // The physical input, and the derivative under the net input (u here): the disturbance accelerates too.
@@ -672,8 +664,8 @@ struct MpcReference::Impl {
     out->input_body << c * w[0] + sn * w[1], -sn * w[0] + c * w[1], w[2];
     out->derivative << s[kVx], s[kVy], u[0] * model.b(kVx, 0) / model.step_s, u[1] * model.b(kVy, 1) / model.step_s,
         s[kOmega], u[2] * model.b(kOmega, 2) / model.step_s;
-    if (!ok && error) *error = "MpcReference: " + why;
-    return ok;
+    if (!ok) return Status::Error("MpcReference: " + why);
+    return Status::Ok();
   }
 };
 
@@ -757,22 +749,18 @@ MpcReference::~MpcReference() = default;
 MpcReference::MpcReference(MpcReference&&) noexcept = default;
 MpcReference& MpcReference::operator=(MpcReference&&) noexcept = default;
 
-bool MpcReference::Solve(const State& s, MpcSolution* out, std::string* error) const {
-  return Solve(s, Disturbance::Zero(), out, error);
-}
+Status MpcReference::Solve(const State& s, MpcSolution* out) const { return Solve(s, Disturbance::Zero(), out); }
 
-bool MpcReference::SolveWarm(const State& s, MpcSolution* out, std::string* error) {
-  return SolveWarm(s, Disturbance::Zero(), out, error);
-}
+Status MpcReference::SolveWarm(const State& s, MpcSolution* out) { return SolveWarm(s, Disturbance::Zero(), out); }
 
-bool MpcReference::Solve(const State& s, const Disturbance& d, MpcSolution* out, std::string* error) const {
+Status MpcReference::Solve(const State& s, const Disturbance& d, MpcSolution* out) const {
   thread_local Workspace ws;
   ws.Reserve(impl_->model.horizon, impl_->axes[0].walls);
-  return impl_->Solve(s, d, out, error, ws, /*warm=*/false);
+  return impl_->Solve(s, d, out, ws, /*warm=*/false);
 }
 
-bool MpcReference::SolveWarm(const State& s, const Disturbance& d, MpcSolution* out, std::string* error) {
-  return impl_->Solve(s, d, out, error, impl_->warm_workspace, /*warm=*/true);
+Status MpcReference::SolveWarm(const State& s, const Disturbance& d, MpcSolution* out) {
+  return impl_->Solve(s, d, out, impl_->warm_workspace, /*warm=*/true);
 }
 
 const MpcReference::Model& MpcReference::model() const { return impl_->model; }

@@ -21,6 +21,7 @@
 #include <string>
 
 #include "common/state.h"
+#include "common/status.h"
 #include "experiment.pb.h"
 
 namespace zerog {
@@ -42,17 +43,17 @@ class MpcReference {
   MpcReference(MpcReference&&) noexcept;
   MpcReference& operator=(MpcReference&&) noexcept;
 
-  // Solves at state s (lab frame, SI). Returns false (and sets *error) only if the solver failed to
-  // converge, which the tests treat as a bug; the output is then the best feasible iterate.
-  bool Solve(const State& s, MpcSolution* out, std::string* error = nullptr) const;
+  // Solves at state s (lab frame, SI). An error when s is not finite, or when the solver failed to converge
+  // (which the tests treat as a bug; the output is then the best feasible iterate). Ok allocates nothing.
+  Status Solve(const State& s, MpcSolution* out) const;
 
   // Same, warm-started from the previous active set of this object (not thread-safe; one per worker).
-  bool SolveWarm(const State& s, MpcSolution* out, std::string* error = nullptr);
+  Status SolveWarm(const State& s, MpcSolution* out);
 
   // The offset-free MPC: plans with the constant disturbance d (lab frame, SI) as a known input. With d = 0 the
   // result is bit-identical to the overloads above. A non-finite d is reported like a non-finite state.
-  bool Solve(const State& s, const Disturbance& d, MpcSolution* out, std::string* error = nullptr) const;
-  bool SolveWarm(const State& s, const Disturbance& d, MpcSolution* out, std::string* error = nullptr);
+  Status Solve(const State& s, const Disturbance& d, MpcSolution* out) const;
+  Status SolveWarm(const State& s, const Disturbance& d, MpcSolution* out);
 
   // The discrete model and bounds, for tests and the reference solve.
   struct Model {

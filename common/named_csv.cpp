@@ -41,67 +41,60 @@ bool NextLine(std::string_view text, std::size_t* at, int* line, std::string_vie
 
 }  // namespace
 
-std::optional<NamedCsv> NamedCsv::Open(std::string text, const std::string& source,
-                                       const std::vector<std::string>& columns, const std::string& expected,
-                                       std::string* error) {
+Status NamedCsv::Open(std::string text, const std::string& source, const std::vector<std::string>& columns,
+                      const std::string& expected, std::optional<NamedCsv>* out) {
+  out->reset();
   NamedCsv csv;
   csv.text_ = std::move(text);
   csv.source_ = source;
   csv.columns_ = columns;
   std::string_view header;
-  if (!NextLine(csv.text_, &csv.at_, &csv.line_, &header)) {
-    *error = source + ": empty: expected a header row naming " + expected + ", then rows of numbers";
-    return std::nullopt;
-  }
+  if (!NextLine(csv.text_, &csv.at_, &csv.line_, &header))
+    return Status::Error(source + ": empty: expected a header row naming " + expected + ", then rows of numbers");
   SplitCells(header, &csv.cells_);
   csv.header_size_ = csv.cells_.size();
   csv.header_ = csv.cells_;
   for (const std::string& name : columns) {
     const auto it = std::find(csv.cells_.begin(), csv.cells_.end(), name);
-    if (it == csv.cells_.end()) {
-      *error = csv.Where() + "header has no column '" + name + "': expected a header row naming " + expected +
-               " (by name, any order)";
-      return std::nullopt;
-    }
+    if (it == csv.cells_.end())
+      return Status::Error(csv.Where() + "header has no column '" + name + "': expected a header row naming " +
+                           expected + " (by name, any order)");
     csv.index_.push_back(static_cast<std::size_t>(it - csv.cells_.begin()));
   }
-  return csv;
+  *out = std::move(csv);
+  return Status::Ok();
 }
 
-bool NamedCsv::Next(std::vector<double>* values, std::string* error) {
-  error->clear();
+Status NamedCsv::Next(std::vector<double>* values, bool* got_row) {
+  *got_row = false;
   std::string_view line;
-  if (!NextLine(text_, &at_, &line_, &line)) return false;
+  if (!NextLine(text_, &at_, &line_, &line)) return Status::Ok();
   row_at_ = static_cast<std::size_t>(line.data() - text_.data());
   row_size_ = line.size();
   SplitCells(line, &cells_);
-  if (cells_.size() < header_size_) {
-    *error = Where() + "truncated row: " + std::to_string(cells_.size()) + " of " + std::to_string(header_size_) +
-             " columns";
-    return false;
-  }
+  if (cells_.size() < header_size_)
+    return Status::Error(Where() + "truncated row: " + std::to_string(cells_.size()) + " of " +
+                         std::to_string(header_size_) + " columns");
   values->resize(columns_.size());
   for (std::size_t k = 0; k < columns_.size(); ++k) {
     const std::string& cell = Cell(k);
     double& v = (*values)[k];
     const auto [end, ec] = std::from_chars(cell.data(), cell.data() + cell.size(), v);
-    if (ec != std::errc() || end != cell.data() + cell.size() || !std::isfinite(v)) {
-      *error = Where() + "column '" + columns_[k] + "': '" + cell + "': expected a finite number";
-      return false;
-    }
+    if (ec != std::errc() || end != cell.data() + cell.size() || !std::isfinite(v))
+      return Status::Error(Where() + "column '" + columns_[k] + "': '" + cell + "': expected a finite number");
   }
   if (increasing_) {
     const double now = (*values)[*increasing_];
     if (previous_ && !(now > *previous_)) {
       char before[32];
       std::snprintf(before, sizeof before, "%.9g", *previous_);
-      *error = Where() + "column '" + columns_[*increasing_] + "': " + Cell(*increasing_) + " after " + before +
-               ": expected strictly increasing " + increasing_what_;
-      return false;
+      return Status::Error(Where() + "column '" + columns_[*increasing_] + "': " + Cell(*increasing_) + " after " +
+                           before + ": expected strictly increasing " + increasing_what_);
     }
     previous_ = now;
   }
-  return true;
+  *got_row = true;
+  return Status::Ok();
 }
 
 const std::string* NamedCsv::CellNamed(const std::string& name) const {

@@ -9,21 +9,23 @@
 #include <utility>
 #include <vector>
 
+#include "common/status.h"
+
 namespace zerog {
 
 class NamedCsv {
  public:
-  // Finds `columns` in the header. `expected` says what the header should name, for the errors.
-  static std::optional<NamedCsv> Open(std::string text, const std::string& source,
-                                      const std::vector<std::string>& columns, const std::string& expected,
-                                      std::string* error);
+  // Finds `columns` in the header and sets *out (empty on an error). `expected` says what the header should name,
+  // for the errors.
+  static Status Open(std::string text, const std::string& source, const std::vector<std::string>& columns,
+                     const std::string& expected, std::optional<NamedCsv>* out);
 
   // From now on column k must strictly increase from row to row (`what` names it in the error: "time").
   void RequireIncreasing(std::size_t k, std::string what) { increasing_ = k, increasing_what_ = std::move(what); }
 
-  // The next row's values of the columns, in the order Open was given them; each a finite number. False at the
-  // end (`error` left empty) or at a bad row (`error` set).
-  bool Next(std::vector<double>* values, std::string* error);
+  // The next row's values of the columns, in the order Open was given them; each a finite number. *got_row is
+  // true when a good row was read, false at the end (Ok) and at a bad row (the error).
+  Status Next(std::vector<double>* values, bool* got_row);
 
   // "SOURCE:LINE: " of the row just read, and its cell under column k as written: for the caller's own checks.
   std::string Where() const;

@@ -186,8 +186,7 @@ Eigen::Vector3d Policy::Act(const State& state, const Disturbance& disturbance) 
 Status WritePolicy(const std::string& path, const pb::PolicySnapshot& snapshot) {
   std::string bytes;
   if (!snapshot.SerializeToString(&bytes)) return Status::Error("policy " + path + ": cannot serialize");
-  std::string error;
-  if (!WriteFileAtomically(path, bytes, &error)) return Status::Error("policy " + path + ": " + error);
+  if (Status s = WriteFileAtomically(path, bytes); !s.ok()) return Status::Error("policy " + path + ": " + s.message());
   return Status::Ok();
 }
 
@@ -202,8 +201,8 @@ Status ParsePolicy(const std::string& bytes, const std::string& path, pb::Policy
 }
 
 Status ReadPolicy(const std::string& path, pb::PolicySnapshot* snapshot) {
-  std::string bytes, error;
-  if (!ReadFile(path, &bytes, &error)) return Status::Error("policy " + path + ": " + error);
+  std::string bytes;
+  if (Status s = ReadFile(path, &bytes); !s.ok()) return Status::Error("policy " + path + ": " + s.message());
   return ParsePolicy(bytes, path, snapshot);
 }
 

@@ -6,7 +6,7 @@
 
 namespace zerog {
 
-bool ParseStates(const std::string& text, const std::string& source, std::vector<State>* out, std::string* error) {
+Status ParseStates(const std::string& text, const std::string& source, std::vector<State>* out) {
   std::vector<State> states;
   std::istringstream lines(text);
   std::string line;
@@ -37,19 +37,14 @@ bool ParseStates(const std::string& text, const std::string& source, std::vector
       }
       ++p;
     }
-    if (!ok || count != 6) {
-      *error = source + ":" + std::to_string(number) + ": '" + line +
-               "': expected 6 finite numbers x,y,vx,vy,theta,omega (SI units, radians)";
-      return false;
-    }
+    if (!ok || count != 6)
+      return Status::Error(source + ":" + std::to_string(number) + ": '" + line +
+                           "': expected 6 finite numbers x,y,vx,vy,theta,omega (SI units, radians)");
     states.push_back(s);
   }
-  if (states.empty()) {
-    *error = source + ": no state rows (expected lines of x,y,vx,vy,theta,omega)";
-    return false;
-  }
+  if (states.empty()) return Status::Error(source + ": no state rows (expected lines of x,y,vx,vy,theta,omega)");
   *out = std::move(states);
-  return true;
+  return Status::Ok();
 }
 
 }  // namespace zerog

@@ -1,5 +1,8 @@
 // The outcome of an operation that can be refused: ok, or the reason, naming what was wrong and what was expected.
-// Loading, reading and checking policies, snapshots and messages return it.
+//
+// The project's rule: a function that can refuse its input or fail returns Status, its outputs are out-parameters
+// (never a bool and an error string). Exceptions are only for a program's usage errors (cli::UsageError, ConfigError
+// from LoadConfig), for constructors, and for failures in the middle of a run that cannot return a value.
 #pragma once
 
 #include <string>

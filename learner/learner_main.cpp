@@ -58,7 +58,6 @@ int Run(const std::vector<std::string>& argv) {
   names.insert(zerog::ground::kPublishOptionNames.begin(), zerog::ground::kPublishOptionNames.end());
   const zerog::cli::Args args(argv, names, zerog::ground::kPublishSwitchNames);
   const zerog::pb::ExperimentConfig config = zerog::learner::RunConfigFromArgs(args);
-  std::string error;
 
   zerog::learner::ServerOptions options;
   options.bind = args.Require("bind");
@@ -90,11 +89,12 @@ int Run(const std::vector<std::string>& argv) {
   if (secret.has_value() != authorized.has_value())
     throw UsageError("--curve-secret and --curve-authorized: give both (CURVE) or neither (plain TCP)");
   if (secret) {
-    if (!zerog::ReadCurveKey(*secret, "secret key", &options.curve_secret_key, &error) ||
-        !zerog::ReadAuthorizedKeys(*authorized, &options.curve_authorized, &error))
-      throw UsageError(error);
+    if (const zerog::Status s = zerog::ReadCurveKey(*secret, "secret key", &options.curve_secret_key); !s.ok())
+      throw UsageError(s.message());
+    if (const zerog::Status s = zerog::ReadAuthorizedKeys(*authorized, &options.curve_authorized); !s.ok())
+      throw UsageError(s.message());
   }
-  if (!options.IsValid(&error)) throw UsageError(error);
+  if (const zerog::Status s = options.IsValid(); !s.ok()) throw UsageError(s.message());
   // The PPO update and the evaluation; the workers wait for the update (on-policy), so their cores are free.
   const unsigned threads =
       static_cast<unsigned>(args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));

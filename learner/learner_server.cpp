@@ -70,26 +70,25 @@ void Log(const char* fmt, const std::string& a, const std::string& b = "") {
 
 }  // namespace
 
-bool ServerOptions::IsValid(std::string* error) const {
-  if (bind.empty()) *error = "bind: empty endpoint";
-  else if (!(worker_timeout_s > 0)) *error = "worker_timeout_s: expected > 0";
-  else if (!(heartbeat_interval_s > 0) || heartbeat_interval_s >= worker_timeout_s)
-    *error = "heartbeat_interval_s: expected > 0 and < worker_timeout_s";
-  else if (max_message_bytes != 0 && (max_message_bytes < 1024 || max_message_bytes > kMaxMessageBytes))
-    *error = "max_message_bytes: " + std::to_string(max_message_bytes) + ", expected 1024.." +
-             std::to_string(kMaxMessageBytes) + " (1 GiB), or 0 for the config's largest episode";
-  else if (max_workers < 1 || max_workers > 65536) *error = "max_workers: expected 1..65536";
-  else if (!(backup_factor == 0 || (backup_factor >= 1 && backup_factor <= 100)))
-    *error = "backup_factor: expected 0 (no backup tasks) or 1..100";
-  else if (!(backup_slack_s >= 0 && backup_slack_s <= 3600)) *error = "backup_slack_s: expected 0..3600 s";
-  else if (!curve_secret_key.empty() && !IsZ85Key(curve_secret_key))
-    *error = "curve_secret_key: expected 40 Z85 characters";
-  else if (!curve_secret_key.empty() && curve_authorized.empty())
-    *error = "curve_authorized: expected at least one worker public key";
-  else if (!std::all_of(curve_authorized.begin(), curve_authorized.end(), [](const auto& k) { return IsZ85Key(k); }))
-    *error = "curve_authorized: expected keys of 40 Z85 characters";
-  else return true;
-  return false;
+Status ServerOptions::IsValid() const {
+  if (bind.empty()) return Status::Error("bind: empty endpoint");
+  if (!(worker_timeout_s > 0)) return Status::Error("worker_timeout_s: expected > 0");
+  if (!(heartbeat_interval_s > 0) || heartbeat_interval_s >= worker_timeout_s)
+    return Status::Error("heartbeat_interval_s: expected > 0 and < worker_timeout_s");
+  if (max_message_bytes != 0 && (max_message_bytes < 1024 || max_message_bytes > kMaxMessageBytes))
+    return Status::Error("max_message_bytes: " + std::to_string(max_message_bytes) + ", expected 1024.." +
+                         std::to_string(kMaxMessageBytes) + " (1 GiB), or 0 for the config's largest episode");
+  if (max_workers < 1 || max_workers > 65536) return Status::Error("max_workers: expected 1..65536");
+  if (!(backup_factor == 0 || (backup_factor >= 1 && backup_factor <= 100)))
+    return Status::Error("backup_factor: expected 0 (no backup tasks) or 1..100");
+  if (!(backup_slack_s >= 0 && backup_slack_s <= 3600)) return Status::Error("backup_slack_s: expected 0..3600 s");
+  if (!curve_secret_key.empty() && !IsZ85Key(curve_secret_key))
+    return Status::Error("curve_secret_key: expected 40 Z85 characters");
+  if (!curve_secret_key.empty() && curve_authorized.empty())
+    return Status::Error("curve_authorized: expected at least one worker public key");
+  if (!std::all_of(curve_authorized.begin(), curve_authorized.end(), [](const auto& k) { return IsZ85Key(k); }))
+    return Status::Error("curve_authorized: expected keys of 40 Z85 characters");
+  return Status::Ok();
 }
 
 std::string ServerCounters::BriefReport() const {
@@ -107,23 +106,19 @@ std::string ServerCounters::BriefReport() const {
   return buf;
 }
 
-bool ValidatePeerTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, std::uint64_t max_steps,
-                            int observation_size, std::string* error) {
-  if (static_cast<std::uint64_t>(t.reward_size()) > max_steps) {
-    if (error)
-      *error = std::to_string(t.reward_size()) + " steps, more than the time limit allows (" +
-               std::to_string(max_steps) + " = success.train_time_limit_s / control_period_s)";
-    return false;
-  }
-  return ValidateTrajectory(t, params, observation_size, error);
+Status ValidatePeerTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, std::uint64_t max_steps,
+                              int observation_size) {
+  if (static_cast<std::uint64_t>(t.reward_size()) > max_steps)
+    return Status::Error(std::to_string(t.reward_size()) + " steps, more than the time limit allows (" +
+                         std::to_string(max_steps) + " = success.train_time_limit_s / control_period_s)");
+  return ValidateTrajectory(t, params, observation_size);
 }
 
 class LearnerServer::Impl {
  public:
   Impl(const pb::ExperimentConfig& config, const ServerOptions& options)
       : config_(config), options_(options), socket_(context_, zmq::socket_type::router) {
-    std::string error;
-    if (!options_.IsValid(&error)) throw std::invalid_argument("learner server: " + error);
+    if (const Status s = options_.IsValid(); !s.ok()) throw std::invalid_argument("learner server: " + s.message());
     max_steps_ = TrainingStepLimit(config_);
     if (max_steps_ < 1 || max_steps_ > kMaxEpisodeSteps)
       throw std::invalid_argument("learner server: success.train_time_limit_s / control_period_s = " +
@@ -514,11 +509,12 @@ class LearnerServer::Impl {
       return;
     }
     // Checked before anything else, so that a bad episode is rejected whether or not another copy came first.
-    std::string error;
-    if (!ValidatePeerTrajectory(t, config_.ppo(), max_steps_, ObservationSize(config_.observation()), &error)) {
+    if (const Status valid =
+            ValidatePeerTrajectory(t, config_.ppo(), max_steps_, ObservationSize(config_.observation()));
+        !valid.ok()) {
       ++counters_.invalid_trajectories;
-      Log("rejected a trajectory from %s: %s", PeerName(id), error + " [invalid trajectory]");
-      SendReject(id, pb::INVALID_TRAJECTORY, error);
+      Log("rejected a trajectory from %s: %s", PeerName(id), valid.message() + " [invalid trajectory]");
+      SendReject(id, pb::INVALID_TRAJECTORY, valid.message());
       return;  // its episode stays outstanding and is reassigned if the worker dies or is late
     }
     const std::uint64_t k = t.episode_index();

@@ -26,6 +26,7 @@
 #include <string>
 #include <vector>
 
+#include "common/status.h"
 #include "experiment.pb.h"
 #include "learner/batch_source.h"
 #include "policy.pb.h"
@@ -44,7 +45,7 @@ struct ServerOptions {
   double backup_slack_s = 0.25;        // absorbs scheduling noise (a busy machine stalls a process ~0.1 s)
   std::string curve_secret_key;                // Z85; empty: no CURVE (plain TCP)
   std::vector<std::string> curve_authorized;   // Z85 public keys of the workers let in
-  bool IsValid(std::string* error) const;
+  Status IsValid() const;  // Ok, or the first option out of range and what it must be
 };
 
 struct ServerCounters {
@@ -68,8 +69,8 @@ struct ServerCounters {
 
 // A worker's episode as the learner takes it: at most the training time limit's steps (max_steps =
 // success.train_time_limit_s / control_period_s), then ValidateTrajectory's shapes and finite values.
-bool ValidatePeerTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, std::uint64_t max_steps,
-                            int observation_size, std::string* error);
+Status ValidatePeerTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, std::uint64_t max_steps,
+                              int observation_size);
 
 class LearnerServer {
  public:

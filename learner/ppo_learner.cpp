@@ -82,11 +82,8 @@ bool BootstrapsValue(const pb::Trajectory& t, const pb::PpoParams& params) {
   return t.success() ? params.success_is_truncation() : t.truncated();
 }
 
-bool ValidateTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, int n_obs, std::string* error) {
-  auto fail = [&](const std::string& m) {
-    if (error) *error = m;
-    return false;
-  };
+Status ValidateTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, int n_obs) {
+  auto fail = [](std::string m) { return Status::Error(std::move(m)); };
   const int steps = t.reward_size();
   if (steps == 0) return fail("no steps");
   if (t.observation_size() != static_cast<std::int64_t>(n_obs) * steps)
@@ -105,7 +102,7 @@ bool ValidateTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, in
   if (!AllFinite(t.observation()) || !AllFinite(t.action()) || !AllFinite(t.log_prob()) || !AllFinite(t.reward()) ||
       !AllFinite(t.final_observation()))
     return fail("non-finite value in observation, action, log_prob, reward or final_observation");
-  return true;
+  return Status::Ok();
 }
 
 std::string UpdateSummary::BriefReport() const {
@@ -134,7 +131,7 @@ class PpoLearner::Impl {
   void Reserve(int samples, int episodes);
   double MeasureKl(int n);
   pb::LearnerCheckpoint ToCheckpoint() const;
-  bool FromCheckpoint(const pb::LearnerCheckpoint& c, const std::string& path, std::string* error);
+  Status FromCheckpoint(const pb::LearnerCheckpoint& c, const std::string& path);
 
   LearnerOptions options;
   std::mt19937_64 rng;  // initialization, then minibatch shuffling
@@ -182,10 +179,9 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
   used.reserve(batch.size());
   int samples = 0;
   for (const pb::Trajectory& t : batch) {
-    std::string error;
-    if (!ValidateTrajectory(t, p, n_obs, &error)) {
+    if (const Status valid = ValidateTrajectory(t, p, n_obs); !valid.ok()) {
       if (s.rejected_episodes++ == 0)
-        s.message = "worker " + Str(t.worker()) + " episode " + Str(t.episode_index()) + ": " + error;
+        s.message = "worker " + Str(t.worker()) + " episode " + Str(t.episode_index()) + ": " + valid.message();
       continue;
     }
     used.push_back(&t);
@@ -344,11 +340,8 @@ pb::LearnerCheckpoint PpoLearner::Impl::ToCheckpoint() const {
   return c;
 }
 
-bool PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std::string& path, std::string* error) {
-  auto fail = [&](const std::string& m) {
-    if (error) *error = "checkpoint " + path + ": " + m;
-    return false;
-  };
+Status PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std::string& path) {
+  auto fail = [&](const std::string& m) { return Status::Error("checkpoint " + path + ": " + m); };
   if (c.format_version() != kCheckpointFormatVersion)
     return fail("format_version " + Str(c.format_version()) + ", expected " + Str(kCheckpointFormatVersion));
   auto same_sizes = [](const auto& stored, const std::vector<int>& expected) {
@@ -414,12 +407,11 @@ bool PpoLearner::Impl::FromCheckpoint(const pb::LearnerCheckpoint& c, const std:
   last_success_rate = c.last_success_rate();
   last_mean_return = c.last_mean_return();
   last_kl = c.last_kl();
-  return true;
+  return Status::Ok();
 }
 
 PpoLearner::PpoLearner(const LearnerOptions& options) {
-  std::string error;
-  if (!ValidatePpoParams(options.ppo, &error)) throw std::invalid_argument(error);
+  if (const Status s = ValidatePpoParams(options.ppo); !s.ok()) throw std::invalid_argument(s.message());
   for (float a : options.action_scale)
     if (!(a > 0) || !std::isfinite(a)) throw std::invalid_argument("action_scale: every entry must be finite and > 0");
   impl_ = std::make_unique<Impl>(options);
@@ -474,34 +466,23 @@ pb::PolicySnapshot PpoLearner::Snapshot() const {
   return s;
 }
 
-bool PpoLearner::SaveCheckpoint(const std::string& path, std::string* error) const {
+Status PpoLearner::SaveCheckpoint(const std::string& path) const {
   std::string payload;
-  if (!impl_->ToCheckpoint().SerializeToString(&payload)) {
-    if (error) *error = "checkpoint " + path + ": cannot serialize";
-    return false;
-  }
+  if (!impl_->ToCheckpoint().SerializeToString(&payload))
+    return Status::Error("checkpoint " + path + ": cannot serialize");
   std::string bytes(kCheckpointMagic, sizeof kCheckpointMagic);
   PutU64(&bytes, payload.size());
   PutU64(&bytes, Fnv1a(payload));
   bytes += payload;
-  std::string write_error;
-  if (!WriteFileAtomically(path, bytes, &write_error)) {
-    if (error) *error = "checkpoint " + path + ": " + write_error;
-    return false;
-  }
-  return true;
+  if (const Status s = WriteFileAtomically(path, bytes); !s.ok())
+    return Status::Error("checkpoint " + path + ": " + s.message());
+  return Status::Ok();
 }
 
-bool PpoLearner::LoadCheckpoint(const std::string& path, std::string* error) {
-  auto fail = [&](const std::string& m) {
-    if (error) *error = "checkpoint " + path + ": " + m;
-    return false;
-  };
-  std::string bytes, read_error;
-  if (!ReadFile(path, &bytes, &read_error)) {
-    if (error) *error = "checkpoint " + path + ": " + read_error;
-    return false;
-  }
+Status PpoLearner::LoadCheckpoint(const std::string& path) {
+  auto fail = [&](const std::string& m) { return Status::Error("checkpoint " + path + ": " + m); };
+  std::string bytes;
+  if (const Status s = ReadFile(path, &bytes); !s.ok()) return fail(s.message());
   if (bytes.size() < kHeaderSize || !std::equal(kCheckpointMagic, kCheckpointMagic + 8, bytes.begin()))
     return fail("not a zerog learner checkpoint (missing header; " + Str(bytes.size()) + " bytes)");
   const std::uint64_t length = GetU64(std::string_view(bytes).substr(8, 8));
@@ -516,7 +497,7 @@ bool PpoLearner::LoadCheckpoint(const std::string& path, std::string* error) {
   pb::LearnerCheckpoint c;
   if (!c.ParseFromArray(payload.data(), static_cast<int>(payload.size())))
     return fail("corrupt: the data does not parse as a LearnerCheckpoint");
-  return impl_->FromCheckpoint(c, path, error);
+  return impl_->FromCheckpoint(c, path);
 }
 
 Eigen::Vector3f PpoLearner::ActorMean(const Observation& raw) {

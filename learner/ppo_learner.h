@@ -26,6 +26,7 @@
 
 #include "experiment.pb.h"
 #include "common/observation.h"
+#include "common/status.h"
 #include "policy.pb.h"
 #include "trajectory.pb.h"
 
@@ -50,11 +51,9 @@ LearnerOptions OptionsFromConfig(const pb::ExperimentConfig& config, std::string
 // ended in success while params.success_is_truncation is set. Otherwise its terminal value is 0.
 bool BootstrapsValue(const pb::Trajectory& trajectory, const pb::PpoParams& params);
 
-// Checks one episode's shapes and values (and the final observation where it bootstraps); on failure sets
-// *error to what is wrong.
-// observation_size: ObservationSize of the run's observation kind.
-bool ValidateTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, int observation_size,
-                        std::string* error);
+// Checks one episode's shapes and values (and the final observation where it bootstraps); the error says what
+// is wrong. observation_size: ObservationSize of the run's observation kind.
+Status ValidateTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, int observation_size);
 
 struct UpdateSummary {
   bool updated = false;        // false: no usable episode in the batch (see message)
@@ -93,10 +92,10 @@ class PpoLearner {
   pb::PolicySnapshot Snapshot() const;
 
   // Atomic write (temp + fsync + rename). Load restores every parameter, optimizer moment, counter and
-  // the RNG; on failure it returns false, leaves the learner unchanged and names the file and the problem.
+  // the RNG; on failure it leaves the learner unchanged and the error names the file and the problem.
   // A checkpoint trained under another config_hash is refused (when both this learner's and its are set).
-  bool SaveCheckpoint(const std::string& path, std::string* error) const;
-  bool LoadCheckpoint(const std::string& path, std::string* error);
+  Status SaveCheckpoint(const std::string& path) const;
+  Status LoadCheckpoint(const std::string& path);
 
   // The actor's Gaussian mean for a raw observation (normalization included).
   Eigen::Vector3f ActorMean(const Observation& raw_observation);

@@ -63,14 +63,17 @@ std::optional<double> FiniteCell(const std::string* cell) {
 
 // The rows up to the first that is not one (a last line cut short by a crash), or why the file is no metrics.csv.
 Status ReadMetrics(const std::string& path, std::vector<MetricsRow>* rows) {
-  std::string text, error;
-  if (!ReadFile(path, &text, &error)) return Status::Error(error);
-  auto csv = NamedCsv::Open(std::move(text), path, {"update", "episodes", "success_rate"},
-                            "update, episodes, success_rate, mean_return, ... (the metrics.csv zerog train writes)",
-                            &error);
-  if (!csv) return Status::Error(error);
+  std::string text;
+  if (Status s = ReadFile(path, &text); !s.ok()) return s;
+  std::optional<NamedCsv> csv;
+  if (Status s = NamedCsv::Open(std::move(text), path, {"update", "episodes", "success_rate"},
+                                "update, episodes, success_rate, mean_return, ... (the metrics.csv zerog train writes)",
+                                &csv);
+      !s.ok())
+    return s;
   rows->clear();
-  for (std::vector<double> v; csv->Next(&v, &error);) {
+  std::vector<double> v;
+  for (bool got_row = false; csv->Next(&v, &got_row).ok() && got_row;) {
     MetricsRow row;
     row.text = std::string(csv->Row());
     row.update = static_cast<std::uint64_t>(v[0]);
@@ -196,22 +199,22 @@ pb::ExperimentConfig RunConfigFromArgs(const cli::Args& args) {
   pb::ExperimentConfig config = LoadConfig(args.Require("config"));
   if (args.Get("episodes")) config.mutable_ppo()->set_total_episodes(args.GetUint("episodes", 0));
   if (args.Get("seed")) config.set_seed(args.GetUint("seed", 0));
-  std::string error;
   if (const auto file = args.Get("calibration")) {
     pb::Calibration calibration;
-    if (!ReadCalibration(*file, &calibration, &error) || !ApplyCalibration(calibration, &config, &error))
-      throw cli::UsageError("--calibration: " + error);
+    Status applied = ReadCalibration(*file, &calibration);
+    if (applied.ok()) applied = ApplyCalibration(calibration, &config);
+    if (!applied.ok()) throw cli::UsageError("--calibration: " + applied.message());
   }
-  if (!ValidateConfig(config, &error)) throw cli::UsageError(error);
+  if (const Status s = ValidateConfig(config); !s.ok()) throw cli::UsageError(s.message());
   return config;
 }
 
 TrainingSession::TrainingSession(const std::string& out, const pb::ExperimentConfig& config, unsigned threads)
     : out_(out), config_(CheckedConfig(out, config)), learner_(LearnerOptionsFor(config_, threads)) {
   const std::string checkpoint_path = (fs::path(out_) / "checkpoint.pb").string();
-  std::string error;
   if (fs::exists(checkpoint_path)) {
-    if (!learner_.LoadCheckpoint(checkpoint_path, &error)) throw std::runtime_error("cannot resume: " + error);
+    if (const Status s = learner_.LoadCheckpoint(checkpoint_path); !s.ok())
+      throw std::runtime_error("cannot resume: " + s.message());
     std::printf("resuming %s at update %llu, episode %llu\n", out_.c_str(),
                 static_cast<unsigned long long>(learner_.update_count()),
                 static_cast<unsigned long long>(learner_.episode_count()));
@@ -311,8 +314,8 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
 
   const bool last = learner_.episode_count() >= total;
   if (learner_.update_count() % ppo.checkpoint_every() == 0 || last) {
-    std::string error;
-    if (!learner_.SaveCheckpoint((out / "checkpoint.pb").string(), &error)) throw std::runtime_error(error);
+    if (const Status s = learner_.SaveCheckpoint((out / "checkpoint.pb").string()); !s.ok())
+      throw std::runtime_error(s.message());
   }
   const double eta = wall / std::max<std::uint64_t>(episodes_this_session_, 1) * (total - learner_.episode_count());
   std::printf("update %4llu  episodes %6llu/%llu  success %5.1f%%  return %8.4f  kl %.2e  clip %.3f  lr %.2e  "

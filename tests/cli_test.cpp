@@ -58,7 +58,7 @@ TEST(ZerogCli, MpcPrintsTheSolutionForEachRow) {
   states_in[1] = State::Zero();
   for (int k = 0; k < 2; ++k) {
     MpcSolution sol;
-    ASSERT_TRUE(mpc.Solve(states_in[k], &sol));
+    ASSERT_TRUE(mpc.Solve(states_in[k], &sol).ok());
     const std::vector<double> printed = Numbers(rows[k]);
     ASSERT_EQ(printed.size(), 9u) << rows[k];
     for (int i = 0; i < 3; ++i) EXPECT_NEAR(printed[i], sol.input_body[i], 1e-8) << "row " << k << " column " << i;

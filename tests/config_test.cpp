@@ -17,8 +17,9 @@ namespace zerog {
 namespace {
 
 std::string PaperText() {
-  std::string text, error;
-  EXPECT_TRUE(ReadFile(testing::PaperConfigPath(), &text, &error)) << error;
+  std::string text;
+  const Status status = ReadFile(testing::PaperConfigPath(), &text);
+  EXPECT_TRUE(status.ok()) << status.message();
   return text;
 }
 
@@ -41,8 +42,8 @@ TEST(Config, PaperConfigLoadsAndValidates) {
   EXPECT_EQ(config.name(), "paper");
   EXPECT_DOUBLE_EQ(config.ppo().gamma(), 0.98);
   EXPECT_EQ(config.mpc().horizon_steps(), 100u);
-  std::string error;
-  EXPECT_TRUE(ValidateConfig(config, &error)) << error;
+  const Status status = ValidateConfig(config);
+  EXPECT_TRUE(status.ok()) << status.message();
 }
 
 TEST(Config, UnknownFieldIsAnErrorWithItsLine) {
@@ -113,8 +114,9 @@ TEST(Config, TrainingHoldMustFitTheTrainingTimeLimit) {
 }
 
 TEST(Config, TheDeadNozzleTestNeedsAMemory) {
-  std::string text, error;
-  ASSERT_TRUE(ReadFile(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt", &text, &error)) << error;
+  std::string text;
+  const Status status = ReadFile(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs/lab-floor.pbtxt", &text);
+  ASSERT_TRUE(status.ok()) << status.message();
   const std::string from = "failed_nozzle_memory_s: 5";
   ASSERT_NE(text.find(from), std::string::npos);
   text.replace(text.find(from), from.size(), "failed_nozzle_memory_s: 0");

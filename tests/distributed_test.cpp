@@ -654,8 +654,8 @@ TEST(DistributedBounds, AWorkerRefusesAbsurdWelcomesAndAssignmentsAndKeepsWorkin
   ASSERT_TRUE(t) << worker->log();
   EXPECT_EQ(t->trajectory().episode_index(), 7u);
   EXPECT_EQ(t->trajectory().policy_version(), 0u);
-  std::string error;
-  EXPECT_TRUE(learner::ValidateTrajectory(t->trajectory(), config.ppo(), kPaperObservationSize, &error)) << error;
+  const Status status = learner::ValidateTrajectory(t->trajectory(), config.ppo(), kPaperObservationSize);
+  EXPECT_TRUE(status.ok()) << status.message();
   const auto beat = fake.Await(pb::Envelope::kHeartbeat);
   ASSERT_TRUE(beat) << worker->log();
   EXPECT_EQ(beat->heartbeat().assignments_received(), 4u);
@@ -686,9 +686,11 @@ std::vector<std::string> WorkerCurve(const std::string& learner_keys, const std:
 TEST(DistributedCurve, KeygenWritesMatchingZ85KeypairsWithPrivateSecrets) {
   const std::string dir = Keygen(TempDir("curve_keygen") + "/keys");
   for (const char* role : {"learner", "worker"}) {
-    std::string secret, pub, error;
-    ASSERT_TRUE(ReadCurveKey(dir + "/" + role + ".key", "secret key", &secret, &error)) << error;
-    ASSERT_TRUE(ReadCurveKey(dir + "/" + role + ".pub", "public key", &pub, &error)) << error;
+    std::string secret, pub;
+    Status status = ReadCurveKey(dir + "/" + role + ".key", "secret key", &secret);
+    ASSERT_TRUE(status.ok()) << status.message();
+    status = ReadCurveKey(dir + "/" + role + ".pub", "public key", &pub);
+    ASSERT_TRUE(status.ok()) << status.message();
     char derived[41] = {};
     ASSERT_EQ(zmq_curve_public(derived, secret.c_str()), 0);
     EXPECT_EQ(pub, derived) << role;
@@ -724,8 +726,9 @@ TEST(DistributedCurve, AuthorizedWorkerCompletesTheRunAndAnotherKeyIsRefused) {
   std::smatch m;
   ASSERT_TRUE(std::regex_search(log, m, std::regex("refused handshakes ([0-9]+)"))) << log;
   EXPECT_GE(std::stoi(m[1]), 1) << log;
-  std::string bad_pub, error;
-  ASSERT_TRUE(ReadCurveKey(bad + "/worker.pub", "public key", &bad_pub, &error)) << error;
+  std::string bad_pub;
+  const Status status = ReadCurveKey(bad + "/worker.pub", "public key", &bad_pub);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_NE(log.find("public key " + bad_pub + " is not authorized"), std::string::npos) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
   // The intruder never got a Welcome and is still knocking: stopped like any worker.

@@ -483,8 +483,8 @@ TEST(Edge, ExcitationFlightLogFitsTheSimulatedPlatform) {
                          "/calibration.pbtxt --mass-kg " + std::to_string(truth.mass_kg));
   ASSERT_EQ(fit.code, 0) << fit.out << ReadText(dir + "/edge.log");
   pb::Calibration c;
-  std::string error;
-  ASSERT_TRUE(ReadCalibration(dir + "/calibration.pbtxt", &c, &error)) << error;
+  const Status status = ReadCalibration(dir + "/calibration.pbtxt", &c);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_NEAR(c.inertia_kgm2().value() / truth.inertia_kgm2, 1, 0.02) << fit.out;
   const Eigen::Vector2d tilt_deg(RadToDeg(std::asin(truth.tilt_accel_mps2.x() / kGravityMps2)),
                                  RadToDeg(std::asin(truth.tilt_accel_mps2.y() / kGravityMps2)));  // g sin(beta)

@@ -15,13 +15,14 @@ TEST(FuzzRegression, ValveEventsWithAHugeTimeWriteBackAndReadAgain) {
   const std::string text = testing::ReadText(std::string(ZEROG_SOURCE_DIR) +
                                              "/tests/fuzz/regressions/valve_events_huge_time.csv");
   std::vector<ValveEvent> events;
-  std::string error;
-  ASSERT_TRUE(sysid::ParseValveEvents(text, "valve_events_huge_time.csv", &events, &error)) << error;
+  Status status = sysid::ParseValveEvents(text, "valve_events_huge_time.csv", &events);
+  ASSERT_TRUE(status.ok()) << status.message();
   const std::vector<ValveEvent> huge = {{1e70, 3, true}, {2e300, 7, false}};
   for (const auto& input : {events, huge}) {
     const std::string written = ValveEventsCsv(input);
     std::vector<ValveEvent> again;
-    ASSERT_TRUE(sysid::ParseValveEvents(written, "written", &again, &error)) << error;
+    status = sysid::ParseValveEvents(written, "written", &again);
+    ASSERT_TRUE(status.ok()) << status.message();
     ASSERT_EQ(again.size(), input.size());
     for (std::size_t i = 0; i < input.size(); ++i) {
       EXPECT_EQ(again[i].nozzle, input[i].nozzle);

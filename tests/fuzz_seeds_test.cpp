@@ -32,18 +32,18 @@ TEST(FuzzSeeds, TextSeedsAreAccepted) {
   for (const auto& path : Seeds("config")) EXPECT_NO_THROW(LoadConfig(path)) << path;
   for (const auto& path : Seeds("calibration")) {
     pb::Calibration c;
-    std::string error;
-    EXPECT_TRUE(ReadCalibration(path, &c, &error)) << error;
+    const Status status = ReadCalibration(path, &c);
+    EXPECT_TRUE(status.ok()) << status.message();
   }
   for (const auto& path : Seeds("states_csv")) {
     std::vector<State> states;
-    std::string error;
-    EXPECT_TRUE(ParseStates(testing::ReadText(path), path, &states, &error)) << error;
+    const Status status = ParseStates(testing::ReadText(path), path, &states);
+    EXPECT_TRUE(status.ok()) << status.message();
   }
   for (const auto& path : Seeds("recording_csv")) {
     sysid::Recording r;
-    std::string error;
-    EXPECT_TRUE(sysid::ReadRecording(path, &r, &error)) << error;
+    const Status status = sysid::ReadRecording(path, &r);
+    EXPECT_TRUE(status.ok()) << status.message();
   }
   for (const auto& path : Seeds("telemetry_log")) EXPECT_NO_THROW(edge::EpisodeFromTelemetryLog(path, 0.1)) << path;
 }
@@ -54,9 +54,9 @@ TEST(FuzzSeeds, MessageSeedsAreAccepted) {
     pb::Envelope e;
     ASSERT_TRUE(e.ParseFromString(testing::ReadText(path))) << path;
     EXPECT_EQ(e.protocol_version(), pb::PROTOCOL_V1) << path;
-    std::string error;
     if (e.has_trajectory()) {
-      EXPECT_TRUE(learner::ValidateTrajectory(e.trajectory(), config.ppo(), kPaperObservationSize, &error)) << error;
+      const Status status = learner::ValidateTrajectory(e.trajectory(), config.ppo(), kPaperObservationSize);
+      EXPECT_TRUE(status.ok()) << status.message();
     }
   }
   for (const auto& path : Seeds("worker_message")) {
@@ -66,8 +66,8 @@ TEST(FuzzSeeds, MessageSeedsAreAccepted) {
     ASSERT_TRUE(e.ParseFromString(bytes.substr(1))) << path;
     EXPECT_EQ(e.protocol_version(), pb::PROTOCOL_V1) << path;
     if (e.has_welcome()) {
-      std::string error;
-      EXPECT_TRUE(ValidateConfig(e.welcome().config(), &error)) << error;
+      const Status status = ValidateConfig(e.welcome().config());
+      EXPECT_TRUE(status.ok()) << status.message();
       EXPECT_TRUE(ValidatePolicySnapshot(e.welcome().policy()).ok()) << path;
     }
     if (e.has_policy()) {

@@ -127,9 +127,11 @@ TEST(PpoLearner, UpdateIsTheSameForAnyThreadCount) {
     const int updates = checkpoints.size() == 2 ? 2 : 3;
     for (int u = 0; u < updates; ++u) ASSERT_TRUE(learner.Update(BanditBatch(learner, rng, 5120)).updated);
     const std::string path = TempPath("threads" + std::to_string(checkpoints.size()) + ".pb");
-    std::string error, bytes;
-    ASSERT_TRUE(learner.SaveCheckpoint(path, &error)) << error;
-    ASSERT_TRUE(ReadFile(path, &bytes, &error)) << error;
+    std::string bytes;
+    Status status = learner.SaveCheckpoint(path);
+    ASSERT_TRUE(status.ok()) << status.message();
+    status = ReadFile(path, &bytes);
+    ASSERT_TRUE(status.ok()) << status.message();
     checkpoints.push_back(bytes);
   }
   EXPECT_EQ(checkpoints[0], checkpoints[1]);
@@ -222,9 +224,9 @@ TEST(PpoLearner, RefusesWhatTheConfigRefusesWithTheSameMessage) {
   for (const auto& [change, message] : cases) {
     pb::ExperimentConfig config = testing::PaperConfig();
     change(config.mutable_ppo());
-    std::string config_error;
-    EXPECT_FALSE(ValidateConfig(config, &config_error)) << message;
-    EXPECT_EQ(config_error, message);
+    const Status status = ValidateConfig(config);
+    EXPECT_FALSE(status.ok()) << message;
+    EXPECT_EQ(status.message(), message);
     try {
       PpoLearner learner(OptionsFromConfig(config, "hash"));
       ADD_FAILURE() << "the learner accepted what the config refuses: " << message;
@@ -236,8 +238,8 @@ TEST(PpoLearner, RefusesWhatTheConfigRefusesWithTheSameMessage) {
 
 TEST(PpoLearner, AcceptsThePaperConfig) {
   const pb::ExperimentConfig config = testing::PaperConfig();
-  std::string error;
-  EXPECT_TRUE(ValidatePpoParams(config.ppo(), &error)) << error;
+  const Status status = ValidatePpoParams(config.ppo());
+  EXPECT_TRUE(status.ok()) << status.message();
   const LearnerOptions o = OptionsFromConfig(config, "hash");
   EXPECT_EQ(o.action_scale[2], static_cast<float>(config.limits().torque_nm()));
   PpoLearner learner(o);
@@ -355,12 +357,13 @@ TEST(Checkpoint, RoundTripRestoresEveryParameterCounterAndTheRng) {
   std::mt19937_64 rng(5);
   for (int u = 0; u < 2; ++u) a.Update(BanditBatch(a, rng, 128));
   const std::string path = TempPath("learner.ckpt");
-  std::string error;
-  ASSERT_TRUE(a.SaveCheckpoint(path, &error)) << error;
+  Status status = a.SaveCheckpoint(path);
+  ASSERT_TRUE(status.ok()) << status.message();
 
   PpoLearner b(Options(BanditParams(), 99));  // other seed: other weights and RNG until loaded
   ASSERT_NE(a.actor_parameters(), b.actor_parameters());
-  ASSERT_TRUE(b.LoadCheckpoint(path, &error)) << error;
+  status = b.LoadCheckpoint(path);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_EQ(a.actor_parameters(), b.actor_parameters());
   EXPECT_EQ(a.critic_parameters(), b.critic_parameters());
   EXPECT_EQ(a.log_std(), b.log_std());
@@ -371,7 +374,8 @@ TEST(Checkpoint, RoundTripRestoresEveryParameterCounterAndTheRng) {
   EXPECT_EQ(a.policy_version(), b.policy_version());
   EXPECT_EQ(a.Snapshot().SerializeAsString(), b.Snapshot().SerializeAsString());  // normalizer too
   // Saved again, the state is byte-identical: Adam moments, normalizer accumulators and RNG included.
-  ASSERT_TRUE(b.SaveCheckpoint(TempPath("again.ckpt"), &error)) << error;
+  status = b.SaveCheckpoint(TempPath("again.ckpt"));
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_EQ(ReadBytes(path), ReadBytes(TempPath("again.ckpt")));
   // And both go on identically: the same shuffles and the same steps.
   std::mt19937_64 rng_a(6), rng_b(6);
@@ -384,29 +388,35 @@ TEST(Checkpoint, RoundTripRestoresEveryParameterCounterAndTheRng) {
 TEST(Checkpoint, TruncatedGarbageCorruptOrMissingFilesGiveAClearErrorAndChangeNothing) {
   PpoLearner a(Options(BanditParams()));
   const std::string path = TempPath("learner.ckpt");
-  std::string error;
-  ASSERT_TRUE(a.SaveCheckpoint(path, &error)) << error;
+  Status status = a.SaveCheckpoint(path);
+  ASSERT_TRUE(status.ok()) << status.message();
   const std::string bytes = ReadBytes(path);
   PpoLearner b(Options(BanditParams(), 2));
   const Eigen::VectorXf before = b.actor_parameters();
 
   WriteBytes(path, bytes.substr(0, bytes.size() / 2));
-  EXPECT_FALSE(b.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("checkpoint " + path + ": truncated: the header promises"), std::string::npos) << error;
+  status = b.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("checkpoint " + path + ": truncated: the header promises"), std::string::npos)
+      << status.message();
 
   WriteBytes(path, "this is not a checkpoint at all, just some text that is long enough");
-  EXPECT_FALSE(b.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("checkpoint " + path + ": not a zerog learner checkpoint"), std::string::npos) << error;
+  status = b.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("checkpoint " + path + ": not a zerog learner checkpoint"), std::string::npos)
+      << status.message();
 
   std::string flipped = bytes;
   flipped[flipped.size() / 2] ^= 0x5a;
   WriteBytes(path, flipped);
-  EXPECT_FALSE(b.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("corrupt: checksum mismatch"), std::string::npos) << error;
+  status = b.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("corrupt: checksum mismatch"), std::string::npos) << status.message();
 
-  EXPECT_FALSE(b.LoadCheckpoint(TempPath("missing.ckpt"), &error));
-  EXPECT_NE(error.find("missing.ckpt: cannot open"), std::string::npos) << error;
-  EXPECT_NE(error.find("No such file"), std::string::npos) << error;
+  status = b.LoadCheckpoint(TempPath("missing.ckpt"));
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("missing.ckpt: cannot open"), std::string::npos) << status.message();
+  EXPECT_NE(status.message().find("No such file"), std::string::npos) << status.message();
 
   EXPECT_EQ(b.actor_parameters(), before);
   EXPECT_EQ(b.update_count(), 0u);
@@ -428,37 +438,43 @@ std::string Envelope(const std::string& payload) {
 TEST(Checkpoint, MismatchedShapesOrConfigAreRejectedByName) {
   PpoLearner a(Options(BanditParams()));
   const std::string path = TempPath("learner.ckpt");
-  std::string error;
-  ASSERT_TRUE(a.SaveCheckpoint(path, &error));
+  Status status = a.SaveCheckpoint(path);
+  ASSERT_TRUE(status.ok());
   pb::LearnerCheckpoint c;
   ASSERT_TRUE(c.ParseFromString(ReadBytes(path).substr(24)));
 
   pb::LearnerCheckpoint bad = c;
   bad.mutable_actor_params()->RemoveLast();
   WriteBytes(path, Envelope(bad.SerializeAsString()));
-  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("actor_params has 9474 values, expected 9475"), std::string::npos) << error;
+  status = a.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("actor_params has 9474 values, expected 9475"), std::string::npos)
+      << status.message();
 
   bad = c;
   bad.set_format_version(7);
   WriteBytes(path, Envelope(bad.SerializeAsString()));
-  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("format_version 7, expected 1"), std::string::npos) << error;
+  status = a.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("format_version 7, expected 1"), std::string::npos) << status.message();
 
   bad = c;
   bad.set_config_hash("another-config");
   WriteBytes(path, Envelope(bad.SerializeAsString()));
-  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("config_hash another-config differs"), std::string::npos) << error;
+  status = a.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("config_hash another-config differs"), std::string::npos) << status.message();
 
   bad = c;
   bad.set_rng_state("not a generator");
   WriteBytes(path, Envelope(bad.SerializeAsString()));
-  EXPECT_FALSE(a.LoadCheckpoint(path, &error));
-  EXPECT_NE(error.find("rng_state"), std::string::npos) << error;
+  status = a.LoadCheckpoint(path);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("rng_state"), std::string::npos) << status.message();
 
   WriteBytes(path, Envelope(c.SerializeAsString()));
-  EXPECT_TRUE(a.LoadCheckpoint(path, &error)) << error;
+  status = a.LoadCheckpoint(path);
+  EXPECT_TRUE(status.ok()) << status.message();
 }
 
 }  // namespace

@@ -367,8 +367,8 @@ void ExpectMatches(const DenseQp& qp, const VectorXd& u_ref, const MpcSolution& 
 
 MpcSolution SolveOrFail(const MpcReference& mpc, const State& s) {
   MpcSolution sol;
-  std::string error;
-  EXPECT_TRUE(mpc.Solve(s, &sol, &error)) << error;
+  const Status status = mpc.Solve(s, &sol);
+  EXPECT_TRUE(status.ok()) << status.message();
   return sol;
 }
 
@@ -553,8 +553,8 @@ TEST(MpcReference, BrakesFullyWhenTheWallCannotBeAvoided) {
   State s;
   s << 2.1, 0, 0.3, 0, 0, 0;  // stopping takes 0.3^2 / (2 * 0.707 / 5.32) = 0.34 m; the wall is 0.09 m away
   MpcSolution sol;
-  std::string error;
-  ASSERT_TRUE(mpc.Solve(s, &sol, &error)) << error;
+  const Status status = mpc.Solve(s, &sol);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_TRUE(sol.constrained);
   EXPECT_NEAR(sol.input_lab[0], -mpc.model().input_bound[0], 1e-3 * mpc.model().input_bound[0]);
 }
@@ -628,8 +628,8 @@ TEST(MpcReference, SolveWarmMatchesSolveAlongAClosedLoopAndOnFreshStates) {
   for (const State& s : states) {
     const MpcSolution a = SolveOrFail(cold, s);
     MpcSolution b;
-    std::string error;
-    ASSERT_TRUE(warm.SolveWarm(s, &b, &error)) << error;
+    const Status status = warm.SolveWarm(s, &b);
+    ASSERT_TRUE(status.ok()) << status.message();
     EXPECT_NEAR((a.input_lab - b.input_lab).norm(), 0, 1e-9) << index;
     EXPECT_NEAR((a.derivative - b.derivative).norm(), 0, 1e-9) << index;
     EXPECT_EQ(a.constrained, b.constrained) << index;
@@ -648,9 +648,10 @@ TEST(MpcReference, SolveWarmRecoversFromTheOppositeActiveSet) {
     int active = 0;
     const VectorXd u = SolveBoxActiveSet(qp, &active);
     MpcSolution mirrored, sol;
-    std::string error;
-    ASSERT_TRUE(warm.SolveWarm(-s, &mirrored, &error)) << error;
-    ASSERT_TRUE(warm.SolveWarm(s, &sol, &error)) << error;
+    Status status = warm.SolveWarm(-s, &mirrored);
+    ASSERT_TRUE(status.ok()) << status.message();
+    status = warm.SolveWarm(s, &sol);
+    ASSERT_TRUE(status.ok()) << status.message();
     EXPECT_GT(sol.iterations, 0) << index;
     ExpectMatches(qp, u, sol, 1e-6, index++);
   }
@@ -667,11 +668,11 @@ TEST(MpcReference, SolveWarmReleasesBoundsWithSmallWrongSignMultipliers) {
     int active = 0;
     const VectorXd u = SolveBoxActiveSet(qp, &active);
     MpcSolution sol;
-    std::string error;
     for (double c : {1.3, 1.2, 1.1, 1.05, 1.0}) {
       State t = s;
       t.head<4>() *= c;
-      ASSERT_TRUE(warm.SolveWarm(t, &sol, &error)) << error;
+      const Status status = warm.SolveWarm(t, &sol);
+      ASSERT_TRUE(status.ok()) << status.message();
     }
     ExpectMatches(qp, u, sol, 1e-6, index++);
   }
@@ -724,9 +725,9 @@ TEST(MpcReference, ReportsANonFiniteStateInsteadOfSolving) {
   State s = State::Zero();
   s[kVx] = std::numeric_limits<double>::quiet_NaN();
   MpcSolution sol;
-  std::string error;
-  EXPECT_FALSE(mpc.Solve(s, &sol, &error));
-  EXPECT_NE(error.find("not finite"), std::string::npos) << error;
+  const Status status = mpc.Solve(s, &sol);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("not finite"), std::string::npos) << status.message();
 }
 
 // --- Offset-free MPC: the disturbance as a known input -----------------------------------------------------
@@ -736,8 +737,8 @@ const Disturbance kTiltForce(0.25, -0.15, 0.02);
 
 MpcSolution SolveOrFail(const MpcReference& mpc, const State& s, const Disturbance& d) {
   MpcSolution sol;
-  std::string error;
-  EXPECT_TRUE(mpc.Solve(s, d, &sol, &error)) << error;
+  const Status status = mpc.Solve(s, d, &sol);
+  EXPECT_TRUE(status.ok()) << status.message();
   return sol;
 }
 
@@ -763,12 +764,15 @@ TEST(MpcReference, OffsetFreeWithZeroDisturbanceIsBitIdenticalToThePlainMpc) {
     int index = 0, constrained = 0;
     for (const State& s : states) {
       MpcSolution plain, with_zero, warm_a, warm_b;
-      std::string error;
-      ASSERT_TRUE(mpc.Solve(s, &plain, &error)) << error;
-      ASSERT_TRUE(mpc.Solve(s, zero, &with_zero, &error)) << error;
+      Status status = mpc.Solve(s, &plain);
+      ASSERT_TRUE(status.ok()) << status.message();
+      status = mpc.Solve(s, zero, &with_zero);
+      ASSERT_TRUE(status.ok()) << status.message();
       ExpectBitIdentical(plain, with_zero, index);
-      ASSERT_TRUE(warm_plain.SolveWarm(s, &warm_a, &error)) << error;
-      ASSERT_TRUE(warm_zero.SolveWarm(s, zero, &warm_b, &error)) << error;
+      status = warm_plain.SolveWarm(s, &warm_a);
+      ASSERT_TRUE(status.ok()) << status.message();
+      status = warm_zero.SolveWarm(s, zero, &warm_b);
+      ASSERT_TRUE(status.ok()) << status.message();
       ExpectBitIdentical(warm_a, warm_b, index);
       constrained += plain.constrained;
       ++index;
@@ -795,8 +799,8 @@ TEST(MpcReference, OffsetFreeMatchesDenseSolveWithADisturbance) {
       constrained += active > 0;
       ExpectMatches(qp, u, sol, 1e-6, index);
       MpcSolution warm_sol;
-      std::string error;
-      ASSERT_TRUE(warm.SolveWarm(s, kTiltForce, &warm_sol, &error)) << error;
+      const Status status = warm.SolveWarm(s, kTiltForce, &warm_sol);
+      ASSERT_TRUE(status.ok()) << status.message();
       ExpectMatches(qp, u, warm_sol, 1e-6, index++);
     }
     EXPECT_GE(constrained, 5);
@@ -979,8 +983,8 @@ TEST(MpcReference, OffsetFreeSolveWarmMatchesSolveAlongAClosedLoop) {
     const Disturbance d_hat = std::min(1.0, k / 30.0) * kTiltForce;
     const MpcSolution a = SolveOrFail(cold, s, d_hat);
     MpcSolution b;
-    std::string error;
-    ASSERT_TRUE(warm.SolveWarm(s, d_hat, &b, &error)) << error;
+    const Status status = warm.SolveWarm(s, d_hat, &b);
+    ASSERT_TRUE(status.ok()) << status.message();
     EXPECT_NEAR((a.input_lab - b.input_lab).norm(), 0, 1e-9) << k;
     EXPECT_NEAR((a.derivative - b.derivative).norm(), 0, 1e-9) << k;
     EXPECT_EQ(a.constrained, b.constrained) << k;
@@ -992,8 +996,8 @@ TEST(MpcReference, OffsetFreeSolveWarmMatchesSolveAlongAClosedLoop) {
   for (const State& t : TrainingStates(20, 28)) {
     const MpcSolution a = SolveOrFail(cold, t, -kTiltForce);
     MpcSolution b;
-    std::string error;
-    ASSERT_TRUE(warm.SolveWarm(t, -kTiltForce, &b, &error)) << error;
+    const Status status = warm.SolveWarm(t, -kTiltForce, &b);
+    ASSERT_TRUE(status.ok()) << status.message();
     EXPECT_NEAR((a.input_lab - b.input_lab).norm(), 0, 1e-9) << index++;
   }
 }
@@ -1013,9 +1017,10 @@ TEST(MpcReference, OffsetFreeWithADisturbanceBeyondTheBoxPushesBackAsTheBoxAllow
       int active = 0;
       const VectorXd u = SolveBoxActiveSet(qp, &active);
       MpcSolution sol, warm_sol;
-      std::string error;
-      ASSERT_TRUE(mpc.Solve(s, d, &sol, &error)) << error;
-      ASSERT_TRUE(warm.SolveWarm(s, d, &warm_sol, &error)) << error;
+      Status status = mpc.Solve(s, d, &sol);
+      ASSERT_TRUE(status.ok()) << status.message();
+      status = warm.SolveWarm(s, d, &warm_sol);
+      ASSERT_TRUE(status.ok()) << status.message();
       EXPECT_TRUE(sol.disturbance_beyond_box) << index;
       EXPECT_TRUE(sol.constrained) << index;
       EXPECT_TRUE(sol.input_lab.allFinite() && sol.derivative.allFinite()) << index;
@@ -1047,8 +1052,8 @@ TEST(MpcReference, OffsetFreeWithWallsAndADisturbanceBeyondTheBoxPushesAwayFromT
     for (const double scale : {1.5, -1.5, 4.0, -4.0}) {
       const Disturbance d = scale * bound.cwiseProduct(Eigen::Vector3d(1, 1, 0.5));
       MpcSolution sol;
-      std::string error;
-      ASSERT_TRUE(mpc.Solve(s, d, &sol, &error)) << index << ": " << error;
+      const Status status = mpc.Solve(s, d, &sol);
+      ASSERT_TRUE(status.ok()) << index << ": " << status.message();
       EXPECT_TRUE(sol.disturbance_beyond_box);
       EXPECT_TRUE(sol.constrained);
       EXPECT_TRUE((sol.input_lab.cwiseAbs().array() <= bound.array()).all()) << sol.input_lab;
@@ -1082,14 +1087,15 @@ TEST(MpcReference, OffsetFreeBrakesFromTheNearWallWhenADisturbanceBeyondTheBoxDr
   s << -2.15, 0, -0.5, 0, 0, 0;
   const Disturbance d(4 * ub, 0, 0);
   MpcSolution sol;
-  std::string error;
-  ASSERT_TRUE(mpc.Solve(s, d, &sol, &error)) << error;
+  Status status = mpc.Solve(s, d, &sol);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_TRUE(sol.disturbance_beyond_box);
   EXPECT_TRUE(sol.constrained);
   EXPECT_NEAR(sol.input_lab[0], ub, 1e-3 * ub);
   EXPECT_LE(std::abs(sol.input_lab[0]), ub);
   // The same state without the disturbance: only the -x wall, braking fully too.
-  ASSERT_TRUE(mpc.Solve(s, &sol, &error)) << error;
+  status = mpc.Solve(s, &sol);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_NEAR(sol.input_lab[0], ub, 1e-3 * ub);
 }
 
@@ -1102,12 +1108,12 @@ TEST(MpcReference, ReportsANonFiniteDisturbanceInsteadOfSolving) {
       Disturbance d = kTiltForce;
       d[j] = bad;
       MpcSolution sol;
-      std::string error;
-      EXPECT_FALSE(mpc.Solve(s, d, &sol, &error));
-      EXPECT_NE(error.find("disturbance is not finite"), std::string::npos) << error;
-      error.clear();
-      EXPECT_FALSE(warm.SolveWarm(s, d, &sol, &error));
-      EXPECT_NE(error.find("disturbance is not finite"), std::string::npos) << error;
+      Status status = mpc.Solve(s, d, &sol);
+      EXPECT_FALSE(status.ok());
+      EXPECT_NE(status.message().find("disturbance is not finite"), std::string::npos) << status.message();
+      status = warm.SolveWarm(s, d, &sol);
+      EXPECT_FALSE(status.ok());
+      EXPECT_NE(status.message().find("disturbance is not finite"), std::string::npos) << status.message();
     }
   }
 }

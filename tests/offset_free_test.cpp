@@ -79,38 +79,48 @@ TEST(LabFloorConfig, AWeakNozzleDoesNotChangeTheOtherDraws) {
 TEST(LabFloorConfig, EstimatorAndObservationAreCheckedTogether) {
   auto config = LoadConfig(LabConfigPath());
   config.set_observation(pb::STATE_AND_DISTURBANCE);
-  std::string error;
-  ASSERT_TRUE(ValidateConfig(config, &error)) << error;
+  Status status = ValidateConfig(config);
+  ASSERT_TRUE(status.ok()) << status.message();
   config.mutable_estimator()->set_enabled(false);
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("estimator.feedforward"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("estimator.feedforward"), std::string::npos) << status.message();
   config.mutable_estimator()->set_feedforward(false);
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("mpc.offset_free"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("mpc.offset_free"), std::string::npos) << status.message();
   config.mutable_mpc()->set_offset_free(false);
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("observation: STATE_AND_DISTURBANCE"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("observation: STATE_AND_DISTURBANCE"), std::string::npos) << status.message();
   config = LoadConfig(LabConfigPath());
   config.mutable_estimator()->set_pose_rate_hz(5);  // not one pose per 0.1 s
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("estimator.pose_rate_hz: 5"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("estimator.pose_rate_hz: 5"), std::string::npos) << status.message();
   config = LoadConfig(LabConfigPath());
   config.mutable_estimator()->set_force_drift_n(-1);
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("estimator.force_drift_n: -1: expected a finite value > 0"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("estimator.force_drift_n: -1: expected a finite value > 0"), std::string::npos)
+      << status.message();
   config = LoadConfig(LabConfigPath());
   config.mutable_estimator()->set_integral_zone_mps(-0.005);
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("estimator.integral_zone_mps: -0.005"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("estimator.integral_zone_mps: -0.005"), std::string::npos) << status.message();
   config = LoadConfig(LabConfigPath());
   config.mutable_uncertainty()->mutable_nozzles()->set_weak_max_scale(1.5);
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("uncertainty.nozzles.weak_max_scale: 1.5"), std::string::npos) << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("uncertainty.nozzles.weak_max_scale: 1.5"), std::string::npos) << status.message();
   config = LoadConfig(LabConfigPath());
   config.mutable_estimator()->set_failed_nozzle_weak_scale(1);  // the all-work hypothesis again
-  EXPECT_FALSE(ValidateConfig(config, &error));
-  EXPECT_NE(error.find("estimator.failed_nozzle_weak_scale: 1: expected a value in [0, 0.99]"), std::string::npos)
-      << error;
+  status = ValidateConfig(config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("estimator.failed_nozzle_weak_scale: 1: expected a value in [0, 0.99]"),
+            std::string::npos)
+      << status.message();
 }
 
 // With the estimator the controller sees the filter's estimate, computed from 240 Hz poses: close to the truth, but

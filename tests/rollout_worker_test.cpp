@@ -18,8 +18,8 @@ TEST(RolloutWorker, ReportsAWellFormedTrajectoryTaggedWithThePolicyVersion) {
   RolloutWorker worker(config, 3);
   ASSERT_TRUE(worker.SetPolicy(FreshPolicy(config)).ok());
   const pb::Trajectory t = worker.RunTrainingEpisode(17);
-  std::string error;
-  EXPECT_TRUE(learner::ValidateTrajectory(t, config.ppo(), kPaperObservationSize, &error)) << error;
+  const Status status = learner::ValidateTrajectory(t, config.ppo(), kPaperObservationSize);
+  EXPECT_TRUE(status.ok()) << status.message();
   EXPECT_EQ(t.worker(), 3u);
   EXPECT_EQ(t.episode_index(), 17u);
   EXPECT_EQ(t.policy_version(), worker.policy_version());

@@ -157,9 +157,10 @@ TEST(SystemId, FailedNozzleIsMeasuredAsZero) {
   EXPECT_NEAR(fit.calibration.force_scale(2).value(), 0, 0.03);
   EXPECT_NEAR(fit.calibration.force_scale(3).value() / truth.force_scale[3], 1, 0.03);
   auto applied = config;
-  std::string error;
-  ASSERT_TRUE(ApplyCalibration(fit.calibration, &applied, &error)) << error;
-  ASSERT_TRUE(ValidateConfig(applied, &error)) << error;
+  Status status = ApplyCalibration(fit.calibration, &applied);
+  ASSERT_TRUE(status.ok()) << status.message();
+  status = ValidateConfig(applied);
+  ASSERT_TRUE(status.ok()) << status.message();
 }
 
 TEST(SystemId, TwoRecordingsFitTogether) {
@@ -269,9 +270,9 @@ TEST(SystemIdValves, WithoutValveEventsTheDelaysAreNotFitted) {
 
 std::string ParseError(const std::string& text) {
   sysid::Recording r;
-  std::string error;
-  EXPECT_FALSE(sysid::ParseRecording(text, "log.csv", &r, &error));
-  return error;
+  const Status status = sysid::ParseRecording(text, "log.csv", &r);
+  EXPECT_FALSE(status.ok());
+  return status.message();
 }
 
 std::string GoodRows(int count) {
@@ -313,10 +314,10 @@ TEST(SystemIdRecording, NanAndOutOfRangeCellsAreRefused) {
 
 TEST(SystemIdRecording, ExtraColumnsAndAnyOrderAreAccepted) {
   sysid::Recording r;
-  std::string error;
   std::string text = "pushed,n7,n6,n5,n4,n3,n2,n1,n0,theta,y,x,time_s\n";
   for (int k = 0; k < 10; ++k) text += "0,0,0,0,0,0,0,0,1," + std::to_string(0.1 * k) + ",2,3," + std::to_string(k) + "\n";
-  ASSERT_TRUE(sysid::ParseRecording(text, "t.csv", &r, &error)) << error;
+  const Status status = sysid::ParseRecording(text, "t.csv", &r);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_EQ(r.samples[4].time_s, 4);
   EXPECT_EQ(r.samples[4].x, 3);
   EXPECT_EQ(r.samples[4].open[0], 1);
@@ -324,9 +325,9 @@ TEST(SystemIdRecording, ExtraColumnsAndAnyOrderAreAccepted) {
 
 std::string EventsError(const std::string& text) {
   std::vector<ValveEvent> events;
-  std::string error;
-  EXPECT_FALSE(sysid::ParseValveEvents(text, "log.valves.csv", &events, &error));
-  return error;
+  const Status status = sysid::ParseValveEvents(text, "log.valves.csv", &events);
+  EXPECT_FALSE(status.ok());
+  return status.message();
 }
 
 TEST(SystemIdRecording, BadValveEventsNameFileLineAndWhatWasExpected) {
@@ -344,8 +345,8 @@ TEST(SystemIdRecording, BadValveEventsNameFileLineAndWhatWasExpected) {
             "name, any order)");
   // Switches at the same time are one command: accepted.
   std::vector<ValveEvent> events;
-  std::string error;
-  ASSERT_TRUE(sysid::ParseValveEvents(head + "0.2,1,1\n0.2,2,1\n", "ok.csv", &events, &error)) << error;
+  const Status status = sysid::ParseValveEvents(head + "0.2,1,1\n0.2,2,1\n", "ok.csv", &events);
+  ASSERT_TRUE(status.ok()) << status.message();
   ASSERT_EQ(events.size(), 4u);
   EXPECT_EQ(events[3].nozzle, 2);
   EXPECT_TRUE(events[3].open);
@@ -468,15 +469,16 @@ TEST(Calibration, CentresTheConfigOnTheEstimates) {
     e->set_value(i == 3 ? 0.7 : 1.0);
     e->set_std_dev(0.002);
   }
-  std::string error;
-  ASSERT_TRUE(ApplyCalibration(c, &config, &error)) << error;
+  Status status = ApplyCalibration(c, &config);
+  ASSERT_TRUE(status.ok()) << status.message();
   EXPECT_EQ(config.platform().mass_kg(), 6.5);
   EXPECT_EQ(config.platform().inertia_kgm2(), 0.2);
   EXPECT_NEAR(config.uncertainty().model_error().inertia_frac(), 0.06, 1e-12);  // 3 sigma = 6 %
   EXPECT_NEAR(config.uncertainty().model_error().mass_frac(), 0.01, 1e-12);     // the floor
   EXPECT_EQ(config.uncertainty().tilt().centre_x_deg(), 0.1);
   EXPECT_EQ(config.uncertainty().nozzles().force_scale_centre(3), 0.7);
-  ASSERT_TRUE(ValidateConfig(config, &error)) << error;
+  status = ValidateConfig(config);
+  ASSERT_TRUE(status.ok()) << status.message();
   // Episodes drawn from it sit around the measured platform.
   for (int k = 0; k < 20; ++k) {
     const EpisodeConditions e = SampleConditions(config, k, true);
@@ -485,8 +487,9 @@ TEST(Calibration, CentresTheConfigOnTheEstimates) {
     EXPECT_NEAR(RadToDeg(std::asin(e.truth.tilt_accel_mps2.x() / kGravityMps2)), 0.1, 0.011);
   }
   c.mutable_mass_kg()->set_value(-1);
-  EXPECT_FALSE(ApplyCalibration(c, &config, &error));
-  EXPECT_EQ(error, "mass_kg: -1: expected a finite value > 0");
+  status = ApplyCalibration(c, &config);
+  EXPECT_FALSE(status.ok());
+  EXPECT_EQ(status.message(), "mass_kg: -1: expected a finite value > 0");
 }
 
 // Measured valve delays: training draws every nozzle's delays around them, and as a truth every nozzle has them.
@@ -500,9 +503,10 @@ TEST(Calibration, MeasuredValveDelaysCentreTheValveTiming) {
   c.mutable_valve_open_delay_s()->set_std_dev(0.0003);
   c.mutable_valve_close_delay_s()->set_value(0.0002);
   c.mutable_valve_close_delay_s()->set_std_dev(0.0001);
-  std::string error;
-  ASSERT_TRUE(ApplyCalibration(c, &config, &error)) << error;
-  ASSERT_TRUE(ValidateConfig(config, &error)) << error;
+  Status status = ApplyCalibration(c, &config);
+  ASSERT_TRUE(status.ok()) << status.message();
+  status = ValidateConfig(config);
+  ASSERT_TRUE(status.ok()) << status.message();
   const auto& v = config.uncertainty().valve_timing();
   EXPECT_TRUE(v.enabled());
   EXPECT_NEAR(v.min_open_delay_ms(), 3.1, 1e-9);  // 3 sigma = 0.9 ms
@@ -515,11 +519,13 @@ TEST(Calibration, MeasuredValveDelaysCentreTheValveTiming) {
   EXPECT_EQ(truth.open_delay_s[7], 0.004);
   EXPECT_EQ(truth.close_delay_s[0], 0.0002);
   c.mutable_valve_close_delay_s()->set_value(0.2);
-  EXPECT_FALSE(ValidateCalibration(c, &error));
-  EXPECT_EQ(error, "valve_close_delay_s: 0.2: expected a value in [-0.05, 0.05] s");
+  status = ValidateCalibration(c);
+  EXPECT_FALSE(status.ok());
+  EXPECT_EQ(status.message(), "valve_close_delay_s: 0.2: expected a value in [-0.05, 0.05] s");
   c.clear_valve_close_delay_s();
-  EXPECT_FALSE(ValidateCalibration(c, &error));
-  EXPECT_EQ(error, "valve_open_delay_s, valve_close_delay_s: expected both or neither");
+  status = ValidateCalibration(c);
+  EXPECT_FALSE(status.ok());
+  EXPECT_EQ(status.message(), "valve_open_delay_s, valve_close_delay_s: expected both or neither");
 }
 
 // --- the command line ------------------------------------------------------------------------------------------
@@ -581,8 +587,8 @@ TEST(SystemIdCli, BadRecordingsExitTwoWithOneLine) {
   // zerog simulate's 10 Hz trajectory.csv is a recording too (columns by name, the others ignored).
   ASSERT_EQ(testing::Zerog("simulate --config " + testing::PaperConfigPath() + " --scenario random --out " + dir).code, 0);
   sysid::Recording r;
-  std::string error;
-  EXPECT_TRUE(sysid::ReadRecording(dir + "/trajectory.csv", &r, &error)) << error;
+  const Status status = sysid::ReadRecording(dir + "/trajectory.csv", &r);
+  EXPECT_TRUE(status.ok()) << status.message();
   // A log's events file beside it is read, and its errors name it and the line.
   std::string log = kHeader;
   for (int k = 0; k < 20; ++k) log += std::to_string(k * 0.1) + ",0,0,0,0,0,0,0,0,0,0,0\n";

@@ -125,8 +125,8 @@ TEST(Uncertainty, ValveDelaysAreOffByDefaultAndDrawnPerNozzleInTheirRange) {
   v->set_max_open_delay_ms(6);
   v->set_min_close_delay_ms(1);
   v->set_max_close_delay_ms(4);
-  std::string error;
-  ASSERT_TRUE(ValidateConfig(timed, &error)) << error;
+  Status status = ValidateConfig(timed);
+  ASSERT_TRUE(status.ok()) << status.message();
   for (std::uint64_t seed = 0; seed < 30; ++seed) {
     const auto a = SampleConditions(paper, seed, true), b = SampleConditions(timed, seed, true);
     EXPECT_FALSE(a.truth.HasValveDelays());
@@ -144,12 +144,16 @@ TEST(Uncertainty, ValveDelaysAreOffByDefaultAndDrawnPerNozzleInTheirRange) {
     EXPECT_NE(b.truth.open_delay_s[0], b.truth.open_delay_s[1]);
   }
   v->set_max_close_delay_ms(0.5);
-  EXPECT_FALSE(ValidateConfig(timed, &error));
-  EXPECT_EQ(error, "uncertainty.valve_timing.max_close_delay_ms: 0.5: expected a value in [min_close_delay_ms (1), 100]");
+  status = ValidateConfig(timed);
+  EXPECT_FALSE(status.ok());
+  EXPECT_EQ(status.message(),
+            "uncertainty.valve_timing.max_close_delay_ms: 0.5: expected a value in [min_close_delay_ms (1), 100]");
   v->set_max_close_delay_ms(4);
   v->set_min_open_delay_ms(-1);
-  EXPECT_FALSE(ValidateConfig(timed, &error));
-  EXPECT_NE(error.find("uncertainty.valve_timing.min_open_delay_ms: -1"), std::string::npos) << error;
+  status = ValidateConfig(timed);
+  EXPECT_FALSE(status.ok());
+  EXPECT_NE(status.message().find("uncertainty.valve_timing.min_open_delay_ms: -1"), std::string::npos)
+      << status.message();
 }
 
 }  // namespace

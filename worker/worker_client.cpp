@@ -34,11 +34,10 @@ std::string Num(double v) {
 // Physical ranges of a Welcome's config beyond ValidateConfig (protos/distributed.proto, "Bounds"): a
 // learner must not be able to make a worker count steps past what it can hold.
 constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;
-bool CheckWelcomeBounds(const pb::Welcome& w, std::string* error) {
+Status CheckWelcomeBounds(const pb::Welcome& w) {
   const auto& c = w.config();
-  const auto out = [&](const std::string& field, double v, const std::string& expected) {
-    *error = field + ": " + Num(v) + ", expected " + expected;
-    return false;
+  const auto out = [](const std::string& field, double v, const std::string& expected) {
+    return Status::Error(field + ": " + Num(v) + ", expected " + expected);
   };
   if (!(c.control_period_s() >= 1e-4 && c.control_period_s() <= 10))
     return out("control_period_s", c.control_period_s(), "1e-4..10 s");
@@ -53,7 +52,7 @@ bool CheckWelcomeBounds(const pb::Welcome& w, std::string* error) {
     return out("ppo.episodes_per_batch", c.ppo().episodes_per_batch(), "at most 1000000");
   if (!(w.heartbeat_interval_s() == 0 || (w.heartbeat_interval_s() >= 0.001 && w.heartbeat_interval_s() <= 60)))
     return out("heartbeat_interval_s", w.heartbeat_interval_s(), "0.001..60 s (or 0: 0.5 s)");
-  return true;
+  return Status::Ok();
 }
 
 std::string HostName() {
@@ -234,9 +233,8 @@ class Client {
   }
 
   void OnWelcome(const pb::Welcome& w) {
-    std::string error;
-    if (!ValidateWelcome(w, &error)) {
-      Log("refused the learner's config: " + error);
+    if (const Status valid = ValidateWelcome(w); !valid.ok()) {
+      Log("refused the learner's config: " + valid.message());
       return;
     }
     RolloutWorker fresh(w.config(), kTrainingSeedStream);
@@ -357,11 +355,9 @@ class Client {
 
 }  // namespace
 
-bool ValidateWelcome(const pb::Welcome& w, std::string* error) {
-  std::string e;
-  if (ValidateConfig(w.config(), &e) && CheckWelcomeBounds(w, &e)) return true;
-  if (error) *error = e;
-  return false;
+Status ValidateWelcome(const pb::Welcome& w) {
+  if (Status s = ValidateConfig(w.config()); !s.ok()) return s;
+  return CheckWelcomeBounds(w);
 }
 
 std::string AssignmentBoundViolation(const pb::Assignment& a, std::uint64_t batch, std::uint64_t queued) {

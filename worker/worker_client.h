@@ -15,6 +15,7 @@
 #include <functional>
 #include <string>
 
+#include "common/status.h"
 #include "distributed.pb.h"
 
 namespace zerog::worker {
@@ -39,7 +40,7 @@ struct ClientSummary {
 
 // A learner's Welcome as the worker takes it: ValidateConfig, then the physical ranges a worker can hold
 // (protos/distributed.proto, "Bounds": control period, time limits, steps per episode, batch, heartbeat).
-bool ValidateWelcome(const pb::Welcome& welcome, std::string* error);
+Status ValidateWelcome(const pb::Welcome& welcome);
 
 // Why a worker declines an Assignment of its current policy version (empty: it takes it): more episodes than a
 // batch, a range past 2^64, or more than 4 batches queued with the `queued` it already holds.

@@ -38,11 +38,13 @@ int Run(const std::vector<std::string>& argv) {
   if (server || secret || pub) {
     if (!server || !secret || !pub)
       throw zerog::cli::UsageError("--curve-server-pub, --curve-secret and --curve-public: give all three or none");
-    std::string error;
-    if (!zerog::ReadCurveKey(*server, "public key", &options.curve_server_key, &error) ||
-        !zerog::ReadCurveKey(*secret, "secret key", &options.curve_secret_key, &error) ||
-        !zerog::ReadCurveKey(*pub, "public key", &options.curve_public_key, &error))
-      throw zerog::cli::UsageError(error);
+    const auto read_key = [](const std::string& path, const std::string& what, std::string* key) {
+      if (const zerog::Status s = zerog::ReadCurveKey(path, what, key); !s.ok())
+        throw zerog::cli::UsageError(s.message());
+    };
+    read_key(*server, "public key", &options.curve_server_key);
+    read_key(*secret, "secret key", &options.curve_secret_key);
+    read_key(*pub, "public key", &options.curve_public_key);
     char derived[41] = {};
     if (zmq_curve_public(derived, options.curve_secret_key.c_str()) != 0 || options.curve_public_key != derived)
       throw zerog::cli::UsageError(*pub + ": not the public key of the secret key in " + *secret +

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <sstream>
+#include <tuple>
 
 #include "common/files.h"
 
@@ -19,77 +20,62 @@ std::string Num(double v) {
 
 enum class Sign { kAny, kPositive, kNonNegative };
 
-bool Check(const std::string& name, const pb::Estimate& e, Sign sign, std::string* error) {
+Status Check(const std::string& name, const pb::Estimate& e, Sign sign) {
   const double v = e.value();
   const bool ok = std::isfinite(v) && (sign == Sign::kAny || (sign == Sign::kPositive ? v > 0 : v >= 0));
-  if (!ok) {
-    *error = name + ": " + Num(v) + ": expected a finite value" +
-             (sign == Sign::kAny ? "" : sign == Sign::kPositive ? " > 0" : " >= 0");
-    return false;
-  }
-  if (!(std::isfinite(e.std_dev()) && e.std_dev() >= 0)) {
-    *error = name + ".std_dev: " + Num(e.std_dev()) + ": expected a finite value >= 0";
-    return false;
-  }
-  return true;
+  if (!ok)
+    return Status::Error(name + ": " + Num(v) + ": expected a finite value" +
+                         (sign == Sign::kAny ? "" : sign == Sign::kPositive ? " > 0" : " >= 0"));
+  if (!(std::isfinite(e.std_dev()) && e.std_dev() >= 0))
+    return Status::Error(name + ".std_dev: " + Num(e.std_dev()) + ": expected a finite value >= 0");
+  return Status::Ok();
 }
 
 }  // namespace
 
-bool ValidateCalibration(const pb::Calibration& c, std::string* error) {
-  if (!Check("mass_kg", c.mass_kg(), Sign::kPositive, error) ||
-      !Check("inertia_kgm2", c.inertia_kgm2(), Sign::kPositive, error) ||
-      !Check("tilt_x_deg", c.tilt_x_deg(), Sign::kAny, error) || !Check("tilt_y_deg", c.tilt_y_deg(), Sign::kAny, error))
-    return false;
-  if (std::abs(c.tilt_x_deg().value()) > 5 || std::abs(c.tilt_y_deg().value()) > 5) {
-    *error = "tilt_x_deg, tilt_y_deg: " + Num(c.tilt_x_deg().value()) + ", " + Num(c.tilt_y_deg().value()) +
-             ": expected values in [-5, 5]";
-    return false;
-  }
-  if (c.force_scale_size() != kNozzleCount) {
-    *error = "force_scale: " + std::to_string(c.force_scale_size()) + " values: expected " +
-             std::to_string(kNozzleCount);
-    return false;
-  }
+Status ValidateCalibration(const pb::Calibration& c) {
+  for (const auto& [name, e, sign] : {std::tuple{"mass_kg", &c.mass_kg(), Sign::kPositive},
+                                      std::tuple{"inertia_kgm2", &c.inertia_kgm2(), Sign::kPositive},
+                                      std::tuple{"tilt_x_deg", &c.tilt_x_deg(), Sign::kAny},
+                                      std::tuple{"tilt_y_deg", &c.tilt_y_deg(), Sign::kAny}})
+    if (Status s = Check(name, *e, sign); !s.ok()) return s;
+  if (std::abs(c.tilt_x_deg().value()) > 5 || std::abs(c.tilt_y_deg().value()) > 5)
+    return Status::Error("tilt_x_deg, tilt_y_deg: " + Num(c.tilt_x_deg().value()) + ", " +
+                         Num(c.tilt_y_deg().value()) + ": expected values in [-5, 5]");
+  if (c.force_scale_size() != kNozzleCount)
+    return Status::Error("force_scale: " + std::to_string(c.force_scale_size()) + " values: expected " +
+                         std::to_string(kNozzleCount));
   for (int i = 0; i < kNozzleCount; ++i)
     // 0 is a failed nozzle, measured as such.
-    if (!Check("force_scale[" + std::to_string(i) + "]", c.force_scale(i), Sign::kNonNegative, error)) return false;
-  if (c.has_valve_open_delay_s() != c.has_valve_close_delay_s()) {
-    *error = "valve_open_delay_s, valve_close_delay_s: expected both or neither";
-    return false;
-  }
+    if (Status s = Check("force_scale[" + std::to_string(i) + "]", c.force_scale(i), Sign::kNonNegative); !s.ok())
+      return s;
+  if (c.has_valve_open_delay_s() != c.has_valve_close_delay_s())
+    return Status::Error("valve_open_delay_s, valve_close_delay_s: expected both or neither");
   for (const auto& [name, e] : {std::pair{"valve_open_delay_s", &c.valve_open_delay_s()},
                                 std::pair{"valve_close_delay_s", &c.valve_close_delay_s()}}) {
-    if (!Check(name, *e, Sign::kAny, error)) return false;
-    if (std::abs(e->value()) > kMaxValveDelayS) {
-      *error = std::string(name) + ": " + Num(e->value()) + ": expected a value in [-" + Num(kMaxValveDelayS) +
-               ", " + Num(kMaxValveDelayS) + "] s";
-      return false;
-    }
+    if (Status s = Check(name, *e, Sign::kAny); !s.ok()) return s;
+    if (std::abs(e->value()) > kMaxValveDelayS)
+      return Status::Error(std::string(name) + ": " + Num(e->value()) + ": expected a value in [-" +
+                           Num(kMaxValveDelayS) + ", " + Num(kMaxValveDelayS) + "] s");
   }
-  return true;
+  return Status::Ok();
 }
 
-bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error) {
+Status ReadCalibration(const std::string& path, pb::Calibration* out) {
   std::string text;
-  if (!ReadFile(path, &text, error)) return false;
-  return ParseCalibration(text, path, out, error);
+  if (Status s = ReadFile(path, &text); !s.ok()) return s;
+  return ParseCalibration(text, path, out);
 }
 
-bool ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out, std::string* error) {
-  if (!google::protobuf::TextFormat::ParseFromString(text, out)) {
-    *error = source + ": not a zerog.pb.Calibration in protobuf text format";
-    return false;
-  }
-  if (!ValidateCalibration(*out, error)) {
-    *error = source + ": " + *error;
-    return false;
-  }
-  return true;
+Status ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out) {
+  if (!google::protobuf::TextFormat::ParseFromString(text, out))
+    return Status::Error(source + ": not a zerog.pb.Calibration in protobuf text format");
+  if (Status s = ValidateCalibration(*out); !s.ok()) return Status::Error(source + ": " + s.message());
+  return Status::Ok();
 }
 
-bool ApplyCalibration(const pb::Calibration& c, pb::ExperimentConfig* config, std::string* error) {
-  if (!ValidateCalibration(c, error)) return false;
+Status ApplyCalibration(const pb::Calibration& c, pb::ExperimentConfig* config) {
+  if (Status s = ValidateCalibration(c); !s.ok()) return s;
   const double m = c.mass_kg().value(), j = c.inertia_kgm2().value();
   config->mutable_platform()->set_mass_kg(m);
   config->mutable_platform()->set_inertia_kgm2(j);
@@ -135,7 +121,7 @@ bool ApplyCalibration(const pb::Calibration& c, pb::ExperimentConfig* config, st
     v->set_min_close_delay_ms(lo);
     v->set_max_close_delay_ms(hi);
   }
-  return true;
+  return Status::Ok();
 }
 
 PlatformTruth TruthFromCalibration(const pb::Calibration& c) {

@@ -7,6 +7,7 @@
 
 #include "calibration.pb.h"
 #include "common/platform.h"
+#include "common/status.h"
 #include "experiment.pb.h"
 
 namespace zerog {
@@ -20,16 +21,17 @@ constexpr double kMinValveDelayS = 0.0005, kMaxValveDelayS = 0.05;
 
 // Every estimate finite, mass and inertia > 0, 8 nozzle scales >= 0 (0: failed), std devs >= 0; else
 // "field: value: expected".
-bool ValidateCalibration(const pb::Calibration& calibration, std::string* error);
+Status ValidateCalibration(const pb::Calibration& calibration);
 // Reads and validates a calibration in protobuf text format; the error names the file.
-bool ReadCalibration(const std::string& path, pb::Calibration* out, std::string* error);
+Status ReadCalibration(const std::string& path, pb::Calibration* out);
 // Same for text already in memory; `source` names it in the error.
-bool ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out, std::string* error);
+Status ParseCalibration(const std::string& text, const std::string& source, pb::Calibration* out);
 
 // platform.mass_kg and inertia_kgm2 := the estimates (the MPC's model); model_error, tilt and nozzle ranges
 // centred on the estimates with half-widths max(3 sigma, floor); measured valve delays turn on
-// uncertainty.valve_timing around them. Misalignment and failure odds stay as they were.
-bool ApplyCalibration(const pb::Calibration& calibration, pb::ExperimentConfig* config, std::string* error);
+// uncertainty.valve_timing around them. Misalignment and failure odds stay as they were. An invalid calibration
+// (ValidateCalibration's error) leaves the config untouched.
+Status ApplyCalibration(const pb::Calibration& calibration, pb::ExperimentConfig* config);
 
 // The platform the calibration describes, taken as the truth (no misalignment, no failed nozzle; the valve
 // delays, when measured, on every nozzle, negative ones as 0).

@@ -323,47 +323,48 @@ void SetEstimate(pb::Estimate* e, double value, double std_dev) {
 
 }  // namespace
 
-bool ParseRecording(const std::string& text, const std::string& source, Recording* out, std::string* error) {
+Status ParseRecording(const std::string& text, const std::string& source, Recording* out) {
   out->source = source;
   out->samples.clear();
-  auto csv = NamedCsv::Open(text, source, {std::begin(kRequired), std::end(kRequired)},
-                            "time_s, x, y, theta, n0..n7", error);
-  if (!csv) return false;
+  std::optional<NamedCsv> csv;
+  if (Status s = NamedCsv::Open(text, source, {std::begin(kRequired), std::end(kRequired)},
+                                "time_s, x, y, theta, n0..n7", &csv);
+      !s.ok())
+    return s;
   csv->RequireIncreasing(0, "time");
   std::vector<double> v;
-  while (csv->Next(&v, error)) {
+  bool got_row = false;
+  Status status = Status::Ok();
+  while ((status = csv->Next(&v, &got_row)).ok() && got_row) {
     for (std::size_t k = 4; k < v.size(); ++k) {
-      if (!(v[k] >= 0 && v[k] <= 1)) {
-        *error = csv->Where() + "column '" + csv->Column(k) + "': '" + csv->Cell(k) +
-                 "': expected a fraction in [0, 1]";
-        return false;
-      }
+      if (!(v[k] >= 0 && v[k] <= 1))
+        return Status::Error(csv->Where() + "column '" + csv->Column(k) + "': '" + csv->Cell(k) +
+                             "': expected a fraction in [0, 1]");
     }
     PoseSample p;
     p.time_s = v[0], p.x = v[1], p.y = v[2], p.theta = v[3];
     for (int i = 0; i < kNozzleCount; ++i) p.open[i] = v[4 + i];
     out->samples.push_back(p);
   }
-  if (!error->empty()) return false;
-  if (out->samples.size() < static_cast<std::size_t>(kMinSamples)) {
-    *error = source + ": " + std::to_string(out->samples.size()) + " pose rows: expected at least " +
-             std::to_string(kMinSamples);
-    return false;
-  }
-  return true;
+  if (!status.ok()) return status;
+  if (out->samples.size() < static_cast<std::size_t>(kMinSamples))
+    return Status::Error(source + ": " + std::to_string(out->samples.size()) + " pose rows: expected at least " +
+                         std::to_string(kMinSamples));
+  return Status::Ok();
 }
 
-bool ParseValveEvents(const std::string& text, const std::string& source, std::vector<ValveEvent>* out,
-                      std::string* error) {
+Status ParseValveEvents(const std::string& text, const std::string& source, std::vector<ValveEvent>* out) {
   out->clear();
-  error->clear();
-  auto csv = NamedCsv::Open(text, source, {"time_s", "nozzle", "open"}, "time_s, nozzle, open", error);
-  if (!csv) return false;
+  std::optional<NamedCsv> csv;
+  if (Status s = NamedCsv::Open(text, source, {"time_s", "nozzle", "open"}, "time_s, nozzle, open", &csv); !s.ok())
+    return s;
   std::vector<double> v;
-  while (csv->Next(&v, error)) {
+  bool got_row = false;
+  Status status = Status::Ok();
+  while ((status = csv->Next(&v, &got_row)).ok() && got_row) {
     const auto fail = [&](std::size_t k, const std::string& expected) {
-      *error = csv->Where() + "column '" + csv->Column(k) + "': '" + csv->Cell(k) + "': expected " + expected;
-      return false;
+      return Status::Error(csv->Where() + "column '" + csv->Column(k) + "': '" + csv->Cell(k) + "': expected " +
+                           expected);
     };
     if (!out->empty() && v[0] < out->back().time_s)
       return fail(0, "events in time order (the event before is at " + Fmt(out->back().time_s, "%.9g") + " s)");
@@ -372,31 +373,29 @@ bool ParseValveEvents(const std::string& text, const std::string& source, std::v
     if (!(v[2] == 0 || v[2] == 1)) return fail(2, "0 (closed) or 1 (open)");
     out->push_back({v[0], static_cast<int>(v[1]), v[2] == 1});
   }
-  return error->empty();
+  return status;
 }
 
-bool ReadRecording(const std::string& path, Recording* out, std::string* error) {
+Status ReadRecording(const std::string& path, Recording* out) {
   std::string text;
-  if (!ReadFile(path, &text, error)) return false;
-  if (!ParseRecording(text, path, out, error)) return false;
+  if (Status s = ReadFile(path, &text); !s.ok()) return s;
+  if (Status s = ParseRecording(text, path, out); !s.ok()) return s;
   const std::string events = ValveEventsPath(path);
-  if (!std::filesystem::exists(events)) return true;
-  if (!ReadFile(events, &text, error) || !ParseValveEvents(text, events, &out->events, error)) return false;
+  if (!std::filesystem::exists(events)) return Status::Ok();
+  if (Status s = ReadFile(events, &text); !s.ok()) return s;
+  if (Status s = ParseValveEvents(text, events, &out->events); !s.ok()) return s;
   out->events_source = events;
-  return true;
+  return Status::Ok();
 }
 
-bool FitOptions::IsValid(std::string* error) const {
-  const auto fail = [&](const std::string& what) {
-    *error = what;
-    return false;
-  };
-  if (!(segment_s > 0)) return fail("segment_s: expected > 0");
-  if (!(position_noise_m > 0) || !(attitude_noise_deg > 0)) return fail("noise: expected > 0");
-  if (!(huber_sigmas > 0)) return fail("huber_sigmas: expected > 0");
-  if (!(weighed_mass_kg >= 0) || !(weighed_mass_std_kg > 0)) return fail("weighed mass: expected >= 0, std > 0");
-  if (max_iterations < 1 || threads < 1) return fail("max_iterations, threads: expected >= 1");
-  return true;
+Status FitOptions::IsValid() const {
+  if (!(segment_s > 0)) return Status::Error("segment_s: expected > 0");
+  if (!(position_noise_m > 0) || !(attitude_noise_deg > 0)) return Status::Error("noise: expected > 0");
+  if (!(huber_sigmas > 0)) return Status::Error("huber_sigmas: expected > 0");
+  if (!(weighed_mass_kg >= 0) || !(weighed_mass_std_kg > 0))
+    return Status::Error("weighed mass: expected >= 0, std > 0");
+  if (max_iterations < 1 || threads < 1) return Status::Error("max_iterations, threads: expected >= 1");
+  return Status::Ok();
 }
 
 FitOptions FitOptionsFromConfig(const pb::ExperimentConfig& config) {
@@ -439,7 +438,10 @@ FitSummary Fit(const std::vector<Recording>& recordings, const pb::ExperimentCon
                const FitOptions& options) {
   FitSummary out;
   const auto start = std::chrono::steady_clock::now();
-  if (!options.IsValid(&out.message)) return out;
+  if (const Status valid = options.IsValid(); !valid.ok()) {
+    out.message = valid.message();
+    return out;
+  }
   if (recordings.empty()) {
     out.message = "no recordings";
     return out;

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "calibration.pb.h"
+#include "common/status.h"
 #include "common/sysid/excitation.h"
 #include "experiment.pb.h"
 
@@ -39,14 +40,13 @@ struct Recording {
 
 // Reads a recording CSV by header name: time_s, x, y, theta (SI, radians) and n0..n7 (fraction of the interval to
 // the next row each nozzle was open, 0..1); other columns are ignored, so `zerog simulate`'s trajectory.csv and the
-// edge agent's telemetry log both qualify. False with "FILE:LINE: column 'x': 'nan': expected ..." in *error.
-bool ParseRecording(const std::string& text, const std::string& source, Recording* out, std::string* error);
+// edge agent's telemetry log both qualify. Errors read "FILE:LINE: column 'x': 'nan': expected ...".
+Status ParseRecording(const std::string& text, const std::string& source, Recording* out);
 // Reads a valve events CSV by header name: time_s (finite, never decreasing), nozzle (0..7), open (0 or 1).
-// False with "FILE:LINE: column 'nozzle': '9': expected a nozzle 0..7" and the like in *error.
-bool ParseValveEvents(const std::string& text, const std::string& source, std::vector<ValveEvent>* out,
-                      std::string* error);
+// Errors read "FILE:LINE: column 'nozzle': '9': expected a nozzle 0..7" and the like.
+Status ParseValveEvents(const std::string& text, const std::string& source, std::vector<ValveEvent>* out);
 // The pose log, and its events file (ValveEventsPath) when one exists.
-bool ReadRecording(const std::string& path, Recording* out, std::string* error);
+Status ReadRecording(const std::string& path, Recording* out);
 
 struct FitOptions {
   double segment_s = 2.0;                       // multiple-shooting segment length
@@ -64,7 +64,8 @@ struct FitOptions {
   int max_iterations = 50;
   int threads = 1;
 
-  bool IsValid(std::string* error) const;
+  // Ok, or the first option out of range and what it must be.
+  Status IsValid() const;
 };
 
 // Options from the config: noise weights from uncertainty.sensing (when enabled).

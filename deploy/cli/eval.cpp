@@ -164,8 +164,7 @@ int Eval(const std::vector<std::string>& argv) {
   std::optional<PlatformTruth> truth;
   if (const auto path = args.Get("truth")) {
     pb::Calibration c;
-    std::string error;
-    if (!ReadCalibration(*path, &c, &error)) throw UsageError("--truth: " + error);
+    if (const Status s = ReadCalibration(*path, &c); !s.ok()) throw UsageError("--truth: " + s.message());
     truth = TruthFromCalibration(c);
   }
   if (args.Get("scenario")) {

@@ -34,8 +34,7 @@ Contender PolicyContender(const pb::PolicySnapshot& snapshot, const pb::Experime
   if (Resolved(c.config.observation()) != SnapshotObservationKind(snapshot))
     throw UsageError("the policy observes " + std::to_string(snapshot.observation_fields_size()) +
                      " fields, but its config's observation is " + pb::ObservationKind_Name(c.config.observation()));
-  std::string error;
-  if (!ValidateConfig(c.config, &error)) throw UsageError("the policy's config: " + error);
+  if (const Status s = ValidateConfig(c.config); !s.ok()) throw UsageError("the policy's config: " + s.message());
   return c;
 }
 

@@ -33,13 +33,13 @@ int Keygen(const std::vector<std::string>& argv) {
                                               : "the workers (zerog-worker --curve-secret)";
     const std::string pub_use = role == "learner" ? "zerog-worker --curve-server-pub"
                                                   : "zerog-worker --curve-public; zerog-learner --curve-authorized";
-    std::string error;
     const std::string key_path = (dir / (role + ".key")).string(), pub_path = (dir / (role + ".pub")).string();
-    if (!WriteFileAtomically(key_path, CurveKeyFileText(secret, "CURVE secret key of " + who + ", Z85; keep private"),
-                             &error, 0600) ||
-        !WriteFileAtomically(pub_path, CurveKeyFileText(pub, "CURVE public key of the " + role + " (" + pub_use + "), Z85"),
-                             &error, 0644))
-      throw std::runtime_error(error);
+    Status written = WriteFileAtomically(
+        key_path, CurveKeyFileText(secret, "CURVE secret key of " + who + ", Z85; keep private"), 0600);
+    if (written.ok())
+      written = WriteFileAtomically(
+          pub_path, CurveKeyFileText(pub, "CURVE public key of the " + role + " (" + pub_use + "), Z85"), 0644);
+    if (!written.ok()) throw std::runtime_error(written.message());
     std::printf("%s: %s (secret, mode 0600), %s (public %s)\n", role.c_str(), key_path.c_str(), pub_path.c_str(), pub);
   }
   return 0;

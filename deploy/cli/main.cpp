@@ -57,10 +57,10 @@ constexpr const char* kUsage =
     "                                                1 rejected, 3 no answer\n";
 
 std::vector<State> ReadStates(const std::string& path) {
-  std::string text, error;
-  if (!ReadFile(path, &text, &error)) throw UsageError(error);
+  std::string text;
+  if (const Status s = ReadFile(path, &text); !s.ok()) throw UsageError(s.message());
   std::vector<State> states;
-  if (!ParseStates(text, path, &states, &error)) throw UsageError(error);
+  if (const Status s = ParseStates(text, path, &states); !s.ok()) throw UsageError(s.message());
   return states;
 }
 
@@ -72,8 +72,8 @@ int Mpc(const std::vector<std::string>& argv) {
   std::printf("Fx,Fy,M,dx,dy,dvx,dvy,dtheta,domega\n");
   MpcSolution sol;
   for (const State& s : states) {
-    std::string error;
-    if (!mpc.Solve(s, &sol, &error)) std::fprintf(stderr, "zerog mpc: warning: %s\n", error.c_str());
+    if (const Status solved = mpc.Solve(s, &sol); !solved.ok())
+      std::fprintf(stderr, "zerog mpc: warning: %s\n", solved.message().c_str());
     const Wrench u = sol.input_body.array() + 0.0;  // + 0.0 prints -0 as 0
     const State d = sol.derivative.array() + 0.0;
     std::printf("%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", u[0], u[1], u[2], d[0], d[1], d[2], d[3], d[4],
@@ -93,8 +93,7 @@ int Simulate(const std::vector<std::string>& argv) {
   EpisodeConditions conditions = ScenarioByName(scenario, config, seed);
   if (const auto truth = args.Get("truth")) {  // a given true platform instead of the drawn one
     pb::Calibration c;
-    std::string error;
-    if (!ReadCalibration(*truth, &c, &error)) throw UsageError("--truth: " + error);
+    if (const Status s = ReadCalibration(*truth, &c); !s.ok()) throw UsageError("--truth: " + s.message());
     conditions.truth = TruthFromCalibration(c);
   }
   if (scenario == "sysid") {

@@ -34,9 +34,9 @@ int Sysid(const std::vector<std::string>& argv) {
   options.fit_valve_delays = !args.Has("no-valve-delays");
 
   std::vector<sysid::Recording> recordings(args.positional().size());
-  std::string error;
   for (std::size_t i = 0; i < recordings.size(); ++i)
-    if (!sysid::ReadRecording(args.positional()[i], &recordings[i], &error)) throw UsageError(error);
+    if (const Status s = sysid::ReadRecording(args.positional()[i], &recordings[i]); !s.ok())
+      throw UsageError(s.message());
   std::string sources;
   for (const auto& r : recordings)
     sources += r.source + ": " + std::to_string(r.samples.size()) + " poses, valve commands " +

@@ -11,18 +11,19 @@
 namespace zerog::edge {
 
 EpisodeResult EpisodeFromTelemetryLog(const std::string& path, double dt) {
-  std::string text, error;
-  if (!ReadFile(path, &text, &error)) throw std::runtime_error(error);
+  std::string text;
+  if (const Status s = ReadFile(path, &text); !s.ok()) throw std::runtime_error(s.message());
   return EpisodeFromTelemetryText(std::move(text), path, dt);
 }
 
 EpisodeResult EpisodeFromTelemetryText(std::string text, const std::string& path, double dt) {
-  std::string error;
   std::vector<std::string> columns = {"time_s", "x", "y", "theta", "est_vx", "est_vy", "est_omega"};
   for (int i = 0; i < kNozzleCount; ++i) columns.push_back("n" + std::to_string(i));
-  auto csv = NamedCsv::Open(std::move(text), path, columns, "time_s, x, y, theta, est_vx, est_vy, est_omega, n0..n7",
-                            &error);
-  if (!csv) throw std::runtime_error(error);
+  std::optional<NamedCsv> csv;
+  if (const Status s = NamedCsv::Open(std::move(text), path, columns,
+                                      "time_s, x, y, theta, est_vx, est_vy, est_omega, n0..n7", &csv);
+      !s.ok())
+    throw std::runtime_error(s.message());
   csv->RequireIncreasing(0, "time");
 
   EpisodeResult r;
@@ -38,7 +39,9 @@ EpisodeResult EpisodeFromTelemetryText(std::string text, const std::string& path
   NozzleDuty last_open = NozzleDuty::Zero();
   double last_t = 0;
   std::vector<double> v;
-  while (csv->Next(&v, &error)) {
+  bool got_row = false;
+  Status status = Status::Ok();
+  while ((status = csv->Next(&v, &got_row)).ok() && got_row) {
     const double t = v[0];
     r.nozzle_seconds += last_open.sum() * (t - last_t);  // nothing open before the first row
     last << v[1], v[2], v[4], v[5], v[3], v[6];
@@ -58,7 +61,7 @@ EpisodeResult EpisodeFromTelemetryText(std::string text, const std::string& path
     ++rows_in_step;
     r.duration_s = t;
   }
-  if (!error.empty()) throw std::runtime_error(error);
+  if (!status.ok()) throw std::runtime_error(status.message());
   close_step();
   if (r.steps.empty()) throw std::runtime_error(path + ": no rows after the header");
   r.final_state = last;

@@ -23,8 +23,8 @@ using cli::UsageError;
 using cli::StopRequested;
 
 int PushPolicyFile(const std::string& path, const edge::DdsOptions& dds, double timeout_s, bool hold, bool check) {
-  std::string bytes, error;
-  if (!ReadFile(path, &bytes, &error)) throw UsageError(error);
+  std::string bytes;
+  if (const Status s = ReadFile(path, &bytes); !s.ok()) throw UsageError(s.message());
   std::uint64_t version = 0;
   pb::PolicySnapshot snapshot;
   if (!check) {
@@ -96,10 +96,10 @@ struct PolicyFilePublisher::Impl {
   void Run() {
     std::string last;
     while (!stop) {
-      std::string bytes, error;
+      std::string bytes;
       pb::PolicySnapshot snapshot;
       // One read: the snapshot sent is the one checked, even when training replaces the file meanwhile.
-      if (ReadFile(path, &bytes, &error) && bytes != last && ParsePolicy(bytes, path, &snapshot).ok()) {
+      if (ReadFile(path, &bytes).ok() && bytes != last && ParsePolicy(bytes, path, &snapshot).ok()) {
         const auto message = edge::PolicyMessageOver(bytes, snapshot.policy_version(), edge::Sha256(bytes.data(), bytes.size()));
         if (dds_write(writer.get(), &message) >= 0) {
           std::fprintf(stderr, "published policy version %llu over DDS\n",

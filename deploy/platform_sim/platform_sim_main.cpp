@@ -32,8 +32,7 @@ int Run(const std::vector<std::string>& argv) {
   o.conditions = zerog::ScenarioByName(scenario, o.config, o.seed);
   if (const auto file = args.Get("truth")) {
     zerog::pb::Calibration c;
-    std::string error;
-    if (!zerog::ReadCalibration(*file, &c, &error)) throw UsageError("--truth: " + error);
+    if (const zerog::Status s = zerog::ReadCalibration(*file, &c); !s.ok()) throw UsageError("--truth: " + s.message());
     o.conditions.truth = zerog::TruthFromCalibration(c);
   }
   o.dds = zerog::edge::DdsFromArgs(args, "sim");

@@ -32,7 +32,8 @@ void RunSolves(benchmark::State& state, const pb::ExperimentConfig& config, cons
   std::size_t k = 0;
   int64_t constrained = 0, iterations = 0, failed = 0;
   for (auto _ : state) {
-    failed += d == nullptr ? !mpc.Solve(states[k++ % kStates], &sol) : !mpc.Solve(states[k++ % kStates], *d, &sol);
+    const State& s = states[k++ % kStates];
+    failed += !(d == nullptr ? mpc.Solve(s, &sol) : mpc.Solve(s, *d, &sol)).ok();
     benchmark::DoNotOptimize(sol);
     constrained += sol.constrained;
     iterations += sol.iterations;

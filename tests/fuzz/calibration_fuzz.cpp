@@ -14,16 +14,15 @@ extern "C" int LLVMFuzzerInitialize(int*, char***) {
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   pb::Calibration calibration;
-  std::string error;
-  if (!ParseCalibration(fuzz::Text(data, size), "fuzz.pbtxt", &calibration, &error)) {
-    if (error.empty()) fuzz::Broken("a refused calibration without an error");
+  if (const Status s = ParseCalibration(fuzz::Text(data, size), "fuzz.pbtxt", &calibration); !s.ok()) {
+    if (s.message().empty()) fuzz::Broken("a refused calibration without an error");
     return 0;
   }
   pb::ExperimentConfig config = fuzz::PaperConfig();
-  if (ApplyCalibration(calibration, &config, &error)) {
+  if (const Status s = ApplyCalibration(calibration, &config); s.ok()) {
     // What train does next with the calibrated config (an invalid result is refused there, not a crash).
-    (void)ValidateConfig(config, &error);
-  } else if (error.empty()) {
+    (void)ValidateConfig(config);
+  } else if (s.message().empty()) {
     fuzz::Broken("a refused calibration without an error");
   }
   const PlatformTruth truth = TruthFromCalibration(calibration);

@@ -24,10 +24,9 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   for (const bool truncation : {false, true}) {
     pb::PpoParams params = fuzz::PaperConfig().ppo();
     params.set_success_is_truncation(truncation);
-    std::string error;
     const std::uint64_t max_steps = 600;  // the paper config: 60 s at 0.1 s
-    if (!learner::ValidatePeerTrajectory(t, params, max_steps, kPaperObservationSize, &error)) {
-      if (error.empty()) fuzz::Broken("a refused trajectory without an error");
+    if (const Status s = learner::ValidatePeerTrajectory(t, params, max_steps, kPaperObservationSize); !s.ok()) {
+      if (s.message().empty()) fuzz::Broken("a refused trajectory without an error");
       continue;
     }
     const int steps = t.reward_size();

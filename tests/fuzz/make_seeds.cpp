@@ -153,10 +153,11 @@ int main() {
     c.set_residual_attitude_deg(0.1);
     c.set_samples(3000);
     c.add_source_logs("sysid/trajectory.csv");
-    std::string text, error;
+    std::string text;
     google::protobuf::TextFormat::PrintToString(c, &text);
     pb::Calibration back;
-    if (!ParseCalibration(text, "seed", &back, &error)) return std::fprintf(stderr, "%s\n", error.c_str()), 1;
+    if (const Status s = ParseCalibration(text, "seed", &back); !s.ok())
+      return std::fprintf(stderr, "%s\n", s.message().c_str()), 1;
     Write("calibration", "calibration.pbtxt", text);
   }
   return 0;

@@ -9,9 +9,8 @@ using namespace zerog;
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   sysid::Recording recording;
-  std::string error;
-  if (!sysid::ParseRecording(fuzz::Text(data, size), "fuzz.csv", &recording, &error)) {
-    if (error.empty()) fuzz::Broken("a refused recording without an error");
+  if (const Status s = sysid::ParseRecording(fuzz::Text(data, size), "fuzz.csv", &recording); !s.ok()) {
+    if (s.message().empty()) fuzz::Broken("a refused recording without an error");
     return 0;
   }
   double previous = -INFINITY;

@@ -8,9 +8,8 @@ using namespace zerog;
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   std::vector<State> states;
-  std::string error;
-  if (!ParseStates(fuzz::Text(data, size), "fuzz.csv", &states, &error)) {
-    if (error.empty()) fuzz::Broken("refused states without an error");
+  if (const Status s = ParseStates(fuzz::Text(data, size), "fuzz.csv", &states); !s.ok()) {
+    if (s.message().empty()) fuzz::Broken("refused states without an error");
     return 0;
   }
   if (states.empty()) fuzz::Broken("no states and no error");

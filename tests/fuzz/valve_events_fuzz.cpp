@@ -11,9 +11,8 @@ using namespace zerog;
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   std::vector<ValveEvent> events;
-  std::string error;
-  if (!sysid::ParseValveEvents(fuzz::Text(data, size), "fuzz.valves.csv", &events, &error)) {
-    if (error.empty()) fuzz::Broken("refused valve events without an error");
+  if (const Status s = sysid::ParseValveEvents(fuzz::Text(data, size), "fuzz.valves.csv", &events); !s.ok()) {
+    if (s.message().empty()) fuzz::Broken("refused valve events without an error");
     return 0;
   }
   double previous = -INFINITY;
@@ -23,7 +22,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     previous = e.time_s;
   }
   std::vector<ValveEvent> again;
-  if (!sysid::ParseValveEvents(ValveEventsCsv(events), "written", &again, &error))
+  if (!sysid::ParseValveEvents(ValveEventsCsv(events), "written", &again).ok())
     fuzz::Broken("accepted valve events do not read back");
   if (again.size() != events.size()) fuzz::Broken("valve events read back as another count");
   for (std::size_t i = 0; i < events.size(); ++i)

@@ -46,9 +46,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   switch (e.body_case()) {
     case pb::Envelope::kWelcome: {
       const pb::Welcome& w = e.welcome();
-      std::string error;
-      if (!worker::ValidateWelcome(w, &error)) {
-        if (error.empty()) fuzz::Broken("a refused config without an error");
+      if (const Status valid = worker::ValidateWelcome(w); !valid.ok()) {
+        if (valid.message().empty()) fuzz::Broken("a refused config without an error");
         return 0;
       }
       const auto& c = w.config();
