@@ -11,6 +11,7 @@
 // the body frame over action_scale, added before the clip), since the observation need not carry the load. The
 // metadata says whether the policy has one.
 #include <chrono>
+#include <optional>
 #include <cstdio>
 #include <string>
 #include <vector>
@@ -140,21 +141,25 @@ onnx::ModelProto PolicyToOnnx(const pb::PolicySnapshot& s) {
 
 // One observation per CSV row, its columns named by the policy's observation_fields (in any order).
 std::vector<Observation> ReadObservations(const std::string& path, const pb::PolicySnapshot& s) {
-  std::string text, error;
-  if (!ReadFile(path, &text, &error)) throw UsageError(error);
+  std::string text;
+  if (const Status read = ReadFile(path, &text); !read.ok()) throw UsageError(read.message());
   const std::vector<std::string> fields(s.observation_fields().begin(), s.observation_fields().end());
   std::string expected;
   for (const auto& f : fields) expected += (expected.empty() ? "" : ", ") + f;
-  auto csv = NamedCsv::Open(std::move(text), path, fields, expected + " (zerog act POLICY --fields)", &error);
-  if (!csv) throw UsageError(error);
+  std::optional<NamedCsv> csv;
+  if (const Status open = NamedCsv::Open(std::move(text), path, fields, expected + " (zerog act POLICY --fields)", &csv);
+      !open.ok())
+    throw UsageError(open.message());
   std::vector<Observation> out;
   std::vector<double> values;
-  while (csv->Next(&values, &error)) {
+  bool got_row = false;
+  Status status = Status::Ok();
+  while ((status = csv->Next(&values, &got_row)).ok() && got_row) {
     Observation o(static_cast<int>(values.size()));
     for (std::size_t k = 0; k < values.size(); ++k) o[static_cast<int>(k)] = static_cast<float>(values[k]);
     out.push_back(o);
   }
-  if (!error.empty()) throw UsageError(error);
+  if (!status.ok()) throw UsageError(status.message());
   if (out.empty()) throw UsageError(path + ": no observation rows after the header");
   return out;
 }
@@ -205,10 +210,11 @@ int Act(const std::vector<std::string>& argv) {
       throw UsageError("--states: this policy also observes the estimated load (" +
                        std::to_string(snapshot.observation_fields_size()) +
                        " fields); give --observations CSV with the columns zerog act --fields lists");
-    std::string text, error;
+    std::string text;
     std::vector<State> states;
-    if (!ReadFile(*args.Get("states"), &text, &error) || !ParseStates(text, *args.Get("states"), &states, &error))
-      throw UsageError(error);
+    Status read = ReadFile(*args.Get("states"), &text);
+    if (read.ok()) read = ParseStates(text, *args.Get("states"), &states);
+    if (!read.ok()) throw UsageError(read.message());
     for (const State& s : states) observations.push_back(Observe(pb::PAPER_STATE, s, Disturbance::Zero()));
   }
   std::printf("a_fx,a_fy,a_m\n");

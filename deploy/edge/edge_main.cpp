@@ -17,6 +17,7 @@
 #include <cstdio>
 
 #include <cmath>
+#include <optional>
 #include <vector>
 
 #include "common/args.h"
@@ -30,14 +31,18 @@ namespace {
 
 std::vector<zerog::edge::Goal> ReadWaypoints(const std::string& path, double safe_x, double safe_y) {
   using zerog::cli::UsageError;
-  std::string text, error;
-  if (!zerog::ReadFile(path, &text, &error)) throw UsageError("--waypoints: " + error);
-  auto csv = zerog::NamedCsv::Open(std::move(text), path, {"x", "y", "theta", "hold_s"},
-                                   "x, y, theta, hold_s (m, m, rad, s)", &error);
-  if (!csv) throw UsageError("--waypoints: " + error);
+  std::string text;
+  if (const zerog::Status s = zerog::ReadFile(path, &text); !s.ok()) throw UsageError("--waypoints: " + s.message());
+  std::optional<zerog::NamedCsv> csv;
+  if (const zerog::Status s = zerog::NamedCsv::Open(std::move(text), path, {"x", "y", "theta", "hold_s"},
+                                                    "x, y, theta, hold_s (m, m, rad, s)", &csv);
+      !s.ok())
+    throw UsageError("--waypoints: " + s.message());
   std::vector<zerog::edge::Goal> goals;
   std::vector<double> v;
-  while (csv->Next(&v, &error)) {
+  bool got_row = false;
+  zerog::Status status = zerog::Status::Ok();
+  while ((status = csv->Next(&v, &got_row)).ok() && got_row) {
     if (std::abs(v[0]) > safe_x || std::abs(v[1]) > safe_y)
       throw UsageError("--waypoints: " + csv->Where() + "goal (" + csv->Cell(0) + ", " + csv->Cell(1) +
                        ") is outside the safe area |x| <= " + std::to_string(safe_x) + " m, |y| <= " +
@@ -45,7 +50,7 @@ std::vector<zerog::edge::Goal> ReadWaypoints(const std::string& path, double saf
     if (v[3] < 0) throw UsageError("--waypoints: " + csv->Where() + "hold_s " + csv->Cell(3) + ": expected >= 0");
     goals.push_back({v[0], v[1], v[2], v[3]});
   }
-  if (!error.empty()) throw UsageError("--waypoints: " + error);
+  if (!status.ok()) throw UsageError("--waypoints: " + status.message());
   if (goals.empty()) throw UsageError("--waypoints: " + path + ": no rows after the header");
   return goals;
 }

@@ -100,8 +100,9 @@ Status ResolveEdgeConfig(pb::EdgeConfig* config) {
 }
 
 Status ReadEdgeConfig(const std::string& path, pb::EdgeConfig* config) {
-  std::string text, error;
-  if (!ReadFile(path, &text, &error)) return Status::Error(error + " (expected a text-format EdgeConfig)");
+  std::string text;
+  if (const Status read = ReadFile(path, &text); !read.ok())
+    return Status::Error(read.message() + " (expected a text-format EdgeConfig)");
   pb::EdgeConfig parsed;
   if (!google::protobuf::TextFormat::ParseFromString(text, &parsed))
     return Status::Error(path + ": not a text-format EdgeConfig (protos/edge_config.proto)");
