@@ -11,6 +11,7 @@
 #include <functional>
 
 #include "common/files.h"
+#include "deploy/edge/ros2.h"
 #include "tests/test_util.h"
 
 namespace zerog {
@@ -254,14 +255,24 @@ TEST(Config, PpoOnlyConfigDiffersOnlyInTheReference) {
 namespace zerog {
 namespace {
 
+// Experiment configs, and the edge configs beside them (NAME-ros2.pbtxt, protos/edge_config.proto).
 TEST(Config, EveryShippedConfigLoads) {
-  int count = 0;
+  int experiments = 0, edges = 0;
   for (const auto& entry : std::filesystem::directory_iterator(std::string(ZEROG_SOURCE_DIR) + "/deploy/configs")) {
+    const std::string name = entry.path().filename().string();
     if (entry.path().extension() != ".pbtxt") continue;
-    EXPECT_NO_THROW(LoadConfig(entry.path().string())) << entry.path();
-    ++count;
+    if (name.ends_with("-ros2.pbtxt")) {
+      pb::EdgeConfig edge;
+      const Status read = edge::ReadEdgeConfig(entry.path().string(), &edge);
+      EXPECT_TRUE(read.ok()) << read.message();
+      ++edges;
+    } else {
+      EXPECT_NO_THROW(LoadConfig(entry.path().string())) << entry.path();
+      ++experiments;
+    }
   }
-  EXPECT_GE(count, 3);
+  EXPECT_GE(experiments, 3);
+  EXPECT_GE(edges, 1);
 }
 
 }  // namespace
