@@ -9,6 +9,7 @@
 #include "common/config.h"
 #include "common/state_csv.h"
 #include "deploy/edge/policy_message.h"
+#include "deploy/edge/ros2.h"
 #include "deploy/edge/telemetry_log.h"
 #include "distributed.pb.h"
 #include "learner/ppo_learner.h"
@@ -46,6 +47,11 @@ TEST(FuzzSeeds, TextSeedsAreAccepted) {
     EXPECT_TRUE(status.ok()) << status.message();
   }
   for (const auto& path : Seeds("telemetry_log")) EXPECT_NO_THROW(edge::EpisodeFromTelemetryLog(path, 0.1)) << path;
+  for (const auto& path : Seeds("edge_config")) {
+    pb::EdgeConfig c;
+    const Status status = edge::ReadEdgeConfig(path, &c);
+    EXPECT_TRUE(status.ok()) << status.message();
+  }
 }
 
 TEST(FuzzSeeds, MessageSeedsAreAccepted) {
