@@ -242,8 +242,9 @@ EdgeAgentReport EdgeAgent::Run(const std::function<bool()>& stop) {
   const Participant participant(impl_->options.dds);
   const Topic policy(participant, TopicKind::kPolicy), status(participant, TopicKind::kPolicyStatus);
   const pb::Ros2Topics* ros2 = impl_->options.ros2 ? &impl_->options.ros2->ros2() : nullptr;
-  const Topic pose = ros2 ? Topic(participant, TopicKind::kRosPose, ros2->pose_topic(),
-                                  ros2->pose_reliability() == pb::RELIABLE)
+  // In lockstep every pose counts (the master numbers them): read them reliably, as the master writes them.
+  const bool reliable_poses = impl_->options.sim_clock || (ros2 && ros2->pose_reliability() == pb::RELIABLE);
+  const Topic pose = ros2 ? Topic(participant, TopicKind::kRosPose, ros2->pose_topic(), reliable_poses)
                           : Topic(participant, TopicKind::kPose);
   std::exception_ptr policy_error;
   std::thread policy_thread([&] {
