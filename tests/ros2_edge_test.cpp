@@ -102,7 +102,8 @@ TEST(EdgeConfig, APoseInMotivesYUpFrameIsReadOnTheFloor) {
 TEST(EdgeConfig, ValveBytesFollowTheLabsMap) {
   const pb::Ros2Topics lab = edge::LabEdgeConfig().ros2();
   for (int i = 0; i < 8; ++i) {
-    const auto bytes = edge::ValveBytes(static_cast<std::uint8_t>(1u << i), true, lab);
+    std::vector<std::uint8_t> bytes;
+    edge::ValveBytes(static_cast<std::uint8_t>(1u << i), true, lab, &bytes);
     ASSERT_EQ(bytes.size(), 9u);
     for (int b = 0; b < 9; ++b) EXPECT_EQ(bytes[b], b == 0 || b == kLabByte[i] ? 1 : 0) << "nozzle " << i << " byte " << b;
     std::uint8_t open = 0;

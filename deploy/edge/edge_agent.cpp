@@ -435,14 +435,12 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
   std::vector<Goal> goals = options.waypoints.empty() ? std::vector<Goal>{Goal{}} : options.waypoints;
   std::size_t goal_index = 0;
   std::optional<double> met_since_s;  // platform time since which the current goal's criteria hold
-  const auto inside_safe_area = [&](double x, double y) {
-    return std::isfinite(x) && std::isfinite(y) && std::abs(x) <= options.safe_x_m && std::abs(y) <= options.safe_y_m;
-  };
 
   std::unique_ptr<LoopClock> clock;
+  std::vector<std::uint8_t> bytes;  // the lab's valve message, kept: sized on the first call
   const auto publish_ros_valves = [&]() {
     if (!ros2) return;
-    std::vector<std::uint8_t> bytes = ValveBytes(valves, air_bearing, *ros2);
+    ValveBytes(valves, air_bearing, *ros2, &bytes);
     std_msgs_msg_dds__ByteMultiArray_ m{};
     m.data._length = m.data._maximum = static_cast<std::uint32_t>(bytes.size());
     m.data._buffer = bytes.data();
@@ -568,7 +566,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       if (ros2) {
         TakeAll<geometry_msgs_msg_dds__Pose2D_>(
             ros_goal_reader.get(), [&](const geometry_msgs_msg_dds__Pose2D_& g, const dds_sample_info_t&) {
-              if (!inside_safe_area(g.x, g.y) || !std::isfinite(g.theta)) {
+              if (!options.InSafeArea(g.x, g.y) || !std::isfinite(g.theta)) {
                 std::fprintf(stderr, "zerog-edge: goal (%g, %g, %g) refused: outside the safe area |x| <= %g m, "
                              "|y| <= %g m (or not finite); keeps the goal (%g, %g, %g)\n", g.x, g.y, g.theta,
                              options.safe_x_m, options.safe_y_m, goals[goal_index].x, goals[goal_index].y,
@@ -651,9 +649,7 @@ void EdgeAgent::Impl::ControlLoop(const Participant& participant, const Topic& p
       if (ros2) {
         // The estimate as ROS 2 odometry: the floor frame with z up, the twist in the platform's frame.
         nav_msgs_msg_dds__Odometry_ odometry{};
-        const double sec = std::floor(last_pose.timestamp_s);
-        odometry.header.stamp.sec = static_cast<std::int32_t>(sec);
-        odometry.header.stamp.nanosec = static_cast<std::uint32_t>(std::min(999999999.0, (last_pose.timestamp_s - sec) * 1e9));
+        odometry.header.stamp = RosTime(last_pose.timestamp_s);
         odometry.header.frame_id = const_cast<char*>(ros2->state_frame_id().c_str());
         odometry.child_frame_id = const_cast<char*>(ros2->state_child_frame_id().c_str());
         odometry.pose.pose.position = {estimate[kX], estimate[kY], 0};

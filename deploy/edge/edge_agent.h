@@ -34,6 +34,7 @@
 // clear when good poses and outputs return.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -59,6 +60,10 @@ struct EdgeAgentOptions {
   bool sim_clock = false;       // --clock sim: platform time is the Clock topic (lockstep); speed is unused
   double pose_timeout_s = 0.1;  // platform seconds; one control period
   double safe_x_m = 0, safe_y_m = 0;  // half extents of the safe area around the lab centre
+  // A goal's place: finite and inside the safe area.
+  bool InSafeArea(double x, double y) const {
+    return std::isfinite(x) && std::isfinite(y) && std::abs(x) <= safe_x_m && std::abs(y) <= safe_y_m;
+  }
   double velocity_window_s = 0.2;
   double duration_s = 0;        // platform seconds to run; 0 = until stopped
   std::string log_path;         // empty = no log

@@ -16,7 +16,6 @@
 // end; every one must lie inside the safe area.
 #include <cstdio>
 
-#include <cmath>
 #include <optional>
 #include <vector>
 
@@ -29,7 +28,7 @@
 
 namespace {
 
-std::vector<zerog::edge::Goal> ReadWaypoints(const std::string& path, double safe_x, double safe_y) {
+std::vector<zerog::edge::Goal> ReadWaypoints(const std::string& path, const zerog::edge::EdgeAgentOptions& o) {
   using zerog::cli::UsageError;
   std::string text;
   if (const zerog::Status s = zerog::ReadFile(path, &text); !s.ok()) throw UsageError("--waypoints: " + s.message());
@@ -43,10 +42,10 @@ std::vector<zerog::edge::Goal> ReadWaypoints(const std::string& path, double saf
   bool got_row = false;
   zerog::Status status = zerog::Status::Ok();
   while ((status = csv->Next(&v, &got_row)).ok() && got_row) {
-    if (std::abs(v[0]) > safe_x || std::abs(v[1]) > safe_y)
+    if (!o.InSafeArea(v[0], v[1]))
       throw UsageError("--waypoints: " + csv->Where() + "goal (" + csv->Cell(0) + ", " + csv->Cell(1) +
-                       ") is outside the safe area |x| <= " + std::to_string(safe_x) + " m, |y| <= " +
-                       std::to_string(safe_y) + " m");
+                       ") is outside the safe area |x| <= " + std::to_string(o.safe_x_m) + " m, |y| <= " +
+                       std::to_string(o.safe_y_m) + " m");
     if (v[3] < 0) throw UsageError("--waypoints: " + csv->Where() + "hold_s " + csv->Cell(3) + ": expected >= 0");
     goals.push_back({v[0], v[1], v[2], v[3]});
   }
@@ -87,7 +86,7 @@ int Run(const std::vector<std::string>& argv) {
     o.safe_y_m = y;
   }
   o.ros2 = zerog::edge::EdgeConfigFromArgs(args);
-  if (const auto file = args.Get("waypoints")) o.waypoints = ReadWaypoints(*file, o.safe_x_m, o.safe_y_m);
+  if (const auto file = args.Get("waypoints")) o.waypoints = ReadWaypoints(*file, o);
   zerog::edge::EdgeAgent agent(o);
   const auto report = agent.Run(zerog::cli::StopRequested);
   std::printf("zerog-edge: %llu ticks, %llu missed, %llu poses, policies accepted %llu rejected %llu, active version %llu\n",

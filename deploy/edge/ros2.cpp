@@ -111,6 +111,14 @@ Status ReadEdgeConfig(const std::string& path, pb::EdgeConfig* config) {
   return Status::Ok();
 }
 
+builtin_interfaces_msg_dds__Time_ RosTime(double seconds) {
+  const double sec = std::floor(seconds);
+  builtin_interfaces_msg_dds__Time_ t{};
+  t.sec = static_cast<std::int32_t>(sec);
+  t.nanosec = std::min<std::uint32_t>(999999999u, static_cast<std::uint32_t>(std::lround((seconds - sec) * 1e9)));
+  return t;
+}
+
 FloorPose FloorPoseFromRos(const geometry_msgs_msg_dds__PoseStamped_& m, const pb::MocapFrame& frame) {
   const Eigen::Vector3d ex = AxisVector(frame.floor_x()), ey = AxisVector(frame.floor_y());
   const Eigen::Vector3d p(m.pose.position.x, m.pose.position.y, m.pose.position.z);
@@ -128,9 +136,7 @@ geometry_msgs_msg_dds__PoseStamped_ RosPoseFromFloor(const FloorPose& pose, cons
                                                       const std::string& frame_id) {
   const Eigen::Vector3d ex = AxisVector(frame.floor_x()), ey = AxisVector(frame.floor_y()), up = AxisVector(frame.up());
   geometry_msgs_msg_dds__PoseStamped_ m{};
-  const double sec = std::floor(pose.time_s);
-  m.header.stamp.sec = static_cast<std::int32_t>(sec);
-  m.header.stamp.nanosec = std::min<std::uint32_t>(999999999u, static_cast<std::uint32_t>(std::lround((pose.time_s - sec) * 1e9)));
+  m.header.stamp = RosTime(pose.time_s);
   m.header.frame_id = const_cast<char*>(frame_id.c_str());
   const Eigen::Vector3d p = pose.x * ex + pose.y * ey;
   m.pose.position = {p.x(), p.y(), p.z()};
@@ -139,11 +145,10 @@ geometry_msgs_msg_dds__PoseStamped_ RosPoseFromFloor(const FloorPose& pose, cons
   return m;
 }
 
-std::vector<std::uint8_t> ValveBytes(std::uint8_t open, bool air_bearing, const pb::Ros2Topics& t) {
-  std::vector<std::uint8_t> bytes(t.valve_bytes(), 0);
-  bytes[t.air_bearing_byte()] = air_bearing ? 1 : 0;
-  for (int i = 0; i < 8; ++i) bytes[t.valve_map(i)] = (open >> i) & 1;
-  return bytes;
+void ValveBytes(std::uint8_t open, bool air_bearing, const pb::Ros2Topics& t, std::vector<std::uint8_t>* bytes) {
+  bytes->assign(t.valve_bytes(), 0);
+  (*bytes)[t.air_bearing_byte()] = air_bearing ? 1 : 0;
+  for (int i = 0; i < 8; ++i) (*bytes)[t.valve_map(i)] = (open >> i) & 1;
 }
 
 Status OpenFromValveBytes(const std::uint8_t* bytes, std::uint32_t size, const pb::Ros2Topics& t, std::uint8_t* open,

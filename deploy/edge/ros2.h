@@ -20,6 +20,9 @@ Status ResolveEdgeConfig(pb::EdgeConfig* config);
 // Reads a protobuf-text EdgeConfig and resolves it; the error names the file and the field.
 Status ReadEdgeConfig(const std::string& path, pb::EdgeConfig* config);
 
+// A time in seconds as ROS 2's builtin_interfaces/Time (nanoseconds rounded, at most 999999999).
+builtin_interfaces_msg_dds__Time_ RosTime(double seconds);
+
 // A pose on the floor: platform time (s), position (m), heading (rad).
 struct FloorPose {
   double time_s = 0, x = 0, y = 0, theta = 0;
@@ -32,8 +35,9 @@ FloorPose FloorPoseFromRos(const geometry_msgs_msg_dds__PoseStamped_& pose, cons
 geometry_msgs_msg_dds__PoseStamped_ RosPoseFromFloor(const FloorPose& pose, const pb::MocapFrame& frame,
                                                       const std::string& frame_id);
 
-// The valve message's bytes for nozzle mask `open` (bit i = zerog nozzle i) and the air bearing.
-std::vector<std::uint8_t> ValveBytes(std::uint8_t open, bool air_bearing, const pb::Ros2Topics& topics);
+// The valve message's bytes for nozzle mask `open` (bit i = zerog nozzle i) and the air bearing, into *bytes
+// (resized to valve_bytes: a buffer kept from call to call does not allocate again; the control thread calls it).
+void ValveBytes(std::uint8_t open, bool air_bearing, const pb::Ros2Topics& topics, std::vector<std::uint8_t>* bytes);
 // The nozzle mask of a valve message; the error names a message of the wrong length or a byte other than 0 or 1.
 Status OpenFromValveBytes(const std::uint8_t* bytes, std::uint32_t size, const pb::Ros2Topics& topics,
                           std::uint8_t* open, bool* air_bearing);

@@ -27,8 +27,9 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     return 0;
   }
   const pb::Ros2Topics& t = config.ros2();
+  std::vector<std::uint8_t> bytes;
   for (unsigned mask = 0; mask < 256; mask += 37) {
-    const auto bytes = edge::ValveBytes(static_cast<std::uint8_t>(mask), true, t);
+    edge::ValveBytes(static_cast<std::uint8_t>(mask), true, t, &bytes);
     if (bytes.size() != t.valve_bytes()) fuzz::Broken("a valve message of the wrong length");
     if (!edge::OpenFromValveBytes(bytes.data(), static_cast<std::uint32_t>(bytes.size()), t, &open, &air).ok() ||
         open != mask || !air)
