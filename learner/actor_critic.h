@@ -1,29 +1,37 @@
 // The PPO networks and their optimizers: a Gaussian actor (MLP mean + state-independent log-std), a critic,
-// and one minibatch step of the clipped surrogate + value MSE with Adam. Minibatches are column blocks of
-// the caller's matrices; the step walks them in blocks of block_size samples (activations stay in cache)
-// and accumulates the gradients, so a step never allocates.
+// and one minibatch step of the clipped surrogate + value MSE with Adam. A minibatch is a list of columns of the
+// caller's matrices (an epoch's shuffle is a permutation of column indices, never a copy); the step gathers them
+// into leaves of kLeafSamples, runs each leaf's forward and backward passes on the dense kernels
+// (learner/mlp_pass.h), and sums the leaves' gradients. A step never allocates once the buffers have grown.
 //
-// Threads: a minibatch is cut into kGradientShards fixed runs of blocks, each accumulating its own gradient;
-// the shards' gradients are summed in shard order. The cut does not depend on the thread
-// count, so the result is the same bit for bit with 1 thread or 8.
+// Threads: each leaf's gradient is its own; the sum runs over the leaves in their order, split over the threads by
+// parameter, not by leaf. Neither cut depends on the thread count, so the result is the same bit for bit with 1
+// thread or 64; a minibatch of 4096 samples keeps 64 threads busy.
 #pragma once
 
 #include <Eigen/Core>
 #include <memory>
 #include <random>
+#include <span>
 #include <vector>
 
+#include "common/observation.h"
 #include "common/parallel.h"
 #include "learner/adam.h"
 #include "learner/mlp.h"
-#include "common/observation.h"
+#include "learner/mlp_pass.h"
 
 namespace zerog::learner {
 
 inline std::vector<int> ActorLayerSizes(int observation_size) { return {observation_size, 128, 64, kActionSize}; }
 inline std::vector<int> CriticLayerSizes(int observation_size) { return {observation_size, 128, 64, 8, 1}; }
 
-constexpr int kGradientShards = 8;
+constexpr int kLeafSamples = 64;
+constexpr unsigned kMaxLearnerThreads = 64;
+
+// Multiply-adds of one sample's actor and critic forward and backward passes (two FLOPs each): the yardstick
+// for the update's arithmetic rate.
+double TrainingFlopsPerSample(int observation_size);
 
 struct MinibatchStats {
   double policy_loss = 0;
@@ -33,25 +41,25 @@ struct MinibatchStats {
 
 class ActorCritic {
  public:
-  // threads: 1 computes every shard on the caller's thread.
-  ActorCritic(int observation_size, int block_size, float initial_log_std, std::mt19937_64& rng,
-              unsigned threads = 1);
+  // threads: 1 computes every leaf on the caller's thread; more than kMaxLearnerThreads are not used.
+  ActorCritic(int observation_size, float initial_log_std, std::mt19937_64& rng, unsigned threads = 1);
 
-  // Normalized observations (observation_size x n), sampled actions (3 x n), and 1 x n old log-probs, normalized
-  // advantages and value targets.
+  // One Adam step on the minibatch `columns` of: normalized observations (observation_size x N), sampled actions
+  // (3 x N), and 1 x N old log-probs, normalized advantages and value targets.
   MinibatchStats TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
                                 const Eigen::Ref<const Eigen::MatrixXf>& action,
                                 const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                                 const Eigen::Ref<const Eigen::MatrixXf>& advantage,
-                                const Eigen::Ref<const Eigen::MatrixXf>& target, float clip, double actor_lr,
-                                double critic_lr);
+                                const Eigen::Ref<const Eigen::MatrixXf>& target, std::span<const int> columns,
+                                float clip, double actor_lr, double critic_lr);
 
   // Actor means (3 x n) and values (1 x n) for normalized observations, any n.
   void Means(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out);
   void Values(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out);
 
-  int block_size() const { return block_; }
   unsigned threads() const { return pool_->threads(); }
+  // The last minibatch's gradient: actor, critic, then log-std, in the networks' flat layouts.
+  const Eigen::VectorXf& gradient() const { return gradient_; }
 
   Mlp actor;
   Mlp critic;
@@ -61,22 +69,20 @@ class ActorCritic {
   Adam critic_adam;
 
  private:
-  // One thread's networks (parameters copied from the actor and critic) and scratch.
+  // One thread's passes and the leaf's gathered columns.
   struct Lane {
-    Mlp actor, critic;
-    Eigen::MatrixXf mean_grad;   // 3 x block
-    Eigen::MatrixXf value_grad;  // 1 x block
-  };
-  // One shard's gradients, summed in shard order after all shards ran.
-  struct Shard {
-    Eigen::VectorXf actor_grad, critic_grad, log_std_grad;
-    MinibatchStats stats;
+    MlpPass actor, critic;
+    Eigen::MatrixXf action;                              // 3 x leaf
+    Eigen::MatrixXf old_log_prob, advantage, target;     // 1 x leaf
+    Eigen::MatrixXf mean_grad;                           // 3 x leaf
+    Eigen::MatrixXf value_grad;                          // 1 x leaf
   };
 
-  int block_;
-  std::vector<Lane> lanes_;    // one per thread: activations stay in that core's cache
-  std::vector<Shard> shards_;  // kGradientShards
-  Eigen::VectorXf log_std_grad_;
+  PackedMlp packed_actor_, packed_critic_;
+  std::vector<Lane> lanes_;              // one per thread: activations stay in that core's cache
+  Eigen::MatrixXf leaf_gradients_;       // per leaf: actor, critic, then log-std gradients
+  std::vector<MinibatchStats> leaf_stats_;
+  Eigen::VectorXf gradient_;             // their sum over the leaves
   std::unique_ptr<ThreadPool> pool_;
 };
 

@@ -123,7 +123,7 @@ class PpoLearner::Impl {
       : options(o),
         rng(o.seed),
         n_obs(ObservationSize(o.observation)),
-        net(n_obs, o.block_size, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads),
+        net(n_obs, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads),
         normalizer(n_obs, kObservationClip),
         schedule(o.ppo) {}
 
@@ -144,7 +144,6 @@ class PpoLearner::Impl {
 
   // Per-update buffers (one column per sample), grown when a batch is larger than any before.
   Eigen::MatrixXf obs, action, old_log_prob, advantage, target, value, old_mean, new_mean;
-  Eigen::MatrixXf shuffled_obs, shuffled_action, shuffled_old_log_prob, shuffled_advantage, shuffled_target;
   Eigen::MatrixXf final_obs, final_value;
   Eigen::VectorXf old_log_std;
   std::vector<int> order;
@@ -152,11 +151,9 @@ class PpoLearner::Impl {
 
 void PpoLearner::Impl::Reserve(int samples, int eps) {
   if (obs.cols() < samples) {
-    for (Eigen::MatrixXf* m : {&obs, &shuffled_obs}) m->resize(n_obs, samples);
-    for (Eigen::MatrixXf* m : {&action, &shuffled_action, &old_mean, &new_mean}) m->resize(kActionSize, samples);
-    for (Eigen::MatrixXf* m : {&old_log_prob, &advantage, &target, &value, &shuffled_old_log_prob,
-                               &shuffled_advantage, &shuffled_target})
-      m->resize(1, samples);
+    obs.resize(n_obs, samples);
+    for (Eigen::MatrixXf* m : {&action, &old_mean, &new_mean}) m->resize(kActionSize, samples);
+    for (Eigen::MatrixXf* m : {&old_log_prob, &advantage, &target, &value}) m->resize(1, samples);
   }
   if (final_obs.cols() < eps) {
     final_obs.resize(n_obs, eps);
@@ -257,24 +254,16 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
   std::iota(order.begin(), order.end(), 0);
   double kl = 0;
   for (std::uint32_t epoch = 0; epoch < p.epochs(); ++epoch) {
-    std::shuffle(order.begin(), order.end(), rng);
-    for (int j = 0; j < samples; ++j) {
-      const int i = order[j];
-      shuffled_obs.col(j) = obs.col(i);
-      shuffled_action.col(j) = action.col(i);
-      shuffled_old_log_prob(0, j) = old_log_prob(0, i);
-      shuffled_advantage(0, j) = advantage(0, i);
-      shuffled_target(0, j) = target(0, i);
-    }
+    std::shuffle(order.begin(), order.begin() + samples, rng);
     MinibatchStats epoch_stats;
     for (int k = 0; k < minibatches; ++k) {
       const int start = static_cast<int>(static_cast<std::int64_t>(samples) * k / minibatches);
       const int n = static_cast<int>(static_cast<std::int64_t>(samples) * (k + 1) / minibatches) - start;
       const MinibatchStats m = net.TrainMinibatch(
-          shuffled_obs.middleCols(start, n), shuffled_action.middleCols(start, n),
-          shuffled_old_log_prob.middleCols(start, n), shuffled_advantage.middleCols(start, n),
-          shuffled_target.middleCols(start, n), static_cast<float>(schedule.clip()), schedule.learning_rate(),
-          p.critic_lr());
+          obs.leftCols(samples), action.leftCols(samples), old_log_prob.leftCols(samples),
+          advantage.leftCols(samples), target.leftCols(samples),
+          std::span<const int>(order).subspan(start, n), static_cast<float>(schedule.clip()),
+          schedule.learning_rate(), p.critic_lr());
       epoch_stats.policy_loss += m.policy_loss;
       epoch_stats.value_loss += m.value_loss;
       epoch_stats.clipped += m.clipped;

@@ -11,8 +11,8 @@
 // start of the update and after each epoch, on the batch. The normalizer is updated with the batch first,
 // then frozen for the update.
 //
-// The update's forward and backward passes run on options.threads threads with the same result for any
-// count (learner/actor_critic.h); Eigen itself stays single-threaded (no OpenMP). Not safe to call from
+// The update's forward and backward passes run on options.threads threads (up to kMaxLearnerThreads) with the
+// same result for any count (learner/actor_critic.h); Eigen itself stays single-threaded (no OpenMP). Not safe to call from
 // several threads at once.
 #pragma once
 
@@ -39,7 +39,6 @@ struct LearnerOptions {
   std::string config_hash;
   std::optional<pb::ExperimentConfig> training_config;  // copied into every snapshot, so an agent can check it
   pb::ObservationKind observation = pb::PAPER_STATE;     // the networks' input (common/observation.h)
-  int block_size = 256;  // samples per forward/backward pass: keeps activations in cache
   unsigned threads = 1;  // for the update's passes; the result does not depend on it (actor_critic.h)
 };
 

@@ -4,9 +4,15 @@
 #include <cmath>
 #include <random>
 
+#include <numeric>
+#include <vector>
+
+#include "common/observation.h"
+#include "learner/actor_critic.h"
 #include "learner/adam.h"
 #include "learner/gaussian.h"
 #include "learner/mlp.h"
+#include "learner/mlp_pass.h"
 #include "learner/ppo_loss.h"
 
 namespace zerog::learner {
@@ -154,6 +160,118 @@ TEST(MlpGradient, BlocksAccumulateToTheWholeBatchGradient) {
     blocks.Backward(g.middleCols(b, 4));
   }
   EXPECT_LT((whole.gradients() - blocks.gradients()).cwiseAbs().maxCoeff(), 1e-12);
+}
+
+// The dense kernels' passes against the Eigen network in double, on the learner's shapes and on odd ones whose
+// rows fill no whole vector, for a single sample, a ragged block and a full leaf.
+TEST(MlpPass, ForwardAndGradientsMatchTheDoubleNetwork) {
+  std::mt19937_64 rng(11);
+  for (const std::vector<int>& sizes : std::vector<std::vector<int>>{
+           {7, 128, 64, 3}, {10, 128, 64, 8, 1}, {5, 20, 17, 2}, {33, 1, 40}}) {
+    for (int n : {1, 9, 64}) {
+      MlpT<double> ref(sizes, n);
+      ref.Initialize(rng, std::sqrt(2.0), 1.0);
+      Mlp net(sizes, 1);
+      net.parameters() = ref.parameters().cast<float>();
+      for (Eigen::Index i = 0; i < net.parameters().size(); ++i)  // non-zero biases too
+        if (i % 7 == 0) net.parameters()[i] += 0.05f;
+      ref.parameters() = net.parameters().cast<double>();
+      const MatD obs = Gaussian(sizes.front(), n, rng);
+      const MatD out_grad = Gaussian(sizes.back(), n, rng);
+      PackedMlp packed(sizes);
+      packed.Pack(net);
+      MlpPass pass(sizes, 64);
+      // The input 3 rows apart from column to column beyond its size: strides are honoured.
+      const int stride = sizes.front() + 3;
+      std::vector<float> input(static_cast<std::size_t>(stride) * n, 1e30f);
+      for (int j = 0; j < n; ++j)
+        for (int i = 0; i < sizes.front(); ++i) input[j * stride + i] = static_cast<float>(obs(i, j));
+      const float* out = pass.Forward(packed, input.data(), stride, n);
+      const MatD ref_out = ref.Forward(obs);
+      double worst = 0;
+      for (int j = 0; j < n; ++j)
+        for (int i = 0; i < sizes.back(); ++i)
+          worst = std::max(worst, std::abs(out[j * pass.output_stride() + i] - ref_out(i, j)));
+      EXPECT_LT(worst, 1e-4) << "layers " << sizes.size() << ", n " << n;
+      ref.ZeroGradients();
+      ref.Backward(out_grad);
+      std::vector<float> grads(net.parameters().size(), 1e30f);  // every entry must be written
+      const Eigen::MatrixXf out_grad_f = out_grad.cast<float>();
+      pass.Backward(packed, out_grad_f.data(), sizes.back(), grads.data());
+      const VecD got = Eigen::Map<const Eigen::VectorXf>(grads.data(), grads.size()).cast<double>();
+      EXPECT_LT((got - ref.gradients()).norm() / ref.gradients().norm(), 1e-5) << "layers " << sizes.size()
+                                                                               << ", n " << n;
+    }
+  }
+}
+
+TEST(MlpPass, RefusesAnEmptyOrOversizedBlockAndABackwardWithoutForward) {
+  const std::vector<int> sizes = {4, 8, 2};
+  Mlp net(sizes, 1);
+  PackedMlp packed(sizes);
+  packed.Pack(net);
+  MlpPass pass(sizes, 16);
+  std::vector<float> grads(net.parameters().size()), g(2 * 16);
+  EXPECT_THROW(pass.Backward(packed, g.data(), 2, grads.data()), std::logic_error);
+  EXPECT_THROW(pass.Forward(packed, pass.input(), pass.input_stride(), 17), std::invalid_argument);
+  EXPECT_THROW(pass.Forward(packed, pass.input(), pass.input_stride(), 0), std::invalid_argument);
+  EXPECT_THROW(packed.Pack(Mlp({4, 9, 2}, 1)), std::invalid_argument);
+}
+
+// A minibatch step's gradient is the mean loss's gradient over exactly the listed columns, whatever their order:
+// checked against the double network and losses on those columns, gathered by hand.
+TEST(ActorCritic, MinibatchGradientIsTheGradientOverTheListedColumns) {
+  std::mt19937_64 rng(13);
+  const int n_obs = kPaperObservationSize, total = 700, picked = 150;  // 3 leaves of 64 and one of 22
+  ActorCritic net(n_obs, -0.5f, rng, 2);
+  const MatD obs = Gaussian(n_obs, total, rng), action = Gaussian(kActionSize, total, rng, 0.5);
+  const MatD advantage = Gaussian(1, total, rng), target = Gaussian(1, total, rng);
+  MatD old_log_prob(1, total);
+  std::uniform_real_distribution<double> shift(-0.3, 0.3);
+  Eigen::MatrixXf means(kActionSize, total);
+  net.Means(obs.cast<float>(), means);
+  for (int j = 0; j < total; ++j)
+    old_log_prob(0, j) = GaussianLogProb(action.col(j), means.col(j).cast<double>().eval(),
+                                         net.log_std.cast<double>().eval()) + shift(rng);
+  std::vector<int> columns(total);
+  std::iota(columns.begin(), columns.end(), 0);
+  std::shuffle(columns.begin(), columns.end(), rng);
+  columns.resize(picked);
+
+  // The reference: the same columns gathered, in double.
+  MatD o(n_obs, picked), a(kActionSize, picked), lp(1, picked), adv(1, picked), t(1, picked);
+  for (int j = 0; j < picked; ++j) {
+    o.col(j) = obs.col(columns[j]);
+    a.col(j) = action.col(columns[j]);
+    lp(0, j) = old_log_prob(0, columns[j]);
+    adv(0, j) = advantage(0, columns[j]);
+    t(0, j) = target(0, columns[j]);
+  }
+  MlpT<double> actor(net.actor.layer_sizes(), picked), critic(net.critic.layer_sizes(), picked);
+  actor.parameters() = net.actor.parameters().cast<double>();
+  critic.parameters() = net.critic.parameters().cast<double>();
+  actor.ZeroGradients();
+  critic.ZeroGradients();
+  MatD mean_grad(kActionSize, picked), value_grad(1, picked);
+  VecD log_std_grad = VecD::Zero(kActionSize);
+  const VecD log_std = net.log_std.cast<double>();
+  const PolicyLossStats p = PolicyLossAndGradient<double>(actor.Forward(o), log_std, a, lp, adv, 0.2, picked,
+                                                          mean_grad, log_std_grad);
+  actor.Backward(mean_grad);
+  const double value_loss = ValueLossAndGradient<double>(critic.Forward(o), t, picked, value_grad);
+  critic.Backward(value_grad);
+
+  const MinibatchStats s = net.TrainMinibatch(obs.cast<float>(), action.cast<float>(), old_log_prob.cast<float>(),
+                                              advantage.cast<float>(), target.cast<float>(), columns, 0.2f, 1e-4,
+                                              1e-4);
+  const VecD got = net.gradient().cast<double>();
+  const auto relative = [](const VecD& x, const VecD& y) { return (x - y).norm() / y.norm(); };
+  EXPECT_LT(relative(got.head(actor.parameters().size()), actor.gradients()), 1e-5);
+  EXPECT_LT(relative(got.segment(actor.parameters().size(), critic.parameters().size()), critic.gradients()), 1e-5);
+  EXPECT_LT(relative(got.tail(kActionSize), log_std_grad), 1e-5);
+  EXPECT_NEAR(s.policy_loss, p.loss, 1e-5 * std::abs(p.loss) + 1e-7);
+  EXPECT_NEAR(s.value_loss, value_loss, 1e-5 * value_loss);
+  EXPECT_EQ(s.clipped, static_cast<int>(p.clipped));
 }
 
 TEST(Mlp, ForwardRejectsABatchLargerThanItsBuffers) {

@@ -112,19 +112,21 @@ TEST(PpoLearner, MovesTheMeanActionTowardTheBanditOptimum) {
   EXPECT_EQ(learner.policy_version(), 40u);
 }
 
-// The update's passes run on several threads, cut into fixed gradient shards: 1 and 3 threads leave the
-// same checkpoint byte for byte (minibatches of 2,560 samples span 10 blocks of 256, so every shard works).
+// The update's passes run on several threads, over fixed leaves of 64 samples: 1, 2, 3 and 64 threads leave the
+// same checkpoint byte for byte (minibatches of 2,560 samples are 40 leaves, so 64 threads leave some idle and
+// 3 split them unevenly).
 TEST(PpoLearner, UpdateIsTheSameForAnyThreadCount) {
   pb::PpoParams p = BanditParams();
   p.set_minibatch_size(2560);
   std::vector<std::string> checkpoints;
-  for (unsigned threads : {1u, 3u, 1u}) {
+  const std::vector<unsigned> thread_counts = {1, 2, 3, 64, 1};
+  for (unsigned threads : thread_counts) {
     LearnerOptions o = Options(p);
     o.threads = threads;
     PpoLearner learner(o);
     std::mt19937_64 rng(5);
-    // The third learner gets one update fewer: the comparison can tell checkpoints apart.
-    const int updates = checkpoints.size() == 2 ? 2 : 3;
+    // The last learner gets one update fewer: the comparison can tell checkpoints apart.
+    const int updates = checkpoints.size() + 1 == thread_counts.size() ? 2 : 3;
     for (int u = 0; u < updates; ++u) ASSERT_TRUE(learner.Update(BanditBatch(learner, rng, 5120)).updated);
     const std::string path = TempPath("threads" + std::to_string(checkpoints.size()) + ".pb");
     std::string bytes;
@@ -134,8 +136,9 @@ TEST(PpoLearner, UpdateIsTheSameForAnyThreadCount) {
     ASSERT_TRUE(status.ok()) << status.message();
     checkpoints.push_back(bytes);
   }
-  EXPECT_EQ(checkpoints[0], checkpoints[1]);
-  EXPECT_NE(checkpoints[0], checkpoints[2]);
+  for (std::size_t k = 1; k + 1 < checkpoints.size(); ++k)
+    EXPECT_EQ(checkpoints[0], checkpoints[k]) << thread_counts[k] << " threads";
+  EXPECT_NE(checkpoints[0], checkpoints.back());
 }
 
 TEST(PpoLearner, ShrinksLearningRateWhenKlOvershoots) {

@@ -1,5 +1,5 @@
 // The machine's arithmetic limit, for judging the learner's update against it: independent 512-bit single-precision
-// FMAs (16 lanes x 2 FLOP each), 12 chains per thread so that the FMA latency is hidden, on one thread and on every
+// FMAs (16 lanes x 2 FLOP each), 16 chains per thread so that the FMA latency is hidden on both FMA pipes, on one thread and on every
 // core. GFLOP/s is the counter `gflops` (per second of wall time, all threads together).
 #include <benchmark/benchmark.h>
 #include <immintrin.h>
@@ -10,8 +10,8 @@
 namespace zerog {
 namespace {
 
-constexpr int kChains = 12;
-constexpr long kRounds = 1 << 22;
+constexpr int kChains = 16;
+constexpr long kRounds = 1 << 24;  // ~0.1 s: long enough that a freshly started thread's slow start does not count
 
 // FLOPs done: kRounds x kChains FMAs of 16 lanes.
 __attribute__((target("avx512f"), noinline)) float FmaChains(float seed) {

@@ -3,6 +3,8 @@
 #include <benchmark/benchmark.h>
 
 #include <Eigen/Core>
+#include <algorithm>
+#include <numeric>
 #include <random>
 #include <vector>
 
@@ -52,12 +54,14 @@ void BM_ActorForward(benchmark::State& state) {
 }
 BENCHMARK(BM_ActorForward);
 
-// One minibatch step: actor + critic forward and backward over 4096 samples in blocks, then Adam.
+// One minibatch step: actor + critic forward and backward over 4096 samples (a shuffled column order, as in an
+// epoch) in leaves of 64, the leaves' sum, then Adam. `gflops` counts the passes' multiply-adds
+// (TrainingFlopsPerSample) per second, to set beside BM_FmaPeak's for as many threads measured in the same session
+// (--benchmark_filter='BM_PpoMinibatch|BM_FmaPeak').
 void BM_PpoMinibatch(benchmark::State& state) {
   const int n = 4096;
-  const int block = static_cast<int>(state.range(0));
   std::mt19937_64 rng(2);
-  ActorCritic net(kPaperObservationSize, block, -0.5f, rng, static_cast<unsigned>(state.range(1)));
+  ActorCritic net(kPaperObservationSize, -0.5f, rng, static_cast<unsigned>(state.range(0)));
   Eigen::MatrixXf obs = Eigen::MatrixXf::Random(kPaperObservationSize, n);
   Eigen::MatrixXf action = Eigen::MatrixXf::Random(kActionSize, n) * 0.5f;
   Eigen::MatrixXf advantage = Eigen::MatrixXf::Random(1, n);
@@ -65,20 +69,22 @@ void BM_PpoMinibatch(benchmark::State& state) {
   Eigen::MatrixXf means(kActionSize, n), old_log_prob(1, n);
   net.Means(obs, means);
   for (int j = 0; j < n; ++j) old_log_prob(0, j) = GaussianLogProb(action.col(j), means.col(j), net.log_std);
+  std::vector<int> columns(n);
+  std::iota(columns.begin(), columns.end(), 0);
+  std::shuffle(columns.begin(), columns.end(), rng);
   for (auto _ : state) {
     // A tiny learning rate keeps the ratios near 1 (the usual case) however many iterations run.
-    MinibatchStats s = net.TrainMinibatch(obs, action, old_log_prob, advantage, target, 0.2f, 1e-7, 1e-7);
+    MinibatchStats s = net.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-7, 1e-7);
     benchmark::DoNotOptimize(s);
   }
   state.SetItemsProcessed(state.iterations() * n);
   state.counters["threads"] = static_cast<double>(net.threads());
+  state.counters["gflops"] = benchmark::Counter(static_cast<double>(state.iterations()) * n *
+                                                    TrainingFlopsPerSample(kPaperObservationSize) * 1e-9,
+                                                benchmark::Counter::kIsRate);
 }
-// Args: block size, threads.
-BENCHMARK(BM_PpoMinibatch)
-    ->ArgsProduct({{64, 128, 256, 512, 4096}, {1}})
-    ->Args({256, 2})
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
+// Arg: threads.
+BENCHMARK(BM_PpoMinibatch)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // A whole update, one epoch, on 200 episodes of 100 steps: normalization, values, GAE, the minibatch
 // steps and the KL pass. Items are samples.
