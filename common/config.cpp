@@ -233,6 +233,8 @@ void CheckPpo(const pb::PpoParams& p, Checker& c) {
   c.InRange("ppo.checkpoint_every", p.checkpoint_every(), 1, 1e6);
   c.InRange("ppo.eval_every", p.eval_every(), 1, 1e6);
   c.InRange("ppo.eval_episodes", p.eval_episodes(), 1, 1e6);
+  if (!pb::UpdatePrecision_IsValid(p.update_precision()))
+    c.Fail("ppo.update_precision", std::to_string(p.update_precision()), "FLOAT32 or BFLOAT16_HIDDEN");
 }
 
 }  // namespace

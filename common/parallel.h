@@ -57,31 +57,47 @@ class ThreadPool {
       count_ = count;
       next_ = 0;
       busy_ = static_cast<int>(pool_.size());
-      ++generation_;
+      generation_.fetch_add(1, std::memory_order_release);
     }
     wake_.notify_all();
     Take(0);
-    std::unique_lock lock(mutex_);
-    done_.wait(lock, [this] { return busy_ == 0; });
+    // The helpers finish within microseconds of the caller when the work is balanced: spin that long before
+    // sleeping, since a wake-up through the kernel costs more than a minibatch's hand-off is worth.
+    for (int spin = 0; spin < kSpins && busy_.load(std::memory_order_acquire) != 0; ++spin) Pause();
+    if (busy_.load(std::memory_order_acquire) != 0) {
+      std::unique_lock lock(mutex_);
+      done_.wait(lock, [this] { return busy_.load(std::memory_order_acquire) == 0; });
+    }
     body_ = nullptr;
   }
 
  private:
+  static constexpr int kSpins = 20000;  // about 50 us
+
+  static void Pause() {
+#if defined(__x86_64__)
+    __builtin_ia32_pause();
+#endif
+  }
   void Take(unsigned thread) {
     for (int i = next_++; i < count_; i = next_++) (*body_)(thread, i);
   }
   void Serve(unsigned thread) {
     std::uint64_t seen = 0;
     for (;;) {
-      {
+      for (int spin = 0; spin < kSpins && generation_.load(std::memory_order_acquire) == seen && !quit_; ++spin)
+        Pause();
+      if (generation_.load(std::memory_order_acquire) == seen) {
         std::unique_lock lock(mutex_);
-        wake_.wait(lock, [&] { return quit_ || generation_ != seen; });
+        wake_.wait(lock, [&] { return quit_ || generation_.load(std::memory_order_acquire) != seen; });
         if (quit_) return;
-        seen = generation_;
       }
+      seen = generation_.load(std::memory_order_acquire);
       Take(thread);
-      std::lock_guard lock(mutex_);
-      if (--busy_ == 0) done_.notify_one();
+      if (busy_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+        std::lock_guard lock(mutex_);  // a caller that went to sleep is woken under the lock: no lost wake-up
+        done_.notify_one();
+      }
     }
   }
 
@@ -91,9 +107,9 @@ class ThreadPool {
   const std::function<void(unsigned, int)>* body_ = nullptr;
   int count_ = 0;
   std::atomic<int> next_{0};
-  int busy_ = 0;
-  std::uint64_t generation_ = 0;
-  bool quit_ = false;
+  std::atomic<int> busy_{0};
+  std::atomic<std::uint64_t> generation_{0};
+  std::atomic<bool> quit_{false};
 };
 
 }  // namespace zerog

@@ -2,7 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 
+#include "learner/dense.h"
 #include "learner/ppo_loss.h"
 
 namespace zerog::learner {
@@ -44,16 +46,16 @@ double TrainingFlopsPerSample(int observation_size) {
               ForwardBackwardMultiplyAdds(CriticLayerSizes(observation_size)));
 }
 
-ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt19937_64& rng, unsigned threads)
+ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt19937_64& rng, unsigned threads,
+                         Precision precision)
     : actor(ActorLayerSizes(observation_size), 1),
       critic(CriticLayerSizes(observation_size), 1),
       log_std(Eigen::VectorXf::Constant(kActionSize, initial_log_std)),
       actor_adam(static_cast<int>(actor.parameters().size())),
       log_std_adam(kActionSize),
       critic_adam(static_cast<int>(critic.parameters().size())),
-      packed_actor_(actor.layer_sizes()),
-      packed_critic_(critic.layer_sizes()),
-      gradient_(Eigen::VectorXf::Zero(actor.parameters().size() + critic.parameters().size() + kActionSize)),
+      packed_actor_(actor.layer_sizes(), precision),
+      packed_critic_(critic.layer_sizes(), precision),
       pool_(std::make_unique<ThreadPool>(std::clamp(threads, 1u, kMaxLearnerThreads))) {
   // A small policy output layer: the first actions are near 0 and exploration comes from log_std.
   actor.Initialize(rng, std::sqrt(2.0f), 0.01f);
@@ -63,6 +65,51 @@ ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt199
                       Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
                       Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
                       Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples)});
+}
+
+void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
+                              const Eigen::Ref<const Eigen::MatrixXf>& action,
+                              const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
+                              const Eigen::Ref<const Eigen::MatrixXf>& advantage,
+                              const Eigen::Ref<const Eigen::MatrixXf>& target, std::span<const int> columns,
+                              float clip) {
+  const int actor_size = static_cast<int>(actor.parameters().size());
+  const int critic_size = static_cast<int>(critic.parameters().size());
+  const int n_obs = actor.input_size();
+  const int b = leaf * kLeafSamples;
+  const int m = std::min(kLeafSamples, n - b);
+  float* actor_in = lane.actor.input();
+  float* critic_in = lane.critic.input();
+  const int* picked = columns.data() + b;
+  dense::GatherColumns(obs.data(), static_cast<int>(obs.outerStride()), n_obs, picked, m, actor_in,
+                       lane.actor.input_stride());
+  dense::GatherColumns(obs.data(), static_cast<int>(obs.outerStride()), n_obs, picked, m, critic_in,
+                       lane.critic.input_stride());
+  dense::GatherColumns(action.data(), static_cast<int>(action.outerStride()), kActionSize, picked, m,
+                       lane.action.data(), kActionSize);
+  for (int j = 0; j < m; ++j) {
+    const Eigen::Index c = picked[j];
+    lane.old_log_prob(0, j) = old_log_prob(0, c);
+    lane.advantage(0, j) = advantage(0, c);
+    lane.target(0, j) = target(0, c);
+  }
+  float* g = leaf_gradients_.col(leaf).data();
+  Eigen::Map<Eigen::VectorXf> log_std_grad(g + actor_size + critic_size, kActionSize);
+  log_std_grad.setZero();
+
+  const float* mean = lane.actor.Forward(packed_actor_, actor_in, lane.actor.input_stride(), m);
+  const PolicyLossStats p = PolicyLossAndGradient<float>(
+      StridedMap(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride())), log_std,
+      lane.action.leftCols(m), lane.old_log_prob.leftCols(m), lane.advantage.leftCols(m), clip, n,
+      lane.mean_grad.leftCols(m), log_std_grad);
+  lane.actor.Backward(packed_actor_, lane.mean_grad.data(), kActionSize, g);
+
+  const float* value = lane.critic.Forward(packed_critic_, critic_in, lane.critic.input_stride(), m);
+  const double value_loss = ValueLossAndGradient<float>(
+      StridedMap(value, 1, m, Eigen::OuterStride<>(lane.critic.output_stride())), lane.target.leftCols(m), n,
+      lane.value_grad.leftCols(m));
+  lane.critic.Backward(packed_critic_, lane.value_grad.data(), 1, g + actor_size);
+  leaf_stats_[leaf] = {p.loss, value_loss, static_cast<int>(p.clipped)};
 }
 
 MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
@@ -78,64 +125,61 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   const int leaves = (n + kLeafSamples - 1) / kLeafSamples;
   const int actor_size = static_cast<int>(actor.parameters().size());
   const int critic_size = static_cast<int>(critic.parameters().size());
-  const int total = static_cast<int>(gradient_.size());
+  const int total = actor_size + critic_size + kActionSize;
   if (leaf_gradients_.cols() < leaves) leaf_gradients_.resize(total, leaves);
   if (static_cast<int>(leaf_stats_.size()) < leaves) leaf_stats_.resize(leaves);
   packed_actor_.Pack(actor);
   packed_critic_.Pack(critic);
-  const int n_obs = actor.input_size();
 
-  pool_->ParallelFor(leaves, [&](unsigned t, int leaf) {
-    Lane& lane = lanes_[t];
-    const int b = leaf * kLeafSamples;
-    const int m = std::min(kLeafSamples, n - b);
-    float* actor_in = lane.actor.input();
-    float* critic_in = lane.critic.input();
-    for (int j = 0; j < m; ++j) {
-      const Eigen::Index c = columns[b + j];
-      std::copy_n(obs.col(c).data(), n_obs, actor_in + j * lane.actor.input_stride());
-      std::copy_n(obs.col(c).data(), n_obs, critic_in + j * lane.critic.input_stride());
-      lane.action.col(j) = action.col(c);
-      lane.old_log_prob(0, j) = old_log_prob(0, c);
-      lane.advantage(0, j) = advantage(0, c);
-      lane.target(0, j) = target(0, c);
+  // The leaves' sum is a fixed binary tree: node (h, k) covers leaves [k 2^h, (k + 1) 2^h), cut at `leaves`, and is
+  // its left half plus its right half, or its left half alone when the right one is empty; its value is kept in
+  // the column of its first leaf, so the root ends in column 0. Thread r computes the leaves [a_r, b_r) in order
+  // and adds up every node inside its range as soon as the node is complete, in its core's cache; the nodes that
+  // span ranges are added afterwards, by parameter slices. Which thread adds a node never changes its value.
+  const int ranges = static_cast<int>(std::min<unsigned>(pool_->threads(), static_cast<unsigned>(leaves)));
+  const auto range_begin = [&](int r) { return static_cast<int>(static_cast<std::int64_t>(leaves) * r / ranges); };
+  int height = 0;
+  while ((1 << height) < leaves) ++height;
+  pool_->ParallelFor(ranges, [&](unsigned t, int r) {
+    const int first = range_begin(r), end = range_begin(r + 1);
+    for (int leaf = first; leaf < end; ++leaf) {
+      ComputeLeaf(lanes_[t], leaf, n, obs, action, old_log_prob, advantage, target, columns, clip);
+      for (int h = 1; h <= height; ++h) {
+        const int node_first = (leaf >> h) << h, half = 1 << (h - 1);
+        if (std::min(node_first + (1 << h), leaves) - 1 != leaf || node_first < first) break;
+        if (node_first + half < leaves) leaf_gradients_.col(node_first) += leaf_gradients_.col(node_first + half);
+      }
     }
-    float* g = leaf_gradients_.col(leaf).data();
-    Eigen::Map<Eigen::VectorXf> log_std_grad(g + actor_size + critic_size, kActionSize);
-    log_std_grad.setZero();
-
-    const float* mean = lane.actor.Forward(packed_actor_, actor_in, lane.actor.input_stride(), m);
-    const PolicyLossStats p = PolicyLossAndGradient<float>(
-        StridedMap(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride())), log_std,
-        lane.action.leftCols(m), lane.old_log_prob.leftCols(m), lane.advantage.leftCols(m), clip, n,
-        lane.mean_grad.leftCols(m), log_std_grad);
-    lane.actor.Backward(packed_actor_, lane.mean_grad.data(), kActionSize, g);
-
-    const float* value = lane.critic.Forward(packed_critic_, critic_in, lane.critic.input_stride(), m);
-    const double value_loss = ValueLossAndGradient<float>(
-        StridedMap(value, 1, m, Eigen::OuterStride<>(lane.critic.output_stride())), lane.target.leftCols(m), n,
-        lane.value_grad.leftCols(m));
-    lane.critic.Backward(packed_critic_, lane.value_grad.data(), 1, g + actor_size);
-    leaf_stats_[leaf] = {p.loss, value_loss, static_cast<int>(p.clipped)};
   });
-
-  // The sum over leaves, in leaf order, for each slice of the parameters.
-  const int slices = (total + kReductionSlice - 1) / kReductionSlice;
-  pool_->ParallelFor(slices, [&](unsigned, int s) {
-    const int begin = s * kReductionSlice;
-    const int count = std::min(kReductionSlice, total - begin);
-    auto sum = gradient_.segment(begin, count);
-    sum = leaf_gradients_.col(0).segment(begin, count);
-    for (int leaf = 1; leaf < leaves; ++leaf) sum += leaf_gradients_.col(leaf).segment(begin, count);
-  });
+  cross_range_sums_.clear();
+  for (int h = 1; h <= height; ++h)
+    for (int node_first = 0; node_first < leaves; node_first += 1 << h) {
+      const int half = 1 << (h - 1), node_end = std::min(node_first + (1 << h), leaves);
+      if (node_first + half >= leaves) continue;
+      bool inside = false;
+      for (int r = 0; r < ranges && !inside; ++r) inside = range_begin(r) <= node_first && node_end <= range_begin(r + 1);
+      if (!inside) cross_range_sums_.push_back({node_first, node_first + half});
+    }
+  if (!cross_range_sums_.empty()) {
+    const int slices = (total + kReductionSlice - 1) / kReductionSlice;
+    pool_->ParallelFor(slices, [&](unsigned, int s) {
+      const int begin = s * kReductionSlice;
+      const int count = std::min(kReductionSlice, total - begin);
+      for (const auto& [into, from] : cross_range_sums_)
+        leaf_gradients_.col(into).segment(begin, count) += leaf_gradients_.col(from).segment(begin, count);
+    });
+  }
   for (int leaf = 0; leaf < leaves; ++leaf) {
     stats.policy_loss += leaf_stats_[leaf].policy_loss;
     stats.value_loss += leaf_stats_[leaf].value_loss;
     stats.clipped += leaf_stats_[leaf].clipped;
   }
-  actor_adam.Step(actor.parameters(), gradient_.head(actor_size), actor_lr);
-  log_std_adam.Step(log_std, gradient_.tail(kActionSize), actor_lr);
-  critic_adam.Step(critic.parameters(), gradient_.segment(actor_size, critic_size), critic_lr);
+  lanes_[0].actor.ToMlpLayout(leaf_gradients_.col(0).data());
+  lanes_[0].critic.ToMlpLayout(leaf_gradients_.col(0).data() + actor_size);
+  const auto gradient = leaf_gradients_.col(0);
+  actor_adam.Step(actor.parameters(), gradient.head(actor_size), actor_lr);
+  log_std_adam.Step(log_std, gradient.tail(kActionSize), actor_lr);
+  critic_adam.Step(critic.parameters(), gradient.segment(actor_size, critic_size), critic_lr);
   return stats;
 }
 

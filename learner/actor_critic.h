@@ -4,15 +4,16 @@
 // into leaves of kLeafSamples, runs each leaf's forward and backward passes on the dense kernels
 // (learner/mlp_pass.h), and sums the leaves' gradients. A step never allocates once the buffers have grown.
 //
-// Threads: each leaf's gradient is its own; the sum runs over the leaves in their order, split over the threads by
-// parameter, not by leaf. Neither cut depends on the thread count, so the result is the same bit for bit with 1
-// thread or 64; a minibatch of 4096 samples keeps 64 threads busy.
+// Threads: each leaf's gradient is its own, and the leaves are summed in a fixed binary tree (actor_critic.cpp).
+// Neither the leaves nor the tree depend on the thread count, so the result is the same bit for bit with 1 thread
+// or 64; a minibatch of 4096 samples keeps 64 threads busy.
 #pragma once
 
 #include <Eigen/Core>
 #include <memory>
 #include <random>
 #include <span>
+#include <utility>
 #include <vector>
 
 #include "common/observation.h"
@@ -42,7 +43,8 @@ struct MinibatchStats {
 class ActorCritic {
  public:
   // threads: 1 computes every leaf on the caller's thread; more than kMaxLearnerThreads are not used.
-  ActorCritic(int observation_size, float initial_log_std, std::mt19937_64& rng, unsigned threads = 1);
+  ActorCritic(int observation_size, float initial_log_std, std::mt19937_64& rng, unsigned threads = 1,
+              Precision precision = Precision::kFloat32);
 
   // One Adam step on the minibatch `columns` of: normalized observations (observation_size x N), sampled actions
   // (3 x N), and 1 x N old log-probs, normalized advantages and value targets.
@@ -59,7 +61,7 @@ class ActorCritic {
 
   unsigned threads() const { return pool_->threads(); }
   // The last minibatch's gradient: actor, critic, then log-std, in the networks' flat layouts.
-  const Eigen::VectorXf& gradient() const { return gradient_; }
+  Eigen::VectorXf gradient() const { return leaf_gradients_.col(0); }
 
   Mlp actor;
   Mlp critic;
@@ -78,11 +80,18 @@ class ActorCritic {
     Eigen::MatrixXf value_grad;                          // 1 x leaf
   };
 
+  // One leaf's passes on `lane`: its gradient into leaf_gradients_.col(leaf), its losses into leaf_stats_.
+  void ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
+                   const Eigen::Ref<const Eigen::MatrixXf>& action,
+                   const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
+                   const Eigen::Ref<const Eigen::MatrixXf>& advantage, const Eigen::Ref<const Eigen::MatrixXf>& target,
+                   std::span<const int> columns, float clip);
+
   PackedMlp packed_actor_, packed_critic_;
   std::vector<Lane> lanes_;              // one per thread: activations stay in that core's cache
-  Eigen::MatrixXf leaf_gradients_;       // per leaf: actor, critic, then log-std gradients
+  Eigen::MatrixXf leaf_gradients_;       // per leaf: actor, critic, then log-std gradients; their sum in column 0
   std::vector<MinibatchStats> leaf_stats_;
-  Eigen::VectorXf gradient_;             // their sum over the leaves
+  std::vector<std::pair<int, int>> cross_range_sums_;  // (into, from) columns of the tree nodes that span threads
   std::unique_ptr<ThreadPool> pool_;
 };
 

@@ -2,11 +2,15 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+#include <stdexcept>
+
+#include <Eigen/Core>
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
-
-#include <Eigen/Core>
 #endif
 
 namespace zerog::learner::dense {
@@ -45,6 +49,47 @@ inline void Accumulate(int k, const float* a, int lda, __mmask16 last, const flo
   }
 }
 
+#if defined(__AVX512BF16__)
+// As Accumulate, with a as bf16 pairs (PackBf16Pairs: rows 16 v + r of pair p at a[(p lda + 16 v + r) 2 + 0..1],
+// a already offset to the tile's first row) and b as a bf16 column-major matrix (ldb), K in pairs; each step is
+// one VDPBF16PS: two products per lane into the float accumulator.
+template <int MV, int NT>
+inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int ldb, __m512 (&acc)[MV][NT]) {
+#pragma GCC unroll 8
+  for (int v = 0; v < MV; ++v)
+#pragma GCC unroll 8
+    for (int j = 0; j < NT; ++j) acc[v][j] = _mm512_setzero_ps();
+  for (int p = 0; p < pairs; ++p) {
+    __m512i av[MV];
+#pragma GCC unroll 8
+    for (int v = 0; v < MV; ++v) av[v] = _mm512_loadu_si512(a + (p * lda + 16 * v) * 2);
+#pragma GCC unroll 8
+    for (int j = 0; j < NT; ++j) {
+      std::int32_t word;
+      std::memcpy(&word, b + j * ldb + 2 * p, sizeof word);
+      const __m512bh bv = (__m512bh)_mm512_set1_epi32(word);
+#pragma GCC unroll 8
+      for (int v = 0; v < MV; ++v) acc[v][j] = _mm512_dpbf16_ps(acc[v][j], (__m512bh)av[v], bv);
+    }
+  }
+}
+#endif
+
+// Stores 16 floats and, when `bf16` is set, their bf16 roundings (to nearest even) beside them.
+inline void StoreRow(float* out, Bf16* bf16, __mmask16 mask, __m512 r) {
+  _mm512_mask_storeu_ps(out, mask, r);
+  if (bf16) {
+#if defined(__AVX512BF16__)
+    _mm256_mask_storeu_epi16(bf16, mask, (__m256i)_mm512_cvtneps_pbh(r));
+#else
+    alignas(64) float values[16];
+    _mm512_store_ps(values, r);
+    for (int i = 0; i < 16; ++i)
+      if (mask & (1u << i)) bf16[i] = ToBf16(values[i]);
+#endif
+  }
+}
+
 // Calls tile.template operator()<MV, NT>(m0, j0, rows) over every tile of a rows x cols output.
 template <typename Tile>
 void ForEachTile(int rows, int cols, Tile&& tile) {
@@ -71,58 +116,169 @@ void ForEachTile(int rows, int cols, Tile&& tile) {
   }
 }
 
+// Sums each of 16 vectors across its lanes: out[s] = sum over l of a[s][l], in a fixed order (a tree of
+// 128-bit-lane and in-lane shuffles, 15 adds for the 16 sums).
+inline __m512 SumEachOf16(const __m512 (&a)[16]) {
+  __m512 b[8], c[4], d[2];
+  for (int k = 0; k < 8; ++k)  // lanes 0-1 hold half-sums of a[2k], lanes 2-3 of a[2k + 1]
+    b[k] = _mm512_add_ps(_mm512_shuffle_f32x4(a[2 * k], a[2 * k + 1], 0x44),
+                         _mm512_shuffle_f32x4(a[2 * k], a[2 * k + 1], 0xEE));
+  for (int k = 0; k < 4; ++k)  // lane q holds 4 partial sums of a[4k + q]
+    c[k] = _mm512_add_ps(_mm512_shuffle_f32x4(b[2 * k], b[2 * k + 1], 0x88),
+                         _mm512_shuffle_f32x4(b[2 * k], b[2 * k + 1], 0xDD));
+  for (int k = 0; k < 2; ++k)  // lane q: 2 partial sums of a[8k + q], then 2 of a[8k + 4 + q]
+    d[k] = _mm512_add_ps(_mm512_shuffle_ps(c[2 * k], c[2 * k + 1], 0x44), _mm512_shuffle_ps(c[2 * k], c[2 * k + 1], 0xEE));
+  // Element 4q + r holds the sum of a[4r + q]; put each sum at its own index.
+  const __m512 e = _mm512_add_ps(_mm512_shuffle_ps(d[0], d[1], 0x88), _mm512_shuffle_ps(d[0], d[1], 0xDD));
+  const __m512i order = _mm512_set_epi32(15, 11, 7, 3, 14, 10, 6, 2, 13, 9, 5, 1, 12, 8, 4, 0);
+  return _mm512_permutexvar_ps(order, e);
+}
+
+// A layer of fewer than 8 outputs (the networks' last layers): one output for 16 samples at a time, each a dot
+// product over the inputs read from w's rows (the columns of wt), so that no vector lane idles.
+template <bool kFull>
+inline void ForwardNarrowBlock(const float* wt, int ldwt, const float* bias, int out, int in, const float* x, int ldx,
+                               int count, float* z, int ldz, bool tanh) {
+  const int chunks = (in + 15) / 16;
+  const __mmask16 last = RowMask(in - 16 * (chunks - 1));
+  for (int o = 0; o < out; ++o) {
+    __m512 acc[16];
+#pragma GCC unroll 16
+    for (int s = 0; s < 16; ++s) acc[s] = _mm512_setzero_ps();
+    for (int c = 0; c < chunks; ++c) {
+      const __mmask16 mask = c + 1 < chunks ? __mmask16(0xffff) : last;
+      const __m512 wv = _mm512_maskz_loadu_ps(mask, wt + o * ldwt + 16 * c);
+#pragma GCC unroll 16
+      for (int s = 0; s < 16; ++s)
+        if (kFull || s < count) acc[s] = _mm512_fmadd_ps(wv, _mm512_maskz_loadu_ps(mask, x + s * ldx + 16 * c), acc[s]);
+    }
+    __m512 r = _mm512_add_ps(SumEachOf16(acc), _mm512_set1_ps(bias[o]));
+    if (tanh) r = Eigen::internal::ptanh(r);
+    alignas(64) float sums[16];
+    _mm512_store_ps(sums, r);
+    for (int s = 0; s < (kFull ? 16 : count); ++s) z[s * ldz + o] = sums[s];
+  }
+}
+
+// A layer of fewer than 8 outputs (the networks' last layers): one output for 16 samples at a time, each a dot
+// product over the inputs read from w's rows (the columns of wt), so that no vector lane idles.
+void ForwardNarrow(const float* wt, int ldwt, const float* bias, int out, int in, const float* x, int ldx, int n,
+                   float* z, int ldz, bool tanh) {
+  for (int j0 = 0; j0 < n; j0 += 16) {
+    if (n - j0 >= 16)
+      ForwardNarrowBlock<true>(wt, ldwt, bias, out, in, x + j0 * ldx, ldx, 16, z + j0 * ldz, ldz, tanh);
+    else
+      ForwardNarrowBlock<false>(wt, ldwt, bias, out, in, x + j0 * ldx, ldx, n - j0, z + j0 * ldz, ldz, tanh);
+  }
+}
+
 }  // namespace
 
-void Forward(const float* w, int ldw, const float* bias, int out, int in, const float* x, int ldx, int n, float* z,
-             int ldz, bool tanh) {
+namespace {
+
+// The epilogues: bias and tanh for a forward tile, the tanh derivative for an input-gradient tile.
+template <int MV, int NT>
+void StoreForwardTile(const __m512 (&acc)[MV][NT], const float* bias, int m0, int j0, __mmask16 last, bool tanh,
+                      float* z, int ldz, Bf16* zb, int ldzb) {
+  __m512 b[MV];
+  for (int v = 0; v < MV; ++v) b[v] = _mm512_maskz_loadu_ps(v + 1 < MV ? __mmask16(0xffff) : last, bias + m0 + 16 * v);
+#pragma GCC unroll 8
+  for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+    for (int v = 0; v < MV; ++v) {
+      __m512 r = _mm512_add_ps(acc[v][j], b[v]);
+      if (tanh) r = Eigen::internal::ptanh(r);
+      StoreRow(z + (j0 + j) * ldz + m0 + 16 * v, zb ? zb + (j0 + j) * ldzb + m0 + 16 * v : nullptr,
+               v + 1 < MV ? __mmask16(0xffff) : last, r);
+    }
+}
+
+template <int MV, int NT>
+void StoreInputGradientTile(const __m512 (&acc)[MV][NT], const float* h, int ldh, int m0, int j0, __mmask16 last,
+                            float* dx, int lddx, Bf16* dxb, int lddxb) {
+  const __m512 one = _mm512_set1_ps(1.0f);
+#pragma GCC unroll 8
+  for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+    for (int v = 0; v < MV; ++v) {
+      const __mmask16 mask = v + 1 < MV ? __mmask16(0xffff) : last;
+      const __m512 hv = _mm512_maskz_loadu_ps(mask, h + (j0 + j) * ldh + m0 + 16 * v);
+      const __m512 r = _mm512_mul_ps(acc[v][j], _mm512_fnmadd_ps(hv, hv, one));
+      StoreRow(dx + (j0 + j) * lddx + m0 + 16 * v, dxb ? dxb + (j0 + j) * lddxb + m0 + 16 * v : nullptr, mask, r);
+    }
+}
+
+}  // namespace
+
+void Forward(const float* w, int ldw, const float* wt, int ldwt, const float* bias, int out, int in, const float* x,
+             int ldx, int n, float* z, int ldz, bool tanh, Bf16* zb, int ldzb) {
+  if (out < 8 && !zb) return ForwardNarrow(wt, ldwt, bias, out, in, x, ldx, n, z, ldz, tanh);
   ForEachTile(out, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
     Accumulate<MV, NT>(in, w + m0, ldw, last, x + j0 * ldx, 1, ldx, acc);
-    __m512 b[MV];
-    for (int v = 0; v < MV; ++v) b[v] = _mm512_maskz_loadu_ps(v + 1 < MV ? __mmask16(0xffff) : last, bias + m0 + 16 * v);
-#pragma GCC unroll 8
-    for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-      for (int v = 0; v < MV; ++v) {
-        __m512 r = _mm512_add_ps(acc[v][j], b[v]);
-        if (tanh) r = Eigen::internal::ptanh(r);
-        _mm512_mask_storeu_ps(z + (j0 + j) * ldz + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, r);
-      }
+    StoreForwardTile<MV, NT>(acc, bias, m0, j0, last, tanh, z, ldz, zb, ldzb);
   });
 }
 
 void InputGradient(const float* wt, int ldwt, int in, int out, const float* dz, int lddz, const float* h, int ldh,
-                   int n, float* dx, int lddx) {
+                   int n, float* dx, int lddx, Bf16* dxb, int lddxb) {
   ForEachTile(in, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
     Accumulate<MV, NT>(out, wt + m0, ldwt, last, dz + j0 * lddz, 1, lddz, acc);
-    const __m512 one = _mm512_set1_ps(1.0f);
-#pragma GCC unroll 8
-    for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-      for (int v = 0; v < MV; ++v) {
-        const __mmask16 mask = v + 1 < MV ? __mmask16(0xffff) : last;
-        const __m512 hv = _mm512_maskz_loadu_ps(mask, h + (j0 + j) * ldh + m0 + 16 * v);
-        const __m512 r = _mm512_mul_ps(acc[v][j], _mm512_fnmadd_ps(hv, hv, one));
-        _mm512_mask_storeu_ps(dx + (j0 + j) * lddx + m0 + 16 * v, mask, r);
-      }
+    StoreInputGradientTile<MV, NT>(acc, h, ldh, m0, j0, last, dx, lddx, dxb, lddxb);
   });
 }
 
-void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx, int in, int n, float* dw, int lddw,
-                    float* db) {
-  ForEachTile(out, in, [&]<int MV, int NT>(int m0, int j0, int rows) {
+#if defined(__AVX512BF16__)
+void ForwardBf16(const Bf16* w_pairs, int ldw, const float* bias, int out, int in, const Bf16* xb, int ldxb, int n,
+                 float* z, int ldz, Bf16* zb, int ldzb, bool tanh) {
+  ForEachTile(out, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
-    Accumulate<MV, NT>(n, dz + m0, lddz, last, x + j0, ldx, 1, acc);
-#pragma GCC unroll 8
-    for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-      for (int v = 0; v < MV; ++v)
-        _mm512_mask_storeu_ps(dw + (j0 + j) * lddw + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+    AccumulateBf16<MV, NT>((in + 1) / 2, w_pairs + 2 * m0, ldw, xb + j0 * ldxb, ldxb, acc);
+    StoreForwardTile<MV, NT>(acc, bias, m0, j0, last, tanh, z, ldz, zb, ldzb);
   });
+}
+
+void InputGradientBf16(const Bf16* wt_pairs, int ldwt, int in, int out, const Bf16* dzb, int lddzb, const float* h,
+                       int ldh, int n, float* dx, int lddx, Bf16* dxb, int lddxb) {
+  ForEachTile(in, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
+    const __mmask16 last = RowMask(rows - 16 * (MV - 1));
+    __m512 acc[MV][NT];
+    AccumulateBf16<MV, NT>((out + 1) / 2, wt_pairs + 2 * m0, ldwt, dzb + j0 * lddzb, lddzb, acc);
+    StoreInputGradientTile<MV, NT>(acc, h, ldh, m0, j0, last, dx, lddx, dxb, lddxb);
+  });
+}
+#endif
+
+void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx, int in, int n, float* dw, int lddw,
+                    float* db) {
+  if (out < 16) {
+    // Few outputs: dw's transpose (in x out, `in` floats per column), with the inputs along the vectors.
+    ForEachTile(in, out, [&]<int MV, int NT>(int m0, int j0, int rows) {
+      const __mmask16 last = RowMask(rows - 16 * (MV - 1));
+      __m512 acc[MV][NT];
+      Accumulate<MV, NT>(n, x + m0, ldx, last, dz + j0, lddz, 1, acc);
+#pragma GCC unroll 8
+      for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+        for (int v = 0; v < MV; ++v)
+          _mm512_mask_storeu_ps(dw + (j0 + j) * in + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+    });
+  } else {
+    ForEachTile(out, in, [&]<int MV, int NT>(int m0, int j0, int rows) {
+      const __mmask16 last = RowMask(rows - 16 * (MV - 1));
+      __m512 acc[MV][NT];
+      Accumulate<MV, NT>(n, dz + m0, lddz, last, x + j0, ldx, 1, acc);
+#pragma GCC unroll 8
+      for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+        for (int v = 0; v < MV; ++v)
+          _mm512_mask_storeu_ps(dw + (j0 + j) * lddw + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+    });
+  }
   for (int m0 = 0; m0 < out; m0 += 16) {
     const __mmask16 mask = RowMask(out - m0);
     __m512 sum = _mm512_setzero_ps();
@@ -131,45 +287,81 @@ void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx,
   }
 }
 
-#else  // a plain loop: the same sums in the same order, for machines without AVX-512
+#else  // without AVX-512: the same products through Eigen, which picks the machine's vectors
 
-void Forward(const float* w, int ldw, const float* bias, int out, int in, const float* x, int ldx, int n, float* z,
-             int ldz, bool tanh) {
-  for (int j = 0; j < n; ++j)
-    for (int r = 0; r < out; ++r) {
-      float sum = 0;
-      for (int p = 0; p < in; ++p) sum += w[p * ldw + r] * x[j * ldx + p];
-      sum += bias[r];
-      z[j * ldz + r] = tanh ? std::tanh(sum) : sum;
-    }
+namespace {
+using Strided = Eigen::Map<Eigen::MatrixXf, 0, Eigen::OuterStride<>>;
+using ConstStrided = Eigen::Map<const Eigen::MatrixXf, 0, Eigen::OuterStride<>>;
+}  // namespace
+
+void Forward(const float* w, int ldw, const float*, int, const float* bias, int out, int in, const float* x, int ldx,
+             int n, float* z, int ldz, bool tanh, Bf16* zb, int ldzb) {
+  Strided zm(z, out, n, Eigen::OuterStride<>(ldz));
+  zm.noalias() = ConstStrided(w, out, in, Eigen::OuterStride<>(ldw)) * ConstStrided(x, in, n, Eigen::OuterStride<>(ldx));
+  zm.colwise() += Eigen::Map<const Eigen::VectorXf>(bias, out);
+  if (tanh) zm.array() = zm.array().tanh();
+  if (zb)
+    for (int j = 0; j < n; ++j)
+      for (int r = 0; r < out; ++r) zb[j * ldzb + r] = ToBf16(zm(r, j));
 }
 
 void InputGradient(const float* wt, int ldwt, int in, int out, const float* dz, int lddz, const float* h, int ldh,
-                   int n, float* dx, int lddx) {
-  for (int j = 0; j < n; ++j)
-    for (int r = 0; r < in; ++r) {
-      float sum = 0;
-      for (int p = 0; p < out; ++p) sum += wt[p * ldwt + r] * dz[j * lddz + p];
-      const float hv = h[j * ldh + r];
-      dx[j * lddx + r] = sum * (1.0f - hv * hv);
-    }
+                   int n, float* dx, int lddx, Bf16* dxb, int lddxb) {
+  Strided dxm(dx, in, n, Eigen::OuterStride<>(lddx));
+  dxm.noalias() =
+      ConstStrided(wt, in, out, Eigen::OuterStride<>(ldwt)) * ConstStrided(dz, out, n, Eigen::OuterStride<>(lddz));
+  dxm.array() *= 1.0f - ConstStrided(h, in, n, Eigen::OuterStride<>(ldh)).array().square();
+  if (dxb)
+    for (int j = 0; j < n; ++j)
+      for (int r = 0; r < in; ++r) dxb[j * lddxb + r] = ToBf16(dxm(r, j));
 }
 
 void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx, int in, int n, float* dw, int lddw,
                     float* db) {
-  for (int c = 0; c < in; ++c)
-    for (int r = 0; r < out; ++r) {
-      float sum = 0;
-      for (int j = 0; j < n; ++j) sum += dz[j * lddz + r] * x[j * ldx + c];
-      dw[c * lddw + r] = sum;
-    }
-  for (int r = 0; r < out; ++r) {
-    float sum = 0;
-    for (int j = 0; j < n; ++j) sum += dz[j * lddz + r];
-    db[r] = sum;
-  }
+  const ConstStrided dzm(dz, out, n, Eigen::OuterStride<>(lddz));
+  const ConstStrided xm(x, in, n, Eigen::OuterStride<>(ldx));
+  if (out < 16)  // the transpose, as on AVX-512
+    Strided(dw, in, out, Eigen::OuterStride<>(in)).noalias() = xm * dzm.transpose();
+  else
+    Strided(dw, out, in, Eigen::OuterStride<>(lddw)).noalias() = dzm * xm.transpose();
+  Eigen::Map<Eigen::VectorXf>(db, out) = dzm.rowwise().sum();
 }
 
 #endif
+
+#if !defined(__AVX512BF16__)
+void ForwardBf16(const Bf16*, int, const float*, int, int, const Bf16*, int, int, float*, int, Bf16*, int, bool) {
+  throw std::logic_error("dense::ForwardBf16: this build has no AVX-512 BF16 (check dense::kBf16Native)");
+}
+void InputGradientBf16(const Bf16*, int, int, int, const Bf16*, int, const float*, int, int, float*, int, Bf16*, int) {
+  throw std::logic_error("dense::InputGradientBf16: this build has no AVX-512 BF16 (check dense::kBf16Native)");
+}
+#endif
+
+void PackBf16Pairs(const float* a, int lda, int rows, int cols, Bf16* pairs, int ld) {
+  std::fill_n(pairs, Bf16PairsSize(ld, cols), Bf16(0));
+  for (int c = 0; c < cols; ++c)
+    for (int r = 0; r < rows; ++r) pairs[((c / 2) * ld + r) * 2 + c % 2] = ToBf16(a[c * lda + r]);
+}
+
+void GatherColumns(const float* src, int ld, int rows, const int* columns, int count, float* dst, int lddst) {
+#if defined(__AVX512F__)
+  if (rows <= 16) {
+    const __mmask16 mask = RowMask(rows);
+    for (int j = 0; j < count; ++j)
+      _mm512_mask_storeu_ps(dst + j * lddst, mask,
+                            _mm512_maskz_loadu_ps(mask, src + static_cast<std::ptrdiff_t>(columns[j]) * ld));
+    return;
+  }
+#endif
+  for (int j = 0; j < count; ++j)
+    for (int r = 0; r < rows; ++r) dst[j * lddst + r] = src[static_cast<std::ptrdiff_t>(columns[j]) * ld + r];
+}
+
+void Untranspose(float* dw, int out, int in, float* scratch) {
+  std::copy_n(dw, out * in, scratch);
+  for (int c = 0; c < in; ++c)
+    for (int r = 0; r < out; ++r) dw[c * out + r] = scratch[r * in + c];
+}
 
 }  // namespace zerog::learner::dense

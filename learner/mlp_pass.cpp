@@ -1,5 +1,6 @@
 #include "learner/mlp_pass.h"
 
+#include <algorithm>
 #include <stdexcept>
 #include <string>
 
@@ -7,14 +8,21 @@
 
 namespace zerog::learner {
 
-PackedMlp::PackedMlp(const std::vector<int>& sizes) {
+PackedMlp::PackedMlp(const std::vector<int>& sizes, Precision precision) {
   for (std::size_t l = 0; l + 1 < sizes.size(); ++l) {
     Layer layer;
     layer.out = sizes[l + 1];
     layer.in = sizes[l];
+    // Only between hidden layers, where the products are many: the raw input and the output stay in float.
+    layer.bf16 = precision == Precision::kBf16HiddenLayers && dense::kBf16Native && l >= 1 && l + 2 < sizes.size() && layer.out >= 16 &&
+                 layer.in >= 16;
     layer.w.assign(static_cast<std::size_t>(dense::Padded(layer.out)) * layer.in, 0.0f);
     layer.wt.assign(static_cast<std::size_t>(dense::Padded(layer.in)) * layer.out, 0.0f);
     layer.bias.assign(dense::Padded(layer.out), 0.0f);
+    if (layer.bf16) {
+      layer.w_pairs.assign(dense::Bf16PairsSize(dense::Padded(layer.out), layer.in), 0);
+      layer.wt_pairs.assign(dense::Bf16PairsSize(dense::Padded(layer.in), layer.out), 0);
+    }
     layers_.push_back(std::move(layer));
   }
 }
@@ -35,6 +43,10 @@ void PackedMlp::Pack(const Mlp& net) {
         layer.wt[static_cast<std::size_t>(r) * ldwt + c] = w(r, c);
       }
     for (int r = 0; r < layer.out; ++r) layer.bias[r] = b[r];
+    if (layer.bf16) {
+      dense::PackBf16Pairs(layer.w.data(), ldw, layer.out, layer.in, layer.w_pairs.data(), ldw);
+      dense::PackBf16Pairs(layer.wt.data(), ldwt, layer.in, layer.out, layer.wt_pairs.data(), ldwt);
+    }
   }
 }
 
@@ -44,7 +56,13 @@ MlpPass::MlpPass(const std::vector<int>& sizes, int max_batch) : sizes_(sizes), 
     strides_.push_back(dense::Padded(size));
     acts_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, 0.0f);
     deltas_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, 0.0f);
+    acts_bf16_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, dense::Bf16(0));
+    deltas_bf16_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, dense::Bf16(0));
   }
+  std::size_t largest = 0;
+  for (std::size_t l = 0; l + 1 < sizes_.size(); ++l)
+    largest = std::max(largest, static_cast<std::size_t>(sizes_[l]) * sizes_[l + 1]);
+  scratch_.resize(largest);
   offsets_.push_back(0);
   for (std::size_t l = 0; l + 1 < sizes_.size(); ++l) offsets_.push_back(offsets_.back() + sizes_[l + 1] * (sizes_[l] + 1));
 }
@@ -59,9 +77,17 @@ const float* MlpPass::Forward(const PackedMlp& net, const float* input, int stri
   const int layers = static_cast<int>(net.layers().size());
   for (int l = 0; l < layers; ++l) {
     const PackedMlp::Layer& layer = net.layers()[l];
-    dense::Forward(layer.w.data(), strides_[l + 1], layer.bias.data(), layer.out, layer.in,
-                   l == 0 ? input_ : acts_[l].data(), l == 0 ? input_stride_ : strides_[l], n, acts_[l + 1].data(),
-                   strides_[l + 1], l + 1 < layers);
+    const bool tanh = l + 1 < layers;
+    // A next layer in bf16 reads this layer's output in bf16 too.
+    dense::Bf16* out_bf16 = l + 1 < layers && net.layers()[l + 1].bf16 ? acts_bf16_[l + 1].data() : nullptr;
+    if (layer.bf16)
+      dense::ForwardBf16(layer.w_pairs.data(), strides_[l + 1], layer.bias.data(), layer.out, layer.in,
+                         acts_bf16_[l].data(), strides_[l], n, acts_[l + 1].data(), strides_[l + 1], out_bf16,
+                         strides_[l + 1], tanh);
+    else
+      dense::Forward(layer.w.data(), strides_[l + 1], layer.wt.data(), strides_[l], layer.bias.data(), layer.out,
+                     layer.in, l == 0 ? input_ : acts_[l].data(), l == 0 ? input_stride_ : strides_[l], n,
+                     acts_[l + 1].data(), strides_[l + 1], tanh, out_bf16, strides_[l + 1]);
   }
   return acts_.back().data();
 }
@@ -78,12 +104,24 @@ void MlpPass::Backward(const PackedMlp& net, const float* output_grad, int strid
     dense::WeightGradient(delta, delta_stride, layer.out, l == 0 ? input_ : acts_[l].data(),
                           l == 0 ? input_stride_ : strides_[l], layer.in, n, dw, layer.out, dw + layer.out * layer.in);
     if (l > 0) {
-      dense::InputGradient(layer.wt.data(), strides_[l], layer.in, layer.out, delta, delta_stride, acts_[l].data(),
-                           strides_[l], n, deltas_[l].data(), strides_[l]);
+      // The gradient into a bf16 layer's output goes to it in bf16 too.
+      dense::Bf16* delta_bf16 = net.layers()[l - 1].bf16 ? deltas_bf16_[l].data() : nullptr;
+      if (layer.bf16)
+        dense::InputGradientBf16(layer.wt_pairs.data(), strides_[l], layer.in, layer.out, deltas_bf16_[l + 1].data(),
+                                 strides_[l + 1], acts_[l].data(), strides_[l], n, deltas_[l].data(), strides_[l],
+                                 delta_bf16, strides_[l]);
+      else
+        dense::InputGradient(layer.wt.data(), strides_[l], layer.in, layer.out, delta, delta_stride, acts_[l].data(),
+                             strides_[l], n, deltas_[l].data(), strides_[l], delta_bf16, strides_[l]);
       delta = deltas_[l].data();
       delta_stride = strides_[l];
     }
   }
+}
+
+void MlpPass::ToMlpLayout(float* gradients) {
+  for (std::size_t l = 0; l + 1 < sizes_.size(); ++l)
+    if (sizes_[l + 1] < 16) dense::Untranspose(gradients + offsets_[l], sizes_[l + 1], sizes_[l], scratch_.data());
 }
 
 }  // namespace zerog::learner

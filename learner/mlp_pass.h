@@ -6,13 +6,19 @@
 
 #include <vector>
 
+#include "learner/dense.h"
 #include "learner/mlp.h"
 
 namespace zerog::learner {
 
+// The arithmetic of the passes: float throughout, or the products between hidden layers (128 -> 64) in bf16 with
+// float sums (dense::ForwardBf16), twice the rate; the input and output layers, the sums, the activations and the
+// weight gradients stay in float. A build without AVX-512 BF16 (dense::kBf16Native) keeps every product in float.
+enum class Precision { kFloat32, kBf16HiddenLayers };
+
 class PackedMlp {
  public:
-  explicit PackedMlp(const std::vector<int>& layer_sizes);
+  explicit PackedMlp(const std::vector<int>& layer_sizes, Precision precision = Precision::kFloat32);
   // Copies net's weights in (net's layer sizes must be the ones this was made for).
   void Pack(const Mlp& net);
 
@@ -21,6 +27,8 @@ class PackedMlp {
     std::vector<float> w;     // Padded(out) x in, column-major
     std::vector<float> wt;    // w transposed: Padded(in) x out
     std::vector<float> bias;  // Padded(out)
+    bool bf16 = false;        // forward and input gradient from w_pairs and wt_pairs (dense::PackBf16Pairs)
+    std::vector<dense::Bf16> w_pairs, wt_pairs;
   };
   const std::vector<Layer>& layers() const { return layers_; }
 
@@ -42,8 +50,11 @@ class MlpPass {
   int output_stride() const { return strides_.back(); }
 
   // dLoss/dOutput of the last Forward (output_size x n, `stride` floats per column) in; dLoss/dParameters of
-  // those n samples written to gradients, in Mlp's flat layout (Mlp::gradients()).
+  // those n samples written to gradients, in Mlp's flat layout (Mlp::gradients()) except that the weight gradients
+  // of layers with fewer than 16 outputs are transposed (dense::WeightGradient). Gradients so laid out add up
+  // entry by entry; ToMlpLayout turns their sum into Mlp's layout.
   void Backward(const PackedMlp& net, const float* output_grad, int stride, float* gradients);
+  void ToMlpLayout(float* gradients);
 
  private:
   std::vector<int> sizes_, strides_;
@@ -53,6 +64,9 @@ class MlpPass {
   int input_stride_ = 0;
   std::vector<std::vector<float>> acts_;    // acts_[0]: input(); acts_[l + 1]: output of layer l
   std::vector<std::vector<float>> deltas_;  // dLoss/d(pre-activation) of the hidden layers
+  // Their bf16 roundings, where a bf16 layer reads them.
+  std::vector<std::vector<dense::Bf16>> acts_bf16_, deltas_bf16_;
+  std::vector<float> scratch_;              // for ToMlpLayout
 };
 
 }  // namespace zerog::learner

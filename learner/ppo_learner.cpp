@@ -123,7 +123,8 @@ class PpoLearner::Impl {
       : options(o),
         rng(o.seed),
         n_obs(ObservationSize(o.observation)),
-        net(n_obs, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads),
+        net(n_obs, static_cast<float>(o.ppo.initial_log_std()), rng, o.threads,
+            o.ppo.update_precision() == pb::BFLOAT16_HIDDEN ? Precision::kBf16HiddenLayers : Precision::kFloat32),
         normalizer(n_obs, kObservationClip),
         schedule(o.ppo) {}
 

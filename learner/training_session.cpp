@@ -20,6 +20,7 @@
 #include "common/policy.h"
 #include "common/sysid/calibration.h"
 #include "common/uncertainty.h"
+#include "learner/actor_critic.h"
 
 namespace zerog::learner {
 namespace {
@@ -30,7 +31,14 @@ using Clock = std::chrono::steady_clock;
 constexpr const char* kMetricsHeader =
     "update,episodes,success_rate,mean_return,kl,clip,lr,epochs,policy_loss,value_loss,entropy,"
     "explained_variance,mean_duration_s,steps_per_s,wall_s,eval_success_rate,reward_derivative,reward_action,"
-    "reward_attitude_bonus,reward_position_bonus,collect_s,update_s,eval_s";
+    "reward_attitude_bonus,reward_position_bonus,collect_s,update_s,eval_s,samples,update_gflops";
+constexpr int kMetricsColumns = 25;  // the header's
+
+// update_gflops: the update's forward and backward passes (samples x epochs x TrainingFlopsPerSample) per second.
+double UpdateGflops(const UpdateSummary& s, int observation_size) {
+  return static_cast<double>(s.samples) * s.epochs * TrainingFlopsPerSample(observation_size) * 1e-9 /
+         std::max(s.seconds, 1e-9);
+}
 
 // Names every field in which two configs differ ("mpc.horizon_steps, reward.scale").
 std::string DifferingFields(const pb::ExperimentConfig& a, const pb::ExperimentConfig& b) {
@@ -93,7 +101,9 @@ std::vector<std::string> KeptMetrics(const std::string& path, std::uint64_t upda
   if (!ReadMetrics(path, &rows).ok()) return kept;
   for (const MetricsRow& row : rows) {
     if (row.update > updates) break;
-    kept.push_back(row.text);
+    // A row written before the header grew gets empty cells for the columns it lacks.
+    const int cells = 1 + static_cast<int>(std::count(row.text.begin(), row.text.end(), ','));
+    kept.push_back(row.text + std::string(std::max(0, kMetricsColumns - cells), ','));
     if (row.eval_success_rate) *best_eval = std::max(*best_eval, *row.eval_success_rate);
   }
   return kept;
@@ -286,6 +296,7 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
   const double eval_s = std::chrono::duration<double>(Clock::now() - entered).count();
   collect_s_ += collect_s;
   update_s_ += summary.seconds;
+  update_gflop_ += UpdateGflops(summary, ObservationSize(Resolved(config_.observation()))) * summary.seconds;
   eval_s_ += eval_s;
   const double wall = std::chrono::duration<double>(Clock::now() - start_).count();
   double duration = 0, r_deriv = 0, r_action = 0, r_att = 0, r_pos = 0;
@@ -300,13 +311,14 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
   char row[720];
   std::snprintf(row, sizeof row,
                 "%llu,%llu,%.4f,%.6g,%.4g,%.4g,%.4g,%d,%.5g,%.5g,%.4g,%.4f,%.2f,%.0f,%.1f,%s,%.5g,%.5g,%.5g,%.5g,"
-                "%.3f,%.3f,%.3f",
+                "%.3f,%.3f,%.3f,%lld,%.1f",
                 static_cast<unsigned long long>(learner_.update_count()),
                 static_cast<unsigned long long>(learner_.episode_count()), summary.success_rate, summary.mean_return,
                 summary.kl, summary.clip, summary.learning_rate, summary.epochs, summary.policy_loss,
                 summary.value_loss, summary.entropy, summary.explained_variance, duration / n,
                 steps_this_session_ / std::max(wall, 1e-9), wall, eval_cell.c_str(), r_deriv / n, r_action / n,
-                r_att / n, r_pos / n, collect_s, summary.seconds, eval_s);
+                r_att / n, r_pos / n, collect_s, summary.seconds, eval_s, static_cast<long long>(summary.samples),
+                UpdateGflops(summary, ObservationSize(Resolved(config_.observation()))));
   metrics_.push_back(row);
   std::string csv = std::string(kMetricsHeader) + "\n";
   for (const auto& m : metrics_) csv += m + "\n";
@@ -356,8 +368,10 @@ void TrainingSession::Finish() {
               static_cast<unsigned long long>(learner_.episode_count()), FormatDuration(wall).c_str(),
               steps_this_session_ / std::max(wall, 1e-9), episodes_this_session_ / std::max(wall, 1e-9),
               100 * std::max(best_eval_, 0.0), policy_path.c_str(), png.c_str());
-  std::printf("time: collecting %.1f s (%.1f episodes/s), updating %.1f s, evaluating %.1f s\n", collect_s_,
-              episodes_this_session_ / std::max(collect_s_, 1e-9), update_s_, eval_s_);
+  std::printf("time: collecting %.1f s (%.1f episodes/s), updating %.1f s (%.0f GFLOP/s in its passes), evaluating "
+              "%.1f s\n",
+              collect_s_, episodes_this_session_ / std::max(collect_s_, 1e-9), update_s_,
+              update_gflop_ / std::max(update_s_, 1e-9), eval_s_);
   std::fflush(stdout);
 }
 

@@ -74,6 +74,7 @@ class TrainingSession {
   std::chrono::steady_clock::time_point last_record_;  // the end of Start or of the last Record
   // Where this session's wall time went: collecting episodes, updating, evaluating.
   double collect_s_ = 0, update_s_ = 0, eval_s_ = 0;
+  double update_gflop_ = 0;  // the update's passes (metrics.csv's update_gflops x update_s, summed)
   std::uint64_t episodes_this_session_ = 0;
   std::int64_t steps_this_session_ = 0;
 };

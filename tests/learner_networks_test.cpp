@@ -10,6 +10,7 @@
 #include "common/observation.h"
 #include "learner/actor_critic.h"
 #include "learner/adam.h"
+#include "learner/dense.h"
 #include "learner/gaussian.h"
 #include "learner/mlp.h"
 #include "learner/mlp_pass.h"
@@ -198,10 +199,55 @@ TEST(MlpPass, ForwardAndGradientsMatchTheDoubleNetwork) {
       std::vector<float> grads(net.parameters().size(), 1e30f);  // every entry must be written
       const Eigen::MatrixXf out_grad_f = out_grad.cast<float>();
       pass.Backward(packed, out_grad_f.data(), sizes.back(), grads.data());
+      pass.ToMlpLayout(grads.data());
       const VecD got = Eigen::Map<const Eigen::VectorXf>(grads.data(), grads.size()).cast<double>();
       EXPECT_LT((got - ref.gradients()).norm() / ref.gradients().norm(), 1e-5) << "layers " << sizes.size()
                                                                                << ", n " << n;
     }
+  }
+}
+
+// With the hidden-to-hidden products in bf16 (8 bits of mantissa, float sums), the passes stay within bf16's
+// rounding of the double network (relative 2^-8 per product, partly cancelling over 128 of them) and differ from the
+// float passes: the bf16 kernels ran.
+TEST(MlpPass, Bf16HiddenLayersStayWithinBf16RoundingOfTheDoubleNetwork) {
+  if constexpr (!dense::kBf16Native) GTEST_SKIP() << "this build's CPU target has no AVX-512 BF16";
+  std::mt19937_64 rng(17);
+  for (const std::vector<int>& sizes : std::vector<std::vector<int>>{{7, 128, 64, 3}, {7, 128, 64, 8, 1}}) {
+    const int n = 64;
+    MlpT<double> ref(sizes, n);
+    ref.Initialize(rng, std::sqrt(2.0), 1.0);
+    Mlp net(sizes, 1);
+    net.parameters() = ref.parameters().cast<float>();
+    ref.parameters() = net.parameters().cast<double>();
+    const MatD obs = Gaussian(sizes.front(), n, rng);
+    const MatD out_grad = Gaussian(sizes.back(), n, rng);
+    const MatD ref_out = ref.Forward(obs);
+    ref.ZeroGradients();
+    ref.Backward(out_grad);
+    const Eigen::MatrixXf obs_f = obs.cast<float>(), out_grad_f = out_grad.cast<float>();
+    std::vector<VecD> grads;
+    std::vector<MatD> outs;
+    for (const Precision precision : {Precision::kFloat32, Precision::kBf16HiddenLayers}) {
+      PackedMlp packed(sizes, precision);
+      packed.Pack(net);
+      EXPECT_EQ(packed.layers()[1].bf16, precision == Precision::kBf16HiddenLayers);
+      EXPECT_FALSE(packed.layers().front().bf16 || packed.layers().back().bf16);
+      MlpPass pass(sizes, n);
+      const float* out = pass.Forward(packed, obs_f.data(), sizes.front(), n);
+      outs.push_back(Eigen::Map<const Eigen::MatrixXf, 0, Eigen::OuterStride<>>(
+                         out, sizes.back(), n, Eigen::OuterStride<>(pass.output_stride()))
+                         .cast<double>());
+      std::vector<float> g(net.parameters().size());
+      pass.Backward(packed, out_grad_f.data(), sizes.back(), g.data());
+      pass.ToMlpLayout(g.data());
+      grads.push_back(Eigen::Map<const Eigen::VectorXf>(g.data(), g.size()).cast<double>());
+    }
+    const double out_scale = ref_out.cwiseAbs().maxCoeff();
+    EXPECT_LT((outs[1] - ref_out).cwiseAbs().maxCoeff(), 2e-2 * out_scale);
+    EXPECT_GT((outs[1] - outs[0]).cwiseAbs().maxCoeff(), 1e-5 * out_scale);
+    EXPECT_LT((grads[1] - ref.gradients()).norm() / ref.gradients().norm(), 2e-2);
+    EXPECT_GT((grads[1] - grads[0]).norm() / ref.gradients().norm(), 1e-5);
   }
 }
 

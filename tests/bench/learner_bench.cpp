@@ -61,7 +61,8 @@ BENCHMARK(BM_ActorForward);
 void BM_PpoMinibatch(benchmark::State& state) {
   const int n = 4096;
   std::mt19937_64 rng(2);
-  ActorCritic net(kPaperObservationSize, -0.5f, rng, static_cast<unsigned>(state.range(0)));
+  const Precision precision = state.range(1) ? Precision::kBf16HiddenLayers : Precision::kFloat32;
+  ActorCritic net(kPaperObservationSize, -0.5f, rng, static_cast<unsigned>(state.range(0)), precision);
   Eigen::MatrixXf obs = Eigen::MatrixXf::Random(kPaperObservationSize, n);
   Eigen::MatrixXf action = Eigen::MatrixXf::Random(kActionSize, n) * 0.5f;
   Eigen::MatrixXf advantage = Eigen::MatrixXf::Random(1, n);
@@ -83,8 +84,8 @@ void BM_PpoMinibatch(benchmark::State& state) {
                                                     TrainingFlopsPerSample(kPaperObservationSize) * 1e-9,
                                                 benchmark::Counter::kIsRate);
 }
-// Arg: threads.
-BENCHMARK(BM_PpoMinibatch)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+// Args: threads; 0 float, 1 bf16 between the hidden layers (the counter still counts float-equivalent FLOPs).
+BENCHMARK(BM_PpoMinibatch)->ArgsProduct({{1, 2}, {0, 1}})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // A whole update, one epoch, on 200 episodes of 100 steps: normalization, values, GAE, the minibatch
 // steps and the KL pass. Items are samples.
@@ -92,6 +93,7 @@ void BM_PpoUpdateOneEpoch(benchmark::State& state) {
   LearnerOptions o;
   o.ppo = Params();
   o.threads = static_cast<unsigned>(state.range(0));
+  o.ppo.set_update_precision(state.range(1) ? pb::BFLOAT16_HIDDEN : pb::FLOAT32);
   PpoLearner learner(o);
   std::mt19937_64 rng(3);
   std::normal_distribution<float> noise(0, 1);
@@ -113,7 +115,8 @@ void BM_PpoUpdateOneEpoch(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations() * 200 * 100);
 }
-BENCHMARK(BM_PpoUpdateOneEpoch)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+// Args: threads, precision (as BM_PpoMinibatch).
+BENCHMARK(BM_PpoUpdateOneEpoch)->ArgsProduct({{1, 2}, {0, 1}})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 }  // namespace zerog::learner
