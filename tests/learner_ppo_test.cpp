@@ -116,29 +116,32 @@ TEST(PpoLearner, MovesTheMeanActionTowardTheBanditOptimum) {
 // same checkpoint byte for byte (minibatches of 2,560 samples are 40 leaves, so 64 threads leave some idle and
 // 3 split them unevenly).
 TEST(PpoLearner, UpdateIsTheSameForAnyThreadCount) {
-  pb::PpoParams p = BanditParams();
-  p.set_minibatch_size(2560);
-  std::vector<std::string> checkpoints;
-  const std::vector<unsigned> thread_counts = {1, 2, 3, 64, 1};
-  for (unsigned threads : thread_counts) {
-    LearnerOptions o = Options(p);
-    o.threads = threads;
-    PpoLearner learner(o);
-    std::mt19937_64 rng(5);
-    // The last learner gets one update fewer: the comparison can tell checkpoints apart.
-    const int updates = checkpoints.size() + 1 == thread_counts.size() ? 2 : 3;
-    for (int u = 0; u < updates; ++u) ASSERT_TRUE(learner.Update(BanditBatch(learner, rng, 5120)).updated);
-    const std::string path = TempPath("threads" + std::to_string(checkpoints.size()) + ".pb");
-    std::string bytes;
-    Status status = learner.SaveCheckpoint(path);
-    ASSERT_TRUE(status.ok()) << status.message();
-    status = ReadFile(path, &bytes);
-    ASSERT_TRUE(status.ok()) << status.message();
-    checkpoints.push_back(bytes);
+  for (const pb::UpdatePrecision precision : {pb::FLOAT32, pb::BFLOAT16_HIDDEN}) {
+    pb::PpoParams p = BanditParams();
+    p.set_minibatch_size(2560);
+    p.set_update_precision(precision);
+    std::vector<std::string> checkpoints;
+    const std::vector<unsigned> thread_counts = {1, 2, 3, 64, 1};
+    for (unsigned threads : thread_counts) {
+      LearnerOptions o = Options(p);
+      o.threads = threads;
+      PpoLearner learner(o);
+      std::mt19937_64 rng(5);
+      // The last learner gets one update fewer: the comparison can tell checkpoints apart.
+      const int updates = checkpoints.size() + 1 == thread_counts.size() ? 2 : 3;
+      for (int u = 0; u < updates; ++u) ASSERT_TRUE(learner.Update(BanditBatch(learner, rng, 5120)).updated);
+      const std::string path = TempPath("threads" + std::to_string(checkpoints.size()) + ".pb");
+      std::string bytes;
+      Status status = learner.SaveCheckpoint(path);
+      ASSERT_TRUE(status.ok()) << status.message();
+      status = ReadFile(path, &bytes);
+      ASSERT_TRUE(status.ok()) << status.message();
+      checkpoints.push_back(bytes);
+    }
+    for (std::size_t k = 1; k + 1 < checkpoints.size(); ++k)
+      EXPECT_EQ(checkpoints[0], checkpoints[k]) << thread_counts[k] << " threads, " << pb::UpdatePrecision_Name(precision);
+    EXPECT_NE(checkpoints[0], checkpoints.back());
   }
-  for (std::size_t k = 1; k + 1 < checkpoints.size(); ++k)
-    EXPECT_EQ(checkpoints[0], checkpoints[k]) << thread_counts[k] << " threads";
-  EXPECT_NE(checkpoints[0], checkpoints.back());
 }
 
 TEST(PpoLearner, ShrinksLearningRateWhenKlOvershoots) {
@@ -217,6 +220,17 @@ TEST(PpoLearner, RejectsInvalidParamsNamingTheField) {
 }
 
 // The values on which the config and the learner once disagreed: both refuse them, with the same message.
+TEST(PpoLearner, RefusesAnUnknownUpdatePrecisionNamingTheChoices) {
+  pb::PpoParams p = BanditParams();
+  p.set_update_precision(static_cast<pb::UpdatePrecision>(7));
+  try {
+    PpoLearner learner(Options(p));
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_STREQ(e.what(), "ppo.update_precision: 7: expected FLOAT32 or BFLOAT16_HIDDEN");
+  }
+}
+
 TEST(PpoLearner, RefusesWhatTheConfigRefusesWithTheSameMessage) {
   const std::vector<std::pair<std::function<void(pb::PpoParams*)>, std::string>> cases = {
       {[](pb::PpoParams* p) { p->set_gamma(1); }, "ppo.gamma: 1: expected a value in (0, 1)"},
