@@ -25,7 +25,7 @@ void ForwardAll(ThreadPool& pool, PassOf&& pass_of, const PackedMlp& net, const 
     const Eigen::Index b = static_cast<Eigen::Index>(k) * kLeafSamples;
     const int m = static_cast<int>(std::min<Eigen::Index>(kLeafSamples, obs.cols() - b));
     MlpPass& pass = pass_of(t);
-    const float* y = pass.Forward(net, obs.col(b).data(), static_cast<int>(obs.outerStride()), m);
+    const float* y = pass.Forward(net, obs.col(b).data(), static_cast<int>(obs.outerStride()), m, false);
     out.middleCols(b, m) = StridedMap(y, out.rows(), m, Eigen::OuterStride<>(pass.output_stride()));
   });
 }

@@ -51,10 +51,10 @@ inline void Accumulate(int k, const float* a, int lda, __mmask16 last, const flo
 
 #if defined(__AVX512BF16__)
 // As Accumulate, with a as bf16 pairs (PackBf16Pairs: rows 16 v + r of pair p at a[(p lda + 16 v + r) 2 + 0..1],
-// a already offset to the tile's first row) and b as a bf16 column-major matrix (ldb), K in pairs; each step is
-// one VDPBF16PS: two products per lane into the float accumulator.
+// a already offset to the tile's first row) and b's pair (p, j) as the two bf16 at b + p bp + j bj, K in pairs;
+// each step is one VDPBF16PS: two products per lane into the float accumulator.
 template <int MV, int NT>
-inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int ldb, __m512 (&acc)[MV][NT]) {
+inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int bp, int bj, __m512 (&acc)[MV][NT]) {
 #pragma GCC unroll 8
   for (int v = 0; v < MV; ++v)
 #pragma GCC unroll 8
@@ -66,7 +66,7 @@ inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int
 #pragma GCC unroll 8
     for (int j = 0; j < NT; ++j) {
       std::int32_t word;
-      std::memcpy(&word, b + j * ldb + 2 * p, sizeof word);
+      std::memcpy(&word, b + p * bp + j * bj, sizeof word);
       const __m512bh bv = (__m512bh)_mm512_set1_epi32(word);
 #pragma GCC unroll 8
       for (int v = 0; v < MV; ++v) acc[v][j] = _mm512_dpbf16_ps(acc[v][j], (__m512bh)av[v], bv);
@@ -75,19 +75,38 @@ inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int
 }
 #endif
 
-// Stores 16 floats and, when `bf16` is set, their bf16 roundings (to nearest even) beside them.
-inline void StoreRow(float* out, Bf16* bf16, __mmask16 mask, __m512 r) {
-  _mm512_mask_storeu_ps(out, mask, r);
-  if (bf16) {
+// Stores a tile of results (rows m0.., columns j0..; the last vector's rows beyond `last` left alone) and, where
+// asked, their bf16 roundings (to nearest even) in either layout.
+template <int MV, int NT>
+inline void StoreTile(const __m512 (&r)[MV][NT], int m0, int j0, __mmask16 last, float* z, int ldz, const Bf16Out& bf) {
+#pragma GCC unroll 8
+  for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+    for (int v = 0; v < MV; ++v) {
+      const __mmask16 mask = v + 1 < MV ? __mmask16(0xffff) : last;
+      _mm512_mask_storeu_ps(z + (j0 + j) * ldz + m0 + 16 * v, mask, r[v][j]);
 #if defined(__AVX512BF16__)
-    _mm256_mask_storeu_epi16(bf16, mask, (__m256i)_mm512_cvtneps_pbh(r));
-#else
-    alignas(64) float values[16];
-    _mm512_store_ps(values, r);
-    for (int i = 0; i < 16; ++i)
-      if (mask & (1u << i)) bf16[i] = ToBf16(values[i]);
+      if (bf.columns)
+        _mm256_mask_storeu_epi16(bf.columns + (j0 + j) * bf.ld_columns + m0 + 16 * v, mask,
+                                 (__m256i)_mm512_cvtneps_pbh(r[v][j]));
 #endif
+    }
+#if defined(__AVX512BF16__)
+  if (bf.sample_pairs) {
+    // Samples j and j + 1 interleaved row by row; an odd last sample is paired with zeros.
+    const __m512i interleave = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7,
+                                                22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
+#pragma GCC unroll 4
+    for (int j = 0; j < NT; j += 2)
+#pragma GCC unroll 8
+      for (int v = 0; v < MV; ++v) {
+        const __m512 second = j + 1 < NT ? r[v][j + 1] : _mm512_setzero_ps();
+        const __m512i both = _mm512_permutexvar_epi16(interleave, (__m512i)_mm512_cvtne2ps_pbh(second, r[v][j]));
+        _mm512_mask_storeu_epi32(bf.sample_pairs + (((j0 + j) / 2) * bf.ld_pairs + m0 + 16 * v) * 2,
+                                 v + 1 < MV ? __mmask16(0xffff) : last, both);
+      }
   }
+#endif
 }
 
 // Calls tile.template operator()<MV, NT>(m0, j0, rows) over every tile of a rows x cols output.
@@ -178,24 +197,23 @@ namespace {
 
 // The epilogues: bias and tanh for a forward tile, the tanh derivative for an input-gradient tile.
 template <int MV, int NT>
-void StoreForwardTile(const __m512 (&acc)[MV][NT], const float* bias, int m0, int j0, __mmask16 last, bool tanh,
-                      float* z, int ldz, Bf16* zb, int ldzb) {
+void StoreForwardTile(__m512 (&acc)[MV][NT], const float* bias, int m0, int j0, __mmask16 last, bool tanh, float* z,
+                      int ldz, const Bf16Out& bf) {
   __m512 b[MV];
   for (int v = 0; v < MV; ++v) b[v] = _mm512_maskz_loadu_ps(v + 1 < MV ? __mmask16(0xffff) : last, bias + m0 + 16 * v);
 #pragma GCC unroll 8
   for (int j = 0; j < NT; ++j)
 #pragma GCC unroll 8
     for (int v = 0; v < MV; ++v) {
-      __m512 r = _mm512_add_ps(acc[v][j], b[v]);
-      if (tanh) r = Eigen::internal::ptanh(r);
-      StoreRow(z + (j0 + j) * ldz + m0 + 16 * v, zb ? zb + (j0 + j) * ldzb + m0 + 16 * v : nullptr,
-               v + 1 < MV ? __mmask16(0xffff) : last, r);
+      acc[v][j] = _mm512_add_ps(acc[v][j], b[v]);
+      if (tanh) acc[v][j] = Eigen::internal::ptanh(acc[v][j]);
     }
+  StoreTile<MV, NT>(acc, m0, j0, last, z, ldz, bf);
 }
 
 template <int MV, int NT>
-void StoreInputGradientTile(const __m512 (&acc)[MV][NT], const float* h, int ldh, int m0, int j0, __mmask16 last,
-                            float* dx, int lddx, Bf16* dxb, int lddxb) {
+void StoreInputGradientTile(__m512 (&acc)[MV][NT], const float* h, int ldh, int m0, int j0, __mmask16 last, float* dx,
+                            int lddx, const Bf16Out& bf) {
   const __m512 one = _mm512_set1_ps(1.0f);
 #pragma GCC unroll 8
   for (int j = 0; j < NT; ++j)
@@ -203,52 +221,66 @@ void StoreInputGradientTile(const __m512 (&acc)[MV][NT], const float* h, int ldh
     for (int v = 0; v < MV; ++v) {
       const __mmask16 mask = v + 1 < MV ? __mmask16(0xffff) : last;
       const __m512 hv = _mm512_maskz_loadu_ps(mask, h + (j0 + j) * ldh + m0 + 16 * v);
-      const __m512 r = _mm512_mul_ps(acc[v][j], _mm512_fnmadd_ps(hv, hv, one));
-      StoreRow(dx + (j0 + j) * lddx + m0 + 16 * v, dxb ? dxb + (j0 + j) * lddxb + m0 + 16 * v : nullptr, mask, r);
+      acc[v][j] = _mm512_mul_ps(acc[v][j], _mm512_fnmadd_ps(hv, hv, one));
     }
+  StoreTile<MV, NT>(acc, m0, j0, last, dx, lddx, bf);
 }
 
 }  // namespace
 
 void Forward(const float* w, int ldw, const float* wt, int ldwt, const float* bias, int out, int in, const float* x,
-             int ldx, int n, float* z, int ldz, bool tanh, Bf16* zb, int ldzb) {
-  if (out < 8 && !zb) return ForwardNarrow(wt, ldwt, bias, out, in, x, ldx, n, z, ldz, tanh);
+             int ldx, int n, float* z, int ldz, bool tanh, const Bf16Out& bf) {
+  if (out < 8 && !bf.columns && !bf.sample_pairs) return ForwardNarrow(wt, ldwt, bias, out, in, x, ldx, n, z, ldz, tanh);
   ForEachTile(out, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
     Accumulate<MV, NT>(in, w + m0, ldw, last, x + j0 * ldx, 1, ldx, acc);
-    StoreForwardTile<MV, NT>(acc, bias, m0, j0, last, tanh, z, ldz, zb, ldzb);
+    StoreForwardTile<MV, NT>(acc, bias, m0, j0, last, tanh, z, ldz, bf);
   });
 }
 
 void InputGradient(const float* wt, int ldwt, int in, int out, const float* dz, int lddz, const float* h, int ldh,
-                   int n, float* dx, int lddx, Bf16* dxb, int lddxb) {
+                   int n, float* dx, int lddx, const Bf16Out& bf) {
   ForEachTile(in, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
     Accumulate<MV, NT>(out, wt + m0, ldwt, last, dz + j0 * lddz, 1, lddz, acc);
-    StoreInputGradientTile<MV, NT>(acc, h, ldh, m0, j0, last, dx, lddx, dxb, lddxb);
+    StoreInputGradientTile<MV, NT>(acc, h, ldh, m0, j0, last, dx, lddx, bf);
   });
 }
 
 #if defined(__AVX512BF16__)
 void ForwardBf16(const Bf16* w_pairs, int ldw, const float* bias, int out, int in, const Bf16* xb, int ldxb, int n,
-                 float* z, int ldz, Bf16* zb, int ldzb, bool tanh) {
+                 float* z, int ldz, bool tanh, const Bf16Out& bf) {
   ForEachTile(out, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
-    AccumulateBf16<MV, NT>((in + 1) / 2, w_pairs + 2 * m0, ldw, xb + j0 * ldxb, ldxb, acc);
-    StoreForwardTile<MV, NT>(acc, bias, m0, j0, last, tanh, z, ldz, zb, ldzb);
+    AccumulateBf16<MV, NT>((in + 1) / 2, w_pairs + 2 * m0, ldw, xb + j0 * ldxb, 2, ldxb, acc);
+    StoreForwardTile<MV, NT>(acc, bias, m0, j0, last, tanh, z, ldz, bf);
   });
 }
 
 void InputGradientBf16(const Bf16* wt_pairs, int ldwt, int in, int out, const Bf16* dzb, int lddzb, const float* h,
-                       int ldh, int n, float* dx, int lddx, Bf16* dxb, int lddxb) {
+                       int ldh, int n, float* dx, int lddx, const Bf16Out& bf) {
   ForEachTile(in, n, [&]<int MV, int NT>(int m0, int j0, int rows) {
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
-    AccumulateBf16<MV, NT>((out + 1) / 2, wt_pairs + 2 * m0, ldwt, dzb + j0 * lddzb, lddzb, acc);
-    StoreInputGradientTile<MV, NT>(acc, h, ldh, m0, j0, last, dx, lddx, dxb, lddxb);
+    AccumulateBf16<MV, NT>((out + 1) / 2, wt_pairs + 2 * m0, ldwt, dzb + j0 * lddzb, 2, lddzb, acc);
+    StoreInputGradientTile<MV, NT>(acc, h, ldh, m0, j0, last, dx, lddx, bf);
+  });
+}
+
+void WeightGradientBf16(const Bf16* dz_pairs, int lddz, int out, const Bf16* x_pairs, int ldx, int in, int n,
+                        float* dw, int lddw) {
+  ForEachTile(out, in, [&]<int MV, int NT>(int m0, int j0, int rows) {
+    const __mmask16 last = RowMask(rows - 16 * (MV - 1));
+    __m512 acc[MV][NT];
+    AccumulateBf16<MV, NT>((n + 1) / 2, dz_pairs + 2 * m0, lddz, x_pairs + 2 * j0, 2 * ldx, 2, acc);
+#pragma GCC unroll 8
+    for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+      for (int v = 0; v < MV; ++v)
+        _mm512_mask_storeu_ps(dw + (j0 + j) * lddw + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
   });
 }
 #endif
@@ -279,6 +311,10 @@ void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx,
           _mm512_mask_storeu_ps(dw + (j0 + j) * lddw + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
     });
   }
+  BiasGradient(dz, lddz, out, n, db);
+}
+
+void BiasGradient(const float* dz, int lddz, int out, int n, float* db) {
   for (int m0 = 0; m0 < out; m0 += 16) {
     const __mmask16 mask = RowMask(out - m0);
     __m512 sum = _mm512_setzero_ps();
@@ -295,25 +331,19 @@ using ConstStrided = Eigen::Map<const Eigen::MatrixXf, 0, Eigen::OuterStride<>>;
 }  // namespace
 
 void Forward(const float* w, int ldw, const float*, int, const float* bias, int out, int in, const float* x, int ldx,
-             int n, float* z, int ldz, bool tanh, Bf16* zb, int ldzb) {
+             int n, float* z, int ldz, bool tanh, const Bf16Out&) {
   Strided zm(z, out, n, Eigen::OuterStride<>(ldz));
   zm.noalias() = ConstStrided(w, out, in, Eigen::OuterStride<>(ldw)) * ConstStrided(x, in, n, Eigen::OuterStride<>(ldx));
   zm.colwise() += Eigen::Map<const Eigen::VectorXf>(bias, out);
   if (tanh) zm.array() = zm.array().tanh();
-  if (zb)
-    for (int j = 0; j < n; ++j)
-      for (int r = 0; r < out; ++r) zb[j * ldzb + r] = ToBf16(zm(r, j));
 }
 
 void InputGradient(const float* wt, int ldwt, int in, int out, const float* dz, int lddz, const float* h, int ldh,
-                   int n, float* dx, int lddx, Bf16* dxb, int lddxb) {
+                   int n, float* dx, int lddx, const Bf16Out&) {
   Strided dxm(dx, in, n, Eigen::OuterStride<>(lddx));
   dxm.noalias() =
       ConstStrided(wt, in, out, Eigen::OuterStride<>(ldwt)) * ConstStrided(dz, out, n, Eigen::OuterStride<>(lddz));
   dxm.array() *= 1.0f - ConstStrided(h, in, n, Eigen::OuterStride<>(ldh)).array().square();
-  if (dxb)
-    for (int j = 0; j < n; ++j)
-      for (int r = 0; r < in; ++r) dxb[j * lddxb + r] = ToBf16(dxm(r, j));
 }
 
 void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx, int in, int n, float* dw, int lddw,
@@ -324,17 +354,25 @@ void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx,
     Strided(dw, in, out, Eigen::OuterStride<>(in)).noalias() = xm * dzm.transpose();
   else
     Strided(dw, out, in, Eigen::OuterStride<>(lddw)).noalias() = dzm * xm.transpose();
-  Eigen::Map<Eigen::VectorXf>(db, out) = dzm.rowwise().sum();
+  BiasGradient(dz, lddz, out, n, db);
+}
+
+void BiasGradient(const float* dz, int lddz, int out, int n, float* db) {
+  Eigen::Map<Eigen::VectorXf>(db, out) = ConstStrided(dz, out, n, Eigen::OuterStride<>(lddz)).rowwise().sum();
 }
 
 #endif
 
 #if !defined(__AVX512BF16__)
-void ForwardBf16(const Bf16*, int, const float*, int, int, const Bf16*, int, int, float*, int, Bf16*, int, bool) {
+void ForwardBf16(const Bf16*, int, const float*, int, int, const Bf16*, int, int, float*, int, bool, const Bf16Out&) {
   throw std::logic_error("dense::ForwardBf16: this build has no AVX-512 BF16 (check dense::kBf16Native)");
 }
-void InputGradientBf16(const Bf16*, int, int, int, const Bf16*, int, const float*, int, int, float*, int, Bf16*, int) {
+void InputGradientBf16(const Bf16*, int, int, int, const Bf16*, int, const float*, int, int, float*, int,
+                       const Bf16Out&) {
   throw std::logic_error("dense::InputGradientBf16: this build has no AVX-512 BF16 (check dense::kBf16Native)");
+}
+void WeightGradientBf16(const Bf16*, int, int, const Bf16*, int, int, int, float*, int) {
+  throw std::logic_error("dense::WeightGradientBf16: this build has no AVX-512 BF16 (check dense::kBf16Native)");
 }
 #endif
 

@@ -24,23 +24,33 @@ inline float FromBf16(Bf16 b) { return std::bit_cast<float>(static_cast<std::uin
 // Rows padded to whole 16-float vectors: weights and activations are kept so that every column starts aligned.
 constexpr int Padded(int rows) { return (rows + 15) / 16 * 16; }
 
+// Where a result also goes in bf16, for a layer in bf16 to read: `columns` column-major (ld_columns), and
+// `sample_pairs` with samples 2k and 2k + 1 interleaved row by row (element (r, s) at ((s / 2) ld_pairs + r) 2 +
+// s % 2; an odd last sample paired with zero), the layout WeightGradientBf16 reads. Used only where kBf16Native.
+struct Bf16Out {
+  Bf16* columns = nullptr;
+  int ld_columns = 0;
+  Bf16* sample_pairs = nullptr;
+  int ld_pairs = 0;
+};
+
 // z (out x n, ldz) = w x + bias, then tanh when `tanh`. w: out x in (ldw >= out), and wt its transpose (in x out,
-// ldwt >= in: a layer of fewer than 8 outputs reads w's rows); x: in x n (ldx). With zb, z's bf16 roundings go
-// there too (ldzb), for a next layer in bf16.
+// ldwt >= in: a layer of fewer than 8 outputs reads w's rows); x: in x n (ldx).
 void Forward(const float* w, int ldw, const float* wt, int ldwt, const float* bias, int out, int in, const float* x,
-             int ldx, int n, float* z, int ldz, bool tanh, Bf16* zb = nullptr, int ldzb = 0);
+             int ldx, int n, float* z, int ldz, bool tanh, const Bf16Out& bf16 = {});
 
 // dx (in x n, lddx) = (w^T dz) .* (1 - h^2): the gradient at the previous tanh layer's pre-activation.
 // wt: w transposed (in x out, ldwt >= in); dz: out x n (lddz); h: that layer's output, in x n (ldh).
-// With dxb, dx's bf16 roundings go there too.
 void InputGradient(const float* wt, int ldwt, int in, int out, const float* dz, int lddz, const float* h, int ldh,
-                   int n, float* dx, int lddx, Bf16* dxb = nullptr, int lddxb = 0);
+                   int n, float* dx, int lddx, const Bf16Out& bf16 = {});
 
 // dw (out x in, lddw) = dz x^T and db (out) = dz 1, written (not added). dz: out x n (lddz), x: in x n (ldx).
 // A layer of fewer than 16 outputs gets dw transposed instead (in x out, `in` floats per column, lddw unused):
 // Untranspose puts it back once the leaves are summed.
 void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx, int in, int n, float* dw, int lddw,
                     float* db);
+// db (out) = dz 1.
+void BiasGradient(const float* dz, int lddz, int out, int n, float* db);
 
 // The columns `columns[0..count)` of src (rows <= 16 of them, `ld` floats apart) into dst's first `count` columns
 // (`lddst` floats apart): an epoch's shuffle gathered block by block.
@@ -64,9 +74,12 @@ inline constexpr bool kBf16Native = false;
 // and the other operand in bf16 (column-major, rows beyond its count zero up to an even number). The sums, the
 // bias, the tanh and its derivative stay in float.
 void ForwardBf16(const Bf16* w_pairs, int ldw, const float* bias, int out, int in, const Bf16* xb, int ldxb, int n,
-                 float* z, int ldz, Bf16* zb, int ldzb, bool tanh);
+                 float* z, int ldz, bool tanh, const Bf16Out& bf16 = {});
 void InputGradientBf16(const Bf16* wt_pairs, int ldwt, int in, int out, const Bf16* dzb, int lddzb, const float* h,
-                       int ldh, int n, float* dx, int lddx, Bf16* dxb, int lddxb);
+                       int ldh, int n, float* dx, int lddx, const Bf16Out& bf16 = {});
+// dw (out x in, lddw >= out, out >= 16) = dz x^T from both in Bf16Out's sample pairs (lddz, ldx: their ld_pairs).
+void WeightGradientBf16(const Bf16* dz_pairs, int lddz, int out, const Bf16* x_pairs, int ldx, int in, int n,
+                        float* dw, int lddw);
 
 // Turns a weight gradient WeightGradient wrote transposed (out < 16) into out x in (column-major, `out` floats per
 // column), in place; scratch: at least out * in floats.

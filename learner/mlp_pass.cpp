@@ -58,6 +58,8 @@ MlpPass::MlpPass(const std::vector<int>& sizes, int max_batch) : sizes_(sizes), 
     deltas_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, 0.0f);
     acts_bf16_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, dense::Bf16(0));
     deltas_bf16_.emplace_back(static_cast<std::size_t>(strides_.back()) * max_batch_, dense::Bf16(0));
+    acts_pairs_.emplace_back(static_cast<std::size_t>(strides_.back()) * (max_batch_ + 1), dense::Bf16(0));
+    deltas_pairs_.emplace_back(static_cast<std::size_t>(strides_.back()) * (max_batch_ + 1), dense::Bf16(0));
   }
   std::size_t largest = 0;
   for (std::size_t l = 0; l + 1 < sizes_.size(); ++l)
@@ -67,33 +69,37 @@ MlpPass::MlpPass(const std::vector<int>& sizes, int max_batch) : sizes_(sizes), 
   for (std::size_t l = 0; l + 1 < sizes_.size(); ++l) offsets_.push_back(offsets_.back() + sizes_[l + 1] * (sizes_[l] + 1));
 }
 
-const float* MlpPass::Forward(const PackedMlp& net, const float* input, int stride, int n) {
+const float* MlpPass::Forward(const PackedMlp& net, const float* input, int stride, int n, bool for_backward) {
   if (n < 1 || n > max_batch_)
     throw std::invalid_argument("MlpPass::Forward: " + std::to_string(n) + " columns, expected [1, " +
                                 std::to_string(max_batch_) + "]");
-  batch_ = n;
+  batch_ = for_backward ? n : 0;
   input_ = input;
   input_stride_ = stride;
   const int layers = static_cast<int>(net.layers().size());
   for (int l = 0; l < layers; ++l) {
     const PackedMlp::Layer& layer = net.layers()[l];
     const bool tanh = l + 1 < layers;
-    // A next layer in bf16 reads this layer's output in bf16 too.
-    dense::Bf16* out_bf16 = l + 1 < layers && net.layers()[l + 1].bf16 ? acts_bf16_[l + 1].data() : nullptr;
+    // A next layer in bf16 reads this layer's output in bf16 too: by columns for its forward pass, by sample pairs
+    // for its weight gradient.
+    dense::Bf16Out bf16;
+    if (l + 1 < layers && net.layers()[l + 1].bf16) {
+      bf16 = {acts_bf16_[l + 1].data(), strides_[l + 1], nullptr, 0};
+      if (for_backward) bf16.sample_pairs = acts_pairs_[l + 1].data(), bf16.ld_pairs = strides_[l + 1];
+    }
     if (layer.bf16)
       dense::ForwardBf16(layer.w_pairs.data(), strides_[l + 1], layer.bias.data(), layer.out, layer.in,
-                         acts_bf16_[l].data(), strides_[l], n, acts_[l + 1].data(), strides_[l + 1], out_bf16,
-                         strides_[l + 1], tanh);
+                         acts_bf16_[l].data(), strides_[l], n, acts_[l + 1].data(), strides_[l + 1], tanh, bf16);
     else
       dense::Forward(layer.w.data(), strides_[l + 1], layer.wt.data(), strides_[l], layer.bias.data(), layer.out,
                      layer.in, l == 0 ? input_ : acts_[l].data(), l == 0 ? input_stride_ : strides_[l], n,
-                     acts_[l + 1].data(), strides_[l + 1], tanh, out_bf16, strides_[l + 1]);
+                     acts_[l + 1].data(), strides_[l + 1], tanh, bf16);
   }
   return acts_.back().data();
 }
 
 void MlpPass::Backward(const PackedMlp& net, const float* output_grad, int stride, float* gradients) {
-  if (batch_ == 0) throw std::logic_error("MlpPass::Backward before any Forward");
+  if (batch_ == 0) throw std::logic_error("MlpPass::Backward without a Forward for it");
   const int n = batch_;
   const int layers = static_cast<int>(net.layers().size());
   const float* delta = output_grad;
@@ -101,18 +107,27 @@ void MlpPass::Backward(const PackedMlp& net, const float* output_grad, int strid
   for (int l = layers - 1; l >= 0; --l) {
     const PackedMlp::Layer& layer = net.layers()[l];
     float* dw = gradients + offsets_[l];
-    dense::WeightGradient(delta, delta_stride, layer.out, l == 0 ? input_ : acts_[l].data(),
-                          l == 0 ? input_stride_ : strides_[l], layer.in, n, dw, layer.out, dw + layer.out * layer.in);
+    if (layer.bf16) {
+      dense::WeightGradientBf16(deltas_pairs_[l + 1].data(), strides_[l + 1], layer.out, acts_pairs_[l].data(),
+                                strides_[l], layer.in, n, dw, layer.out);
+      dense::BiasGradient(delta, delta_stride, layer.out, n, dw + layer.out * layer.in);
+    } else {
+      dense::WeightGradient(delta, delta_stride, layer.out, l == 0 ? input_ : acts_[l].data(),
+                            l == 0 ? input_stride_ : strides_[l], layer.in, n, dw, layer.out,
+                            dw + layer.out * layer.in);
+    }
     if (l > 0) {
-      // The gradient into a bf16 layer's output goes to it in bf16 too.
-      dense::Bf16* delta_bf16 = net.layers()[l - 1].bf16 ? deltas_bf16_[l].data() : nullptr;
+      // The gradient into a bf16 layer's output goes to it in bf16 too, in both layouts.
+      dense::Bf16Out bf16;
+      if (net.layers()[l - 1].bf16)
+        bf16 = {deltas_bf16_[l].data(), strides_[l], deltas_pairs_[l].data(), strides_[l]};
       if (layer.bf16)
         dense::InputGradientBf16(layer.wt_pairs.data(), strides_[l], layer.in, layer.out, deltas_bf16_[l + 1].data(),
                                  strides_[l + 1], acts_[l].data(), strides_[l], n, deltas_[l].data(), strides_[l],
-                                 delta_bf16, strides_[l]);
+                                 bf16);
       else
         dense::InputGradient(layer.wt.data(), strides_[l], layer.in, layer.out, delta, delta_stride, acts_[l].data(),
-                             strides_[l], n, deltas_[l].data(), strides_[l], delta_bf16, strides_[l]);
+                             strides_[l], n, deltas_[l].data(), strides_[l], bf16);
       delta = deltas_[l].data();
       delta_stride = strides_[l];
     }

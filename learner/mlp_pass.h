@@ -46,7 +46,8 @@ class MlpPass {
 
   // Forward on n <= max_batch columns of input (input_size rows each, `stride` floats apart), which must stay
   // unchanged until Backward. The output, output_stride() floats per column, stays valid until the next call.
-  const float* Forward(const PackedMlp& net, const float* input, int stride, int n);
+  // for_backward false: an inference pass, which keeps less and allows no Backward.
+  const float* Forward(const PackedMlp& net, const float* input, int stride, int n, bool for_backward = true);
   int output_stride() const { return strides_.back(); }
 
   // dLoss/dOutput of the last Forward (output_size x n, `stride` floats per column) in; dLoss/dParameters of
@@ -65,7 +66,8 @@ class MlpPass {
   std::vector<std::vector<float>> acts_;    // acts_[0]: input(); acts_[l + 1]: output of layer l
   std::vector<std::vector<float>> deltas_;  // dLoss/d(pre-activation) of the hidden layers
   // Their bf16 roundings, where a bf16 layer reads them.
-  std::vector<std::vector<dense::Bf16>> acts_bf16_, deltas_bf16_;
+  std::vector<std::vector<dense::Bf16>> acts_bf16_, deltas_bf16_;  // by columns
+  std::vector<std::vector<dense::Bf16>> acts_pairs_, deltas_pairs_;  // by sample pairs (dense::Bf16Out)
   std::vector<float> scratch_;              // for ToMlpLayout
 };
 
