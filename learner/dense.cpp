@@ -78,7 +78,7 @@ inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int
 // Stores a tile of results (rows m0.., columns j0..; the last vector's rows beyond `last` left alone) and, where
 // asked, their bf16 roundings (to nearest even) in either layout.
 template <int MV, int NT>
-inline void StoreTile(const __m512 (&r)[MV][NT], int m0, int j0, __mmask16 last, float* z, int ldz, const Bf16Out& bf) {
+[[gnu::always_inline]] inline void StoreTile(const __m512 (&r)[MV][NT], int m0, int j0, __mmask16 last, float* z, int ldz, const Bf16Out& bf) {
 #pragma GCC unroll 8
   for (int j = 0; j < NT; ++j)
 #pragma GCC unroll 8
@@ -197,7 +197,7 @@ namespace {
 
 // The epilogues: bias and tanh for a forward tile, the tanh derivative for an input-gradient tile.
 template <int MV, int NT>
-void StoreForwardTile(__m512 (&acc)[MV][NT], const float* bias, int m0, int j0, __mmask16 last, bool tanh, float* z,
+[[gnu::always_inline]] inline void StoreForwardTile(__m512 (&acc)[MV][NT], const float* bias, int m0, int j0, __mmask16 last, bool tanh, float* z,
                       int ldz, const Bf16Out& bf) {
   __m512 b[MV];
   for (int v = 0; v < MV; ++v) b[v] = _mm512_maskz_loadu_ps(v + 1 < MV ? __mmask16(0xffff) : last, bias + m0 + 16 * v);
@@ -212,7 +212,7 @@ void StoreForwardTile(__m512 (&acc)[MV][NT], const float* bias, int m0, int j0, 
 }
 
 template <int MV, int NT>
-void StoreInputGradientTile(__m512 (&acc)[MV][NT], const float* h, int ldh, int m0, int j0, __mmask16 last, float* dx,
+[[gnu::always_inline]] inline void StoreInputGradientTile(__m512 (&acc)[MV][NT], const float* h, int ldh, int m0, int j0, __mmask16 last, float* dx,
                             int lddx, const Bf16Out& bf) {
   const __m512 one = _mm512_set1_ps(1.0f);
 #pragma GCC unroll 8
