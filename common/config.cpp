@@ -233,6 +233,9 @@ void CheckPpo(const pb::PpoParams& p, Checker& c) {
   c.InRange("ppo.checkpoint_every", p.checkpoint_every(), 1, 1e6);
   c.InRange("ppo.eval_every", p.eval_every(), 1, 1e6);
   c.InRange("ppo.eval_episodes", p.eval_episodes(), 1, 1e6);
+  // ppo.overlap_collection needs no check: it works with any batch size and budget (a budget of one batch just has
+  // nothing to overlap, and --episodes may raise it on a resume), and the decoupled loss with any epochs, minibatch,
+  // clip and KL settings; a worker process's --max-lag only adds to its lag, which the loss's weights account for.
 }
 
 }  // namespace

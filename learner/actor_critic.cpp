@@ -62,7 +62,8 @@ ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt199
     lanes_.push_back({MlpPass(actor.layer_sizes(), kLeafSamples), MlpPass(critic.layer_sizes(), kLeafSamples),
                       Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
                       Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
-                      Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples)});
+                      Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(kActionSize, kLeafSamples),
+                      Eigen::MatrixXf(1, kLeafSamples)});
 }
 
 MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
@@ -71,7 +72,7 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
                                            const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                                            const Eigen::Ref<const Eigen::MatrixXf>& target,
                                            std::span<const int> columns, float clip, double actor_lr,
-                                           double critic_lr) {
+                                           double critic_lr, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob) {
   const int n = static_cast<int>(columns.size());
   MinibatchStats stats;
   if (n == 0) return stats;
@@ -100,15 +101,23 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
       lane.advantage(0, j) = advantage(0, c);
       lane.target(0, j) = target(0, c);
     }
+    if (prox_log_prob)
+      for (int j = 0; j < m; ++j) lane.prox_log_prob(0, j) = (*prox_log_prob)(0, columns[b + j]);
     float* g = leaf_gradients_.col(leaf).data();
     Eigen::Map<Eigen::VectorXf> log_std_grad(g + actor_size + critic_size, kActionSize);
     log_std_grad.setZero();
 
     const float* mean = lane.actor.Forward(packed_actor_, actor_in, lane.actor.input_stride(), m);
-    const PolicyLossStats p = PolicyLossAndGradient<float>(
-        StridedMap(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride())), log_std,
-        lane.action.leftCols(m), lane.old_log_prob.leftCols(m), lane.advantage.leftCols(m), clip, n,
-        lane.mean_grad.leftCols(m), log_std_grad);
+    const StridedMap mean_map(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride()));
+    const PolicyLossStats p =
+        prox_log_prob
+            ? DecoupledPolicyLossAndGradient<float>(mean_map, log_std, lane.action.leftCols(m),
+                                                    lane.old_log_prob.leftCols(m), lane.prox_log_prob.leftCols(m),
+                                                    lane.advantage.leftCols(m), clip, n, lane.mean_grad.leftCols(m),
+                                                    log_std_grad)
+            : PolicyLossAndGradient<float>(mean_map, log_std, lane.action.leftCols(m), lane.old_log_prob.leftCols(m),
+                                           lane.advantage.leftCols(m), clip, n, lane.mean_grad.leftCols(m),
+                                           log_std_grad);
     lane.actor.Backward(packed_actor_, lane.mean_grad.data(), kActionSize, g);
 
     const float* value = lane.critic.Forward(packed_critic_, critic_in, lane.critic.input_stride(), m);

@@ -45,13 +45,16 @@ class ActorCritic {
   ActorCritic(int observation_size, float initial_log_std, std::mt19937_64& rng, unsigned threads = 1);
 
   // One Adam step on the minibatch `columns` of: normalized observations (observation_size x N), sampled actions
-  // (3 x N), and 1 x N old log-probs, normalized advantages and value targets.
+  // (3 x N), and 1 x N old (acting) log-probs, normalized advantages and value targets. prox_log_prob (1 x N):
+  // null for the plain clipped surrogate (ratio against old_log_prob), else the decoupled one
+  // (DecoupledPolicyLossAndGradient, learner/ppo_loss.h) with these proximal log-probs.
   MinibatchStats TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
                                 const Eigen::Ref<const Eigen::MatrixXf>& action,
                                 const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                                 const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                                 const Eigen::Ref<const Eigen::MatrixXf>& target, std::span<const int> columns,
-                                float clip, double actor_lr, double critic_lr);
+                                float clip, double actor_lr, double critic_lr,
+                                const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob = nullptr);
 
   // Actor means (3 x n) and values (1 x n) for normalized observations, any n.
   void Means(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out);
@@ -74,6 +77,7 @@ class ActorCritic {
     MlpPass actor, critic;
     Eigen::MatrixXf action;                              // 3 x leaf
     Eigen::MatrixXf old_log_prob, advantage, target;     // 1 x leaf
+    Eigen::MatrixXf prox_log_prob;                       // 1 x leaf (the decoupled loss only)
     Eigen::MatrixXf mean_grad;                           // 3 x leaf
     Eigen::MatrixXf value_grad;                          // 1 x leaf
   };

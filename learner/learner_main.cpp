@@ -96,7 +96,8 @@ int Run(const std::vector<std::string>& argv) {
       throw UsageError(s.message());
   }
   if (const zerog::Status s = options.IsValid(); !s.ok()) throw UsageError(s.message());
-  // The PPO update and the evaluation; the workers wait for the update (on-policy), so their cores are free.
+  // The PPO update and the evaluation; the workers wait for the update (on-policy), so their cores are free
+  // (with ppo.overlap_collection they collect the next batch meanwhile).
   const unsigned threads =
       static_cast<unsigned>(args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
   if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");

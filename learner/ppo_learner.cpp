@@ -20,6 +20,7 @@
 #include "learner/gaussian.h"
 #include "learner/kl_schedule.h"
 #include "learner/normalizer.h"
+#include "learner/ppo_loss.h"
 #include "common/policy.h"
 
 namespace zerog::learner {
@@ -144,6 +145,7 @@ class PpoLearner::Impl {
 
   // Per-update buffers (one column per sample), grown when a batch is larger than any before.
   Eigen::MatrixXf obs, action, old_log_prob, advantage, target, value, old_mean, new_mean;
+  Eigen::MatrixXf prox_log_prob;  // ppo.overlap_collection: log-probs under the policy at the start of the update
   Eigen::MatrixXf final_obs, final_value;
   Eigen::VectorXf old_log_std;
   std::vector<int> order;
@@ -154,6 +156,7 @@ void PpoLearner::Impl::Reserve(int samples, int eps) {
     obs.resize(n_obs, samples);
     for (Eigen::MatrixXf* m : {&action, &old_mean, &new_mean}) m->resize(kActionSize, samples);
     for (Eigen::MatrixXf* m : {&old_log_prob, &advantage, &target, &value}) m->resize(1, samples);
+    if (options.ppo.overlap_collection()) prox_log_prob.resize(1, samples);
   }
   if (final_obs.cols() < eps) {
     final_obs.resize(n_obs, eps);
@@ -216,6 +219,15 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
   net.Values(final_obs.leftCols(n_eps), final_value.leftCols(n_eps));
   net.Means(obs.leftCols(samples), old_mean.leftCols(samples));
   old_log_std = net.log_std;
+  // With overlapped collection the batch was acted by the policy before this one: the decoupled loss clips the
+  // ratio against this update's starting (proximal) policy and weights each sample by pi_prox / pi_behaviour.
+  const bool decoupled = p.overlap_collection();
+  if (decoupled)
+    PolicyLogProbs<float>(old_mean.leftCols(samples), old_log_std, action.leftCols(samples),
+                          prox_log_prob.leftCols(samples));
+  const Eigen::Ref<const Eigen::MatrixXf> prox =
+      decoupled ? Eigen::Ref<const Eigen::MatrixXf>(prox_log_prob.leftCols(samples))
+                : Eigen::Ref<const Eigen::MatrixXf>(old_log_prob.leftCols(samples));
 
   // Advantages per episode; bootstrap V(final) where the episode was cut off rather than ended.
   col = 0;
@@ -263,7 +275,7 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
           obs.leftCols(samples), action.leftCols(samples), old_log_prob.leftCols(samples),
           advantage.leftCols(samples), target.leftCols(samples),
           std::span<const int>(order).subspan(start, n), static_cast<float>(schedule.clip()),
-          schedule.learning_rate(), p.critic_lr());
+          schedule.learning_rate(), p.critic_lr(), decoupled ? &prox : nullptr);
       epoch_stats.policy_loss += m.policy_loss;
       epoch_stats.value_loss += m.value_loss;
       epoch_stats.clipped += m.clipped;

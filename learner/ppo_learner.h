@@ -7,9 +7,12 @@
 //   params:  pb::PpoParams (protos/experiment.proto), the run seed, the wrench limits
 //
 // The ratio in (3) is taken against each step's log_prob from the trajectory (the acting policy, which may
-// lag a version behind); the KL that drives the adaptation and the early stop is between the policy at the
-// start of the update and after each epoch, on the batch. The normalizer is updated with the batch first,
-// then frozen for the update.
+// lag a version behind). With ppo.overlap_collection (the batch acted by the policy one version before the
+// update's) it is the decoupled objective (learner/ppo_loss.h): the ratio against the policy at the start of the
+// update, each sample weighted by that policy's probability over the acting one's. The KL that drives the
+// adaptation and the early stop is between the policy at the start of the update and after each epoch, on the
+// batch. The normalizer is updated with the batch first, then frozen for the update (so even on-policy the
+// policy at the start of the update is not exactly the acting one: the decoupled weights include that shift).
 //
 // The update's forward and backward passes run on options.threads threads (up to kMaxLearnerThreads) with the
 // same result for any count (learner/actor_critic.h); Eigen itself stays single-threaded (no OpenMP). Not safe to call from

@@ -6,14 +6,20 @@
 
 namespace zerog::learner {
 
-template <typename Scalar>
-PolicyLossStats PolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
-                                      const Eigen::Ref<const Vec<Scalar>>& log_std,
-                                      const Eigen::Ref<const Mat<Scalar>>& action,
-                                      const Eigen::Ref<const Mat<Scalar>>& old_log_prob,
-                                      const Eigen::Ref<const Mat<Scalar>>& advantage, Scalar clip,
-                                      int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
-                                      Eigen::Ref<Vec<Scalar>> log_std_grad) {
+namespace {
+
+// Both surrogates. kDecoupled: the ratio is taken against prox_log_prob and the advantage weighted by
+// pi_prox / pi_behaviour (w > 0, so w min(r A, clip(r) A) = min(r wA, clip(r) wA) and the flat test is unchanged);
+// otherwise prox_log_prob is not read and the loop is the plain clipped surrogate's.
+template <bool kDecoupled, typename Scalar>
+PolicyLossStats SurrogateLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
+                                         const Eigen::Ref<const Vec<Scalar>>& log_std,
+                                         const Eigen::Ref<const Mat<Scalar>>& action,
+                                         const Eigen::Ref<const Mat<Scalar>>& old_log_prob,
+                                         const Eigen::Ref<const Mat<Scalar>>* prox_log_prob,
+                                         const Eigen::Ref<const Mat<Scalar>>& advantage, Scalar clip,
+                                         int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
+                                         Eigen::Ref<Vec<Scalar>> log_std_grad) {
   const int dims = static_cast<int>(mean.rows());
   // Fixed-capacity storage: no heap allocation inside the training loop.
   const Eigen::Matrix<Scalar, Eigen::Dynamic, 1, 0, 8, 1> inv_std = (-log_std.array()).exp();
@@ -27,8 +33,15 @@ PolicyLossStats PolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
       sq += z * z;
     }
     const Scalar log_prob = Scalar(-0.5) * sq - log_norm;
-    const Scalar ratio = std::exp(log_prob - old_log_prob(0, j));
-    const Scalar adv = advantage(0, j);
+    Scalar ratio, adv;
+    if constexpr (kDecoupled) {
+      const Scalar prox = (*prox_log_prob)(0, j);
+      ratio = std::exp(log_prob - prox);
+      adv = std::exp(prox - old_log_prob(0, j)) * advantage(0, j);
+    } else {
+      ratio = std::exp(log_prob - old_log_prob(0, j));
+      adv = advantage(0, j);
+    }
     const Scalar unclipped = ratio * adv;
     const Scalar clipped = std::clamp(ratio, Scalar(1) - clip, Scalar(1) + clip) * adv;
     // min(): the gradient flows through r unless the clipped branch is the smaller one and is flat.
@@ -45,6 +58,50 @@ PolicyLossStats PolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
   return stats;
 }
 
+}  // namespace
+
+template <typename Scalar>
+PolicyLossStats PolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
+                                      const Eigen::Ref<const Vec<Scalar>>& log_std,
+                                      const Eigen::Ref<const Mat<Scalar>>& action,
+                                      const Eigen::Ref<const Mat<Scalar>>& old_log_prob,
+                                      const Eigen::Ref<const Mat<Scalar>>& advantage, Scalar clip,
+                                      int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
+                                      Eigen::Ref<Vec<Scalar>> log_std_grad) {
+  return SurrogateLossAndGradient<false, Scalar>(mean, log_std, action, old_log_prob, nullptr, advantage, clip,
+                                                 minibatch_size, mean_grad, log_std_grad);
+}
+
+template <typename Scalar>
+PolicyLossStats DecoupledPolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
+                                               const Eigen::Ref<const Vec<Scalar>>& log_std,
+                                               const Eigen::Ref<const Mat<Scalar>>& action,
+                                               const Eigen::Ref<const Mat<Scalar>>& behaviour_log_prob,
+                                               const Eigen::Ref<const Mat<Scalar>>& prox_log_prob,
+                                               const Eigen::Ref<const Mat<Scalar>>& advantage, Scalar clip,
+                                               int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
+                                               Eigen::Ref<Vec<Scalar>> log_std_grad) {
+  return SurrogateLossAndGradient<true, Scalar>(mean, log_std, action, behaviour_log_prob, &prox_log_prob, advantage,
+                                                clip, minibatch_size, mean_grad, log_std_grad);
+}
+
+template <typename Scalar>
+void PolicyLogProbs(const Eigen::Ref<const Mat<Scalar>>& mean, const Eigen::Ref<const Vec<Scalar>>& log_std,
+                    const Eigen::Ref<const Mat<Scalar>>& action, Eigen::Ref<Mat<Scalar>> log_prob) {
+  const int dims = static_cast<int>(mean.rows());
+  // The same expressions, in the same order, as SurrogateLossAndGradient's log_prob.
+  const Eigen::Matrix<Scalar, Eigen::Dynamic, 1, 0, 8, 1> inv_std = (-log_std.array()).exp();
+  const Scalar log_norm = log_std.sum() + Scalar(0.5 * std::log(2.0 * std::numbers::pi)) * Scalar(dims);
+  for (Eigen::Index j = 0; j < mean.cols(); ++j) {
+    Scalar sq = 0;
+    for (int i = 0; i < dims; ++i) {
+      const Scalar z = (action(i, j) - mean(i, j)) * inv_std[i];
+      sq += z * z;
+    }
+    log_prob(0, j) = Scalar(-0.5) * sq - log_norm;
+  }
+}
+
 template <typename Scalar>
 double ValueLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& value,
                             const Eigen::Ref<const Mat<Scalar>>& target, int minibatch_size,
@@ -59,6 +116,14 @@ double ValueLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& value,
       const Eigen::Ref<const Mat<Scalar>>&, const Eigen::Ref<const Vec<Scalar>>&,                         \
       const Eigen::Ref<const Mat<Scalar>>&, const Eigen::Ref<const Mat<Scalar>>&,                         \
       const Eigen::Ref<const Mat<Scalar>>&, Scalar, int, Eigen::Ref<Mat<Scalar>>, Eigen::Ref<Vec<Scalar>>); \
+  template PolicyLossStats DecoupledPolicyLossAndGradient<Scalar>(                                        \
+      const Eigen::Ref<const Mat<Scalar>>&, const Eigen::Ref<const Vec<Scalar>>&,                         \
+      const Eigen::Ref<const Mat<Scalar>>&, const Eigen::Ref<const Mat<Scalar>>&,                         \
+      const Eigen::Ref<const Mat<Scalar>>&, const Eigen::Ref<const Mat<Scalar>>&, Scalar, int,            \
+      Eigen::Ref<Mat<Scalar>>, Eigen::Ref<Vec<Scalar>>);                                                  \
+  template void PolicyLogProbs<Scalar>(const Eigen::Ref<const Mat<Scalar>>&,                              \
+                                       const Eigen::Ref<const Vec<Scalar>>&,                              \
+                                       const Eigen::Ref<const Mat<Scalar>>&, Eigen::Ref<Mat<Scalar>>);    \
   template double ValueLossAndGradient<Scalar>(const Eigen::Ref<const Mat<Scalar>>&,                      \
                                                const Eigen::Ref<const Mat<Scalar>>&, int,                 \
                                                Eigen::Ref<Mat<Scalar>>);

@@ -27,6 +27,28 @@ PolicyLossStats PolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
                                       int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
                                       Eigen::Ref<Vec<Scalar>> log_std_grad);
 
+// The decoupled clipped surrogate of Hilton, Cobbe & Schulman 2022 ("Batch size-invariance for policy
+// optimization"), for batches acted by an older policy than the one the update starts from:
+//   -mean(w min(r A, clip(r, 1 - eps, 1 + eps) A)),  r = pi / pi_prox,  w = pi_prox / pi_behaviour,
+// pi_prox the policy at the start of the update (the proximal policy, which the clip keeps pi near) and
+// pi_behaviour the acting policy (the trajectory's log_prob). prox_log_prob: 1 x n, constants like
+// behaviour_log_prob. With prox_log_prob == behaviour_log_prob it is PolicyLossAndGradient bit for bit.
+template <typename Scalar>
+PolicyLossStats DecoupledPolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
+                                               const Eigen::Ref<const Vec<Scalar>>& log_std,
+                                               const Eigen::Ref<const Mat<Scalar>>& action,
+                                               const Eigen::Ref<const Mat<Scalar>>& behaviour_log_prob,
+                                               const Eigen::Ref<const Mat<Scalar>>& prox_log_prob,
+                                               const Eigen::Ref<const Mat<Scalar>>& advantage, Scalar clip,
+                                               int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
+                                               Eigen::Ref<Vec<Scalar>> log_std_grad);
+
+// log N(action; mean, diag(exp(log_std))^2) for every column, into log_prob (1 x n), computed exactly as the
+// losses compute the current policy's: the proximal log-probs of the decoupled loss.
+template <typename Scalar>
+void PolicyLogProbs(const Eigen::Ref<const Mat<Scalar>>& mean, const Eigen::Ref<const Vec<Scalar>>& log_std,
+                    const Eigen::Ref<const Mat<Scalar>>& action, Eigen::Ref<Mat<Scalar>> log_prob);
+
 // Value MSE (5): mean((V - R)^2), this block's share. value and target: 1 x n; writes dL/dV.
 template <typename Scalar>
 double ValueLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& value,

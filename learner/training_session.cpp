@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <future>
 #include <optional>
 #include <sstream>
 #include <stdexcept>
@@ -222,6 +223,21 @@ TrainingSession::TrainingSession(const std::string& out, const pb::ExperimentCon
   metrics_ = KeptMetrics((fs::path(out_) / "metrics.csv").string(), learner_.update_count(), &best_eval_);
   for (unsigned t = 0; t < std::max(1u, threads); ++t) evaluators_.emplace_back(config_, kTrainingSeedStream);
   policy_ = learner_.Snapshot();
+  // Overlapped collection: the batch after the checkpoint was acted by the policy one version older, which the
+  // folder keeps beside the checkpoint. Without it (or an older one) the first batch is acted by the current one.
+  const std::string behaviour_path = (fs::path(out_) / "behaviour_policy.pb").string();
+  if (config_.ppo().overlap_collection() && learner_.update_count() > 0 && fs::exists(behaviour_path)) {
+    pb::PolicySnapshot saved;
+    if (ReadPolicy(behaviour_path, &saved).ok() && saved.policy_version() + 1 == learner_.policy_version() &&
+        saved.config_hash() == policy_.config_hash()) {
+      behaviour_ = std::move(saved);
+      resumed_behaviour_ = true;
+    } else {
+      std::printf("%s is not the policy the batch after the checkpoint was acted by (the run ended there, or stopped "
+                  "between the two files): the first batch is acted by the checkpoint's policy\n",
+                  behaviour_path.c_str());
+    }
+  }
   start_ = last_record_ = Clock::now();
 }
 
@@ -314,6 +330,8 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
 
   const bool last = learner_.episode_count() >= total;
   if (learner_.update_count() % ppo.checkpoint_every() == 0 || last) {
+    // First the policy the batch being collected is acted by, then the checkpoint it belongs to (both atomic).
+    if (collecting_) WritePolicyOrThrow((out / "behaviour_policy.pb").string(), behaviour_);
     if (const Status s = learner_.SaveCheckpoint((out / "checkpoint.pb").string()); !s.ok())
       throw std::runtime_error(s.message());
   }
@@ -330,6 +348,7 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
 }
 
 bool TrainingSession::Run(BatchSource& source) {
+  if (config_.ppo().overlap_collection()) return RunOverlapped(source);
   Start(source.Describe());
   std::vector<pb::Trajectory> batch;  // reused: its messages keep their capacity from batch to batch
   while (!done()) {
@@ -337,6 +356,49 @@ bool TrainingSession::Run(BatchSource& source) {
     const UpdateSummary summary = learner_.Update(batch);
     if (!summary.updated) throw std::runtime_error("update failed: " + summary.message);
     Record(summary, batch);
+  }
+  Finish();
+  return true;
+}
+
+bool TrainingSession::RunOverlapped(BatchSource& source) {
+  Start(source.Describe() + ", the next batch collected during each update");
+  const std::uint64_t total = config_.ppo().total_episodes();
+  // Two batches: the collecting thread fills `next` while the update reads `batch`; their messages keep their
+  // capacity from batch to batch.
+  std::vector<pb::Trajectory> batch, next;
+  std::uint64_t first = 0;  // batch's first episode index
+  bool have_batch = false;  // batch holds the batch collected beside the last update
+  while (!done()) {
+    if (!have_batch) {  // the session's first batch (or one after rejected episodes left the budget short)
+      first = learner_.episode_count();
+      if (!resumed_behaviour_) behaviour_ = policy_;
+      resumed_behaviour_ = false;
+      if (!source.Collect(behaviour_, first, NextBatchSize(), &batch)) return false;
+    }
+    // The next batch follows this one's episodes and stays within the budget, acted by the current policy.
+    const std::uint64_t next_first = first + batch.size();
+    std::future<bool> collected;
+    if (next_first < total) {
+      behaviour_ = policy_;
+      const int count =
+          static_cast<int>(std::min<std::uint64_t>(config_.ppo().episodes_per_batch(), total - next_first));
+      // The thread reads only behaviour_ (not replaced until it is joined) and writes only `next`; the source's
+      // workers (or socket) are used by nothing else meanwhile. The future's destructor joins it on an exception.
+      collected = std::async(std::launch::async, [&source, this, next_first, count, &next] {
+        return source.Collect(behaviour_, next_first, count, &next);
+      });
+      collecting_ = true;
+    }
+    const UpdateSummary summary = learner_.Update(batch);
+    if (!summary.updated) throw std::runtime_error("update failed: " + summary.message);
+    Record(summary, batch);
+    collecting_ = false;
+    have_batch = collected.valid();
+    if (!have_batch) continue;
+    if (!collected.get()) return false;  // stopped; Record kept the folder's checkpoint
+    std::swap(batch, next);
+    first = next_first;
   }
   Finish();
   return true;
@@ -356,8 +418,13 @@ void TrainingSession::Finish() {
               static_cast<unsigned long long>(learner_.episode_count()), FormatDuration(wall).c_str(),
               steps_this_session_ / std::max(wall, 1e-9), episodes_this_session_ / std::max(wall, 1e-9),
               100 * std::max(best_eval_, 0.0), policy_path.c_str(), png.c_str());
-  std::printf("time: collecting %.1f s (%.1f episodes/s), updating %.1f s, evaluating %.1f s\n", collect_s_,
-              episodes_this_session_ / std::max(collect_s_, 1e-9), update_s_, eval_s_);
+  if (config_.ppo().overlap_collection())
+    std::printf("time: waiting for collection %.1f s (beyond the updates it overlapped), updating %.1f s, "
+                "evaluating %.1f s\n",
+                collect_s_, update_s_, eval_s_);
+  else
+    std::printf("time: collecting %.1f s (%.1f episodes/s), updating %.1f s, evaluating %.1f s\n", collect_s_,
+                episodes_this_session_ / std::max(collect_s_, 1e-9), update_s_, eval_s_);
   std::fflush(stdout);
 }
 

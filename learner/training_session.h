@@ -4,8 +4,10 @@
 // checkpoints and prints progress.
 //
 // Files: config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb (best by deterministic
-// evaluation), last_policy.pb, reward.png. A folder belongs to one config: opening it with another throws
-// cli::UsageError naming the differing fields; only ppo.total_episodes may change (a run can be continued).
+// evaluation), last_policy.pb, reward.png; with ppo.overlap_collection also behaviour_policy.pb (written before
+// each checkpoint: the policy the batch after it is acted by, so that a resumed run is the uninterrupted one).
+// A folder belongs to one config: opening it with another throws cli::UsageError naming the differing fields;
+// only ppo.total_episodes may change (a run can be continued).
 #pragma once
 
 #include <chrono>
@@ -53,6 +55,14 @@ class TrainingSession {
   // The loop: collect a batch from `source` with the current policy, update, record; until the episode budget is
   // spent (then last_policy.pb, reward.png and the closing lines) or the source stops (false; the folder keeps
   // its last checkpoint). Throws std::runtime_error when an update fails or a file cannot be written.
+  //
+  // With ppo.overlap_collection the source collects the next batch, with a copy of the current policy, on its
+  // own thread while the update on this batch and its record (evaluation, files) run; the loop joins it before
+  // the next update. So batch k + 1 is acted by the policy batch k's update starts from (a lag of one version;
+  // the first batch of a session is collected alone). Every episode depends only on its index and the policy
+  // that acted it, so the run does not depend on timing. metrics.csv's collect_s is then the time the loop
+  // waited for the batch beyond the update and the record (0 when collection kept up), not the collection's
+  // own time. A stop during the overlapped collection still records the update that ran beside it.
   bool Run(BatchSource& source);
 
  private:
@@ -60,6 +70,7 @@ class TrainingSession {
   int NextBatchSize() const;  // episodes_per_batch, or what is left of the budget
   void Start(const std::string& how);
   void Record(const UpdateSummary& summary, std::span<const pb::Trajectory> batch);
+  bool RunOverlapped(BatchSource& source);
   void Finish();
   double Evaluate();
 
@@ -67,6 +78,11 @@ class TrainingSession {
   pb::ExperimentConfig config_;
   PpoLearner learner_;
   pb::PolicySnapshot policy_;
+  // ppo.overlap_collection: the policy the batch being collected beside the update is acted by (the collecting
+  // thread's copy; only replaced while no collection runs), and on a resume the one behaviour_policy.pb held.
+  pb::PolicySnapshot behaviour_;
+  bool collecting_ = false;        // a collection with behaviour_ runs beside the update being recorded
+  bool resumed_behaviour_ = false;  // behaviour_ came from behaviour_policy.pb: the first batch's policy
   std::vector<worker::RolloutWorker> evaluators_;
   std::vector<std::string> metrics_;
   double best_eval_ = -1;

@@ -145,6 +145,18 @@ TEST(DistributedTraining, SameSeedSamePolicyWhateverTheWorkerCountAndAsInProcess
   }
 }
 
+// ppo.overlap_collection over worker processes: the learner collects on its own thread while it updates, and the
+// policy is the in-process overlapped run's.
+TEST(DistributedTraining, OverlappedCollectionGivesTheInProcessOverlappedPolicy) {
+  const std::string dir = TempDir("dist_overlap");
+  const std::string config =
+      TinyConfig(dir, "overlap.pbtxt", "eval_episodes: 4", "eval_episodes: 4\n  overlap_collection: true");
+  const std::uint64_t reference = InProcessChecksum(dir, config, 35);
+  Cluster c = StartCluster(dir, config, 35, 2);
+  ExpectCleanEnd(c);
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
 TEST(DistributedTraining, KilledWorkerIsDroppedAndTheRunCompletesWithTheSamePolicy) {
   const std::string dir = TempDir("dist_kill_worker");
   const std::string config = TinyConfig(dir);

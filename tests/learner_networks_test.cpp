@@ -1,6 +1,7 @@
 // The networks' gradients against finite differences, and Adam against its formula.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 
@@ -107,6 +108,109 @@ TEST(MlpGradient, PolicyLossGradientMatchesFiniteDifferences) {
   EXPECT_LT(WorstRelativeError(tail, analytic.segment(last, 3 * 64 + 3), tail_loss, 1), 1e-5);
   p.actor.parameters().tail(3 * 64 + 3) = tail;
   EXPECT_LT(WorstRelativeError(p.log_std, log_std_grad, [&] { return p.Loss(); }, 1), 1e-5);
+}
+
+// The decoupled surrogate: proximal log-probs a little off the behaviour ones (weights pi_prox / pi_behaviour
+// between e^-0.3 and e^0.3) and off the current ones, so that both branches of the clip are taken.
+struct DecoupledProblem : PolicyProblem {
+  explicit DecoupledProblem(std::mt19937_64& rng) : PolicyProblem(rng) {
+    const MatD mean = actor.Forward(obs);
+    prox_log_prob.resize(1, kBatch);
+    std::uniform_real_distribution<double> shift(-0.3, 0.3);
+    for (int j = 0; j < kBatch; ++j)
+      prox_log_prob(0, j) = GaussianLogProb(action.col(j), mean.col(j), log_std) + shift(rng);
+  }
+  double Loss() {
+    MatD mean_grad(3, kBatch);
+    VecD ls_grad = VecD::Zero(3);
+    return DecoupledPolicyLossAndGradient<double>(actor.Forward(obs), log_std, action, old_log_prob, prox_log_prob,
+                                                  advantage, kClip, kBatch, mean_grad, ls_grad)
+        .loss;
+  }
+  MatD prox_log_prob;
+};
+
+TEST(MlpGradient, DecoupledPolicyLossGradientMatchesFiniteDifferences) {
+  std::mt19937_64 rng(29);
+  DecoupledProblem p(rng);
+  MatD mean_grad(3, PolicyProblem::kBatch);
+  VecD log_std_grad = VecD::Zero(3);
+  p.actor.ZeroGradients();
+  const PolicyLossStats stats = DecoupledPolicyLossAndGradient<double>(
+      p.actor.Forward(p.obs), p.log_std, p.action, p.old_log_prob, p.prox_log_prob, p.advantage, PolicyProblem::kClip,
+      PolicyProblem::kBatch, mean_grad, log_std_grad);
+  p.actor.Backward(mean_grad);
+  ASSERT_GT(stats.clipped, 0);
+  ASSERT_LT(stats.clipped, PolicyProblem::kBatch);
+
+  const VecD analytic = p.actor.gradients();
+  EXPECT_LT(WorstRelativeError(p.actor.parameters(), analytic, [&] { return p.Loss(); }, 7), 1e-5);
+  const int last = static_cast<int>(p.actor.parameters().size()) - 3 * 64 - 3;
+  VecD tail = p.actor.parameters().tail(3 * 64 + 3);
+  auto tail_loss = [&] {
+    p.actor.parameters().tail(3 * 64 + 3) = tail;
+    return p.Loss();
+  };
+  EXPECT_LT(WorstRelativeError(tail, analytic.segment(last, 3 * 64 + 3), tail_loss, 1), 1e-5);
+  p.actor.parameters().tail(3 * 64 + 3) = tail;
+  EXPECT_LT(WorstRelativeError(p.log_std, log_std_grad, [&] { return p.Loss(); }, 1), 1e-5);
+}
+
+TEST(MlpGradient, DecoupledPolicyLossIsTheWeightedSurrogateOfTheRatioToTheProximalPolicy) {
+  std::mt19937_64 rng(31);
+  DecoupledProblem p(rng);
+  const MatD mean = p.actor.Forward(p.obs);
+  // By hand: -mean(pi_prox / pi_behaviour * min(r A, clip(r) A)), r = pi / pi_prox.
+  double expected = 0;
+  for (int j = 0; j < PolicyProblem::kBatch; ++j) {
+    const double r = std::exp(GaussianLogProb(p.action.col(j), mean.col(j), p.log_std) - p.prox_log_prob(0, j));
+    const double w = std::exp(p.prox_log_prob(0, j) - p.old_log_prob(0, j));
+    const double a = p.advantage(0, j);
+    expected -= w * std::min(r * a, std::clamp(r, 1 - PolicyProblem::kClip, 1 + PolicyProblem::kClip) * a);
+  }
+  expected /= PolicyProblem::kBatch;
+  EXPECT_NEAR(p.Loss(), expected, 1e-12 * std::abs(expected));
+  // And the ratio is not the plain loss's: the proximal policy matters.
+  EXPECT_GT(std::abs(p.Loss() - p.PolicyProblem::Loss()), 1e-3 * std::abs(expected));
+}
+
+// With the proximal policy the behaviour policy (on-policy data), the decoupled loss is the plain one, bit for bit.
+template <typename Scalar>
+void ExpectDecoupledAtBehaviourIsPlain(std::uint64_t seed) {
+  using M = Mat<Scalar>;
+  using V = Vec<Scalar>;
+  std::mt19937_64 rng(seed);
+  PolicyProblem p(rng);
+  const M mean = p.actor.Forward(p.obs).template cast<Scalar>();
+  const V log_std = p.log_std.cast<Scalar>();
+  const M action = p.action.cast<Scalar>(), old_lp = p.old_log_prob.cast<Scalar>();
+  const M adv = p.advantage.cast<Scalar>();
+  M plain_grad(3, PolicyProblem::kBatch), decoupled_grad(3, PolicyProblem::kBatch);
+  V plain_ls = V::Zero(3), decoupled_ls = V::Zero(3);
+  const PolicyLossStats plain = PolicyLossAndGradient<Scalar>(mean, log_std, action, old_lp, adv, Scalar(0.2),
+                                                              PolicyProblem::kBatch, plain_grad, plain_ls);
+  const PolicyLossStats decoupled = DecoupledPolicyLossAndGradient<Scalar>(
+      mean, log_std, action, old_lp, old_lp, adv, Scalar(0.2), PolicyProblem::kBatch, decoupled_grad, decoupled_ls);
+  ASSERT_GT(plain.clipped, 0);
+  EXPECT_EQ(decoupled.loss, plain.loss);
+  EXPECT_EQ(decoupled.clipped, plain.clipped);
+  EXPECT_TRUE((decoupled_grad.array() == plain_grad.array()).all());
+  EXPECT_TRUE((decoupled_ls.array() == plain_ls.array()).all());
+}
+
+TEST(MlpGradient, DecoupledPolicyLossWithTheProximalPolicyAtTheBehaviourOneIsThePlainLoss) {
+  ExpectDecoupledAtBehaviourIsPlain<double>(37);
+  ExpectDecoupledAtBehaviourIsPlain<float>(41);
+}
+
+TEST(MlpGradient, PolicyLogProbsAreTheGaussianLogDensity) {
+  std::mt19937_64 rng(43);
+  PolicyProblem p(rng);
+  const MatD mean = p.actor.Forward(p.obs);
+  MatD lp(1, PolicyProblem::kBatch);
+  PolicyLogProbs<double>(mean, p.log_std, p.action, lp);
+  for (int j = 0; j < PolicyProblem::kBatch; ++j)
+    EXPECT_NEAR(lp(0, j), GaussianLogProb(p.action.col(j), mean.col(j), p.log_std), 1e-12);
 }
 
 TEST(MlpGradient, ValueLossGradientMatchesFiniteDifferences) {
@@ -272,6 +376,42 @@ TEST(ActorCritic, MinibatchGradientIsTheGradientOverTheListedColumns) {
   EXPECT_NEAR(s.policy_loss, p.loss, 1e-5 * std::abs(p.loss) + 1e-7);
   EXPECT_NEAR(s.value_loss, value_loss, 1e-5 * value_loss);
   EXPECT_EQ(s.clipped, static_cast<int>(p.clipped));
+}
+
+// The minibatch step with proximal log-probs equal to the acting ones takes the plain step, bit for bit; with
+// others it takes another.
+TEST(ActorCritic, DecoupledStepWithTheProximalAtTheActingLogProbsIsThePlainStep) {
+  std::mt19937_64 rng(17);
+  const int n_obs = kPaperObservationSize, total = 300;  // 4 leaves of 64 and one of 44
+  std::mt19937_64 init_a(5), init_b(5), init_c(5);
+  ActorCritic plain(n_obs, -0.5f, init_a, 2), decoupled(n_obs, -0.5f, init_b, 2), other(n_obs, -0.5f, init_c, 2);
+  const Eigen::MatrixXf obs = Gaussian(n_obs, total, rng).cast<float>();
+  const Eigen::MatrixXf action = Gaussian(kActionSize, total, rng, 0.5).cast<float>();
+  const Eigen::MatrixXf advantage = Gaussian(1, total, rng).cast<float>();
+  const Eigen::MatrixXf target = Gaussian(1, total, rng).cast<float>();
+  Eigen::MatrixXf means(kActionSize, total), old_log_prob(1, total);
+  plain.Means(obs, means);
+  PolicyLogProbs<float>(means, plain.log_std, action, old_log_prob);
+  std::uniform_real_distribution<float> shift(-0.3f, 0.3f);
+  for (int j = 0; j < total; ++j) old_log_prob(0, j) += shift(rng);
+  Eigen::MatrixXf prox_log_prob = old_log_prob;
+  for (int j = 0; j < total; ++j) prox_log_prob(0, j) += shift(rng);
+  std::vector<int> columns(total);
+  std::iota(columns.begin(), columns.end(), 0);
+  std::shuffle(columns.begin(), columns.end(), rng);
+  const Eigen::Ref<const Eigen::MatrixXf> same(old_log_prob), prox(prox_log_prob);
+  const MinibatchStats a =
+      plain.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-3, 1e-3);
+  const MinibatchStats b =
+      decoupled.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-3, 1e-3, &same);
+  const MinibatchStats c =
+      other.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-3, 1e-3, &prox);
+  EXPECT_EQ(a.policy_loss, b.policy_loss);
+  EXPECT_EQ(a.clipped, b.clipped);
+  EXPECT_TRUE((plain.gradient().array() == decoupled.gradient().array()).all());
+  EXPECT_TRUE((plain.actor.parameters().array() == decoupled.actor.parameters().array()).all());
+  EXPECT_NE(a.policy_loss, c.policy_loss);
+  EXPECT_FALSE((plain.actor.parameters().array() == other.actor.parameters().array()).all());
 }
 
 TEST(Mlp, ForwardRejectsABatchLargerThanItsBuffers) {

@@ -14,7 +14,9 @@
 #include "learner/gaussian.h"
 #include "common/files.h"
 #include "common/policy.h"
+#include "learner/batch_source.h"
 #include "learner/ppo_learner.h"
+#include "learner/training_session.h"
 #include "test_util.h"
 
 namespace zerog::learner {
@@ -478,6 +480,82 @@ TEST(Checkpoint, MismatchedShapesOrConfigAreRejectedByName) {
   WriteBytes(path, Envelope(c.SerializeAsString()));
   status = a.LoadCheckpoint(path);
   EXPECT_TRUE(status.ok()) << status.message();
+}
+
+// Rollout threads that note what each batch is asked for, and stop (return false, as a signal does) at the
+// stop_at-th batch.
+class NotingSource final : public BatchSource {
+ public:
+  struct Call {
+    std::uint64_t first, version;
+    int count;
+    bool operator==(const Call&) const = default;
+  };
+  NotingSource(const pb::ExperimentConfig& config, int stop_at = -1) : threads_(config, 2), stop_at_(stop_at) {}
+  std::string Describe() const override { return threads_.Describe(); }
+  bool Collect(const pb::PolicySnapshot& policy, std::uint64_t first, int count,
+               std::vector<pb::Trajectory>* batch) override {
+    if (static_cast<int>(calls.size()) == stop_at_) return false;
+    calls.push_back({first, policy.policy_version(), count});
+    return threads_.Collect(policy, first, count, batch);
+  }
+  std::vector<Call> calls;
+
+ private:
+  RolloutThreads threads_;
+  int stop_at_;
+};
+
+pb::ExperimentConfig OverlapConfig(const std::string& dir, std::uint64_t episodes) {
+  pb::ExperimentConfig config = LoadConfig(testing::TinyConfig(dir));  // batches of 10 episodes of 5 s
+  config.mutable_ppo()->set_total_episodes(episodes);
+  config.mutable_ppo()->set_overlap_collection(true);
+  return config;
+}
+
+// Batch k + 1 is acted by the policy update k starts from (version k - 1), the first two by the initial one; the
+// last batch is what is left of the budget, and nothing is collected past it.
+TEST(PpoLearner, OverlappedSessionCollectsEachBatchWithThePolicyOneVersionBackWithinTheBudget) {
+  const std::string dir = testing::TempDir("overlap_session");
+  const pb::ExperimentConfig config = OverlapConfig(dir, 45);
+  TrainingSession session(dir + "/run", config, 2);
+  NotingSource source(config);
+  ASSERT_TRUE(session.Run(source));
+  using Call = NotingSource::Call;
+  EXPECT_EQ(source.calls, (std::vector<Call>{{0, 0, 10}, {10, 0, 10}, {20, 1, 10}, {30, 2, 10}, {40, 3, 5}}));
+  EXPECT_EQ(session.learner().episode_count(), 45u);
+  EXPECT_EQ(session.learner().update_count(), 5u);
+}
+
+// Stopped while the batch beside update 3 was being collected: the update is recorded, the folder keeps its
+// checkpoint and the policy that batch is acted by, and the same session resumed ends as the uninterrupted run.
+TEST(PpoLearner, OverlappedSessionStoppedAndResumedIsTheUninterruptedRun) {
+  const std::string dir = testing::TempDir("overlap_resume");
+  const pb::ExperimentConfig config = OverlapConfig(dir, 50);
+  {
+    TrainingSession straight(dir + "/straight", config, 2);
+    NotingSource source(config);
+    ASSERT_TRUE(straight.Run(source));
+  }
+  {
+    TrainingSession stopped(dir + "/run", config, 2);
+    NotingSource source(config, 3);
+    EXPECT_FALSE(stopped.Run(source));
+    EXPECT_EQ(stopped.learner().update_count(), 3u);
+  }
+  pb::PolicySnapshot behaviour;
+  ASSERT_TRUE(ReadPolicy(dir + "/run/behaviour_policy.pb", &behaviour).ok());
+  EXPECT_EQ(behaviour.policy_version(), 2u);
+  TrainingSession resumed(dir + "/run", config, 2);
+  EXPECT_EQ(resumed.learner().update_count(), 3u);
+  NotingSource source(config);
+  ASSERT_TRUE(resumed.Run(source));
+  using Call = NotingSource::Call;
+  EXPECT_EQ(source.calls, (std::vector<Call>{{30, 2, 10}, {40, 3, 10}}));
+  const std::string a = testing::ReadText(dir + "/run/last_policy.pb");
+  const std::string b = testing::ReadText(dir + "/straight/last_policy.pb");
+  EXPECT_FALSE(a.empty());
+  EXPECT_TRUE(a == b);  // byte for byte
 }
 
 }  // namespace

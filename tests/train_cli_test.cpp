@@ -209,6 +209,33 @@ TEST(ZerogTrain, ResumesFromItsCheckpointWithTheSameCounters) {
   EXPECT_EQ(resumed.weights_checksum(), straight.weights_checksum());
 }
 
+// ppo.overlap_collection: the same bytes twice (here with 1 and with 2 threads), other bytes than on-policy, and
+// the episode budget spent exactly even when it is no whole number of batches.
+TEST(TrainCliOverlap, OverlappedRunIsTheSameEveryTimeAndNotTheOnPolicyRun) {
+  const std::string dir = TempDir("train_overlap");
+  const std::string plain = TinyConfig(dir);
+  const std::string overlap =
+      TinyConfig(dir, "overlap.pbtxt", "eval_episodes: 4", "eval_episodes: 4\n  overlap_collection: true");
+  const auto a = Zerog("train --config " + overlap + " --out " + dir + "/a --episodes 35 --threads 1");
+  ASSERT_EQ(a.code, 0) << a.out;
+  EXPECT_NE(a.out.find("the next batch collected during each update"), std::string::npos) << a.out;
+  EXPECT_NE(a.out.find("update    4  episodes     35/35"), std::string::npos) << a.out;
+  EXPECT_NE(a.out.find("time: waiting for collection"), std::string::npos) << a.out;
+  ASSERT_EQ(Zerog("train --config " + overlap + " --out " + dir + "/b --episodes 35 --threads 2").code, 0);
+  ASSERT_EQ(Zerog("train --config " + plain + " --out " + dir + "/c --episodes 35 --threads 2").code, 0);
+  EXPECT_EQ(Lines(dir + "/a/metrics.csv"), 5);  // header + 4 updates (10, 10, 10, 5 episodes)
+  const std::string bytes_a = ReadText(dir + "/a/last_policy.pb"), bytes_b = ReadText(dir + "/b/last_policy.pb");
+  ASSERT_FALSE(bytes_a.empty());
+  EXPECT_TRUE(bytes_a == bytes_b);
+  EXPECT_TRUE(ReadText(dir + "/a/checkpoint.pb") == ReadText(dir + "/b/checkpoint.pb"));
+  pb::PolicySnapshot overlapped, on_policy;
+  ASSERT_TRUE(ReadPolicy(dir + "/a/last_policy.pb", &overlapped).ok());
+  ASSERT_TRUE(ReadPolicy(dir + "/c/last_policy.pb", &on_policy).ok());
+  EXPECT_EQ(overlapped.summary().episodes(), 35u);
+  EXPECT_EQ(on_policy.summary().episodes(), 35u);
+  EXPECT_NE(overlapped.weights_checksum(), on_policy.weights_checksum());
+}
+
 TEST(ZerogTrain, RefusesToResumeWithAnotherConfigNamingTheField) {
   const std::string dir = TempDir("train_other"), run = dir + "/run";
   ASSERT_EQ(Zerog("train --config " + TinyConfig(dir) + " --out " + run + " --episodes 10").code, 0);
