@@ -235,6 +235,9 @@ void CheckPpo(const pb::PpoParams& p, Checker& c) {
   c.InRange("ppo.eval_episodes", p.eval_episodes(), 1, 1e6);
   if (!pb::UpdatePrecision_IsValid(p.update_precision()))
     c.Fail("ppo.update_precision", std::to_string(p.update_precision()), "FLOAT32 or BFLOAT16_HIDDEN");
+  // ppo.overlap_collection needs no check: it works with any batch size and budget (a budget of one batch just has
+  // nothing to overlap, and --episodes may raise it on a resume), and the decoupled loss with any epochs, minibatch,
+  // clip and KL settings; a worker process's --max-lag only adds to its lag, which the loss's weights account for.
 }
 
 }  // namespace

@@ -64,7 +64,8 @@ ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt199
     lanes_.push_back({MlpPass(actor.layer_sizes(), kLeafSamples), MlpPass(critic.layer_sizes(), kLeafSamples),
                       Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
                       Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
-                      Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples)});
+                      Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(kActionSize, kLeafSamples),
+                      Eigen::MatrixXf(1, kLeafSamples)});
 }
 
 void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
@@ -72,7 +73,7 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
                               const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                               const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                               const Eigen::Ref<const Eigen::MatrixXf>& target, std::span<const int> columns,
-                              float clip) {
+                              float clip, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob) {
   const int actor_size = static_cast<int>(actor.parameters().size());
   const int critic_size = static_cast<int>(critic.parameters().size());
   const int n_obs = actor.input_size();
@@ -93,15 +94,23 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
     lane.advantage(0, j) = advantage(0, c);
     lane.target(0, j) = target(0, c);
   }
+  if (prox_log_prob)
+    for (int j = 0; j < m; ++j) lane.prox_log_prob(0, j) = (*prox_log_prob)(0, picked[j]);
   float* g = leaf_gradients_.col(leaf).data();
   Eigen::Map<Eigen::VectorXf> log_std_grad(g + actor_size + critic_size, kActionSize);
   log_std_grad.setZero();
 
   const float* mean = lane.actor.Forward(packed_actor_, actor_in, lane.actor.input_stride(), m);
-  const PolicyLossStats p = PolicyLossAndGradient<float>(
-      StridedMap(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride())), log_std,
-      lane.action.leftCols(m), lane.old_log_prob.leftCols(m), lane.advantage.leftCols(m), clip, n,
-      lane.mean_grad.leftCols(m), log_std_grad);
+  const StridedMap mean_map(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride()));
+  const PolicyLossStats p =
+      prox_log_prob
+          ? DecoupledPolicyLossAndGradient<float>(mean_map, log_std, lane.action.leftCols(m),
+                                                  lane.old_log_prob.leftCols(m), lane.prox_log_prob.leftCols(m),
+                                                  lane.advantage.leftCols(m), clip, n, lane.mean_grad.leftCols(m),
+                                                  log_std_grad)
+          : PolicyLossAndGradient<float>(mean_map, log_std, lane.action.leftCols(m), lane.old_log_prob.leftCols(m),
+                                         lane.advantage.leftCols(m), clip, n, lane.mean_grad.leftCols(m),
+                                         log_std_grad);
   lane.actor.Backward(packed_actor_, lane.mean_grad.data(), kActionSize, g);
 
   const float* value = lane.critic.Forward(packed_critic_, critic_in, lane.critic.input_stride(), m);
@@ -118,7 +127,7 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
                                            const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                                            const Eigen::Ref<const Eigen::MatrixXf>& target,
                                            std::span<const int> columns, float clip, double actor_lr,
-                                           double critic_lr) {
+                                           double critic_lr, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob) {
   const int n = static_cast<int>(columns.size());
   MinibatchStats stats;
   if (n == 0) return stats;
@@ -143,7 +152,7 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   pool_->ParallelFor(ranges, [&](unsigned t, int r) {
     const int first = range_begin(r), end = range_begin(r + 1);
     for (int leaf = first; leaf < end; ++leaf) {
-      ComputeLeaf(lanes_[t], leaf, n, obs, action, old_log_prob, advantage, target, columns, clip);
+      ComputeLeaf(lanes_[t], leaf, n, obs, action, old_log_prob, advantage, target, columns, clip, prox_log_prob);
       for (int h = 1; h <= height; ++h) {
         const int node_first = (leaf >> h) << h, half = 1 << (h - 1);
         if (std::min(node_first + (1 << h), leaves) - 1 != leaf || node_first < first) break;
