@@ -79,13 +79,10 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
   const int n_obs = actor.input_size();
   const int b = leaf * kLeafSamples;
   const int m = std::min(kLeafSamples, n - b);
-  float* actor_in = lane.actor.input();
-  float* critic_in = lane.critic.input();
+  float* in = lane.actor.input();  // both networks read it
   const int* picked = columns.data() + b;
-  dense::GatherColumns(obs.data(), static_cast<int>(obs.outerStride()), n_obs, picked, m, actor_in,
+  dense::GatherColumns(obs.data(), static_cast<int>(obs.outerStride()), n_obs, picked, m, in,
                        lane.actor.input_stride());
-  dense::GatherColumns(obs.data(), static_cast<int>(obs.outerStride()), n_obs, picked, m, critic_in,
-                       lane.critic.input_stride());
   dense::GatherColumns(action.data(), static_cast<int>(action.outerStride()), kActionSize, picked, m,
                        lane.action.data(), kActionSize);
   for (int j = 0; j < m; ++j) {
@@ -100,7 +97,7 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
   Eigen::Map<Eigen::VectorXf> log_std_grad(g + actor_size + critic_size, kActionSize);
   log_std_grad.setZero();
 
-  const float* mean = lane.actor.Forward(packed_actor_, actor_in, lane.actor.input_stride(), m);
+  const float* mean = lane.actor.Forward(packed_actor_, in, lane.actor.input_stride(), m);
   const StridedMap mean_map(mean, kActionSize, m, Eigen::OuterStride<>(lane.actor.output_stride()));
   const PolicyLossStats p =
       prox_log_prob
@@ -113,7 +110,7 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
                                          log_std_grad);
   lane.actor.Backward(packed_actor_, lane.mean_grad.data(), kActionSize, g);
 
-  const float* value = lane.critic.Forward(packed_critic_, critic_in, lane.critic.input_stride(), m);
+  const float* value = lane.critic.Forward(packed_critic_, in, lane.actor.input_stride(), m);
   const double value_loss = ValueLossAndGradient<float>(
       StridedMap(value, 1, m, Eigen::OuterStride<>(lane.critic.output_stride())), lane.target.leftCols(m), n,
       lane.value_grad.leftCols(m));
@@ -137,8 +134,7 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   const int total = actor_size + critic_size + kActionSize;
   if (leaf_gradients_.cols() < leaves) leaf_gradients_.resize(total, leaves);
   if (static_cast<int>(leaf_stats_.size()) < leaves) leaf_stats_.resize(leaves);
-  packed_actor_.Pack(actor);
-  packed_critic_.Pack(critic);
+  pool_->ParallelFor(2, [&](unsigned, int k) { k == 0 ? packed_actor_.Pack(actor) : packed_critic_.Pack(critic); });
 
   // The leaves' sum is a fixed binary tree: node (h, k) covers leaves [k 2^h, (k + 1) 2^h), cut at `leaves`, and is
   // its left half plus its right half, or its left half alone when the right one is empty; its value is kept in
@@ -183,12 +179,17 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
     stats.value_loss += leaf_stats_[leaf].value_loss;
     stats.clipped += leaf_stats_[leaf].clipped;
   }
-  lanes_[0].actor.ToMlpLayout(leaf_gradients_.col(0).data());
-  lanes_[0].critic.ToMlpLayout(leaf_gradients_.col(0).data() + actor_size);
   const auto gradient = leaf_gradients_.col(0);
-  actor_adam.Step(actor.parameters(), gradient.head(actor_size), actor_lr);
-  log_std_adam.Step(log_std, gradient.tail(kActionSize), actor_lr);
-  critic_adam.Step(critic.parameters(), gradient.segment(actor_size, critic_size), critic_lr);
+  pool_->ParallelFor(2, [&](unsigned t, int k) {
+    if (k == 0) {
+      lanes_[t].actor.ToMlpLayout(leaf_gradients_.col(0).data());
+      actor_adam.Step(actor.parameters(), gradient.head(actor_size), actor_lr);
+      log_std_adam.Step(log_std, gradient.tail(kActionSize), actor_lr);
+    } else {
+      lanes_[t].critic.ToMlpLayout(leaf_gradients_.col(0).data() + actor_size);
+      critic_adam.Step(critic.parameters(), gradient.segment(actor_size, critic_size), critic_lr);
+    }
+  });
   return stats;
 }
 

@@ -31,6 +31,9 @@ constexpr std::uint32_t kCheckpointFormatVersion = 1;
 constexpr char kCheckpointMagic[8] = {'Z', 'G', 'L', 'E', 'A', 'R', 'N', '1'};
 constexpr std::size_t kHeaderSize = 24;  // magic, payload length, payload FNV-1a (little-endian u64s)
 constexpr float kObservationClip = 10.0f;
+// The early-stop test after each epoch but the last reads every 4th sample: over a paper batch (~37,000 samples)
+// that is ~9,000, within a few percent of the whole batch's KL, at a quarter of the pass.
+constexpr int kKlCheckStride = 4;
 
 void PutU64(std::string* out, std::uint64_t v) {
   for (int i = 0; i < 8; ++i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xff));
@@ -131,7 +134,8 @@ class PpoLearner::Impl {
 
   UpdateSummary Update(std::span<const pb::Trajectory> batch);
   void Reserve(int samples, int episodes);
-  double MeasureKl(int n);
+  // KL(start of the update || now), the mean over every stride-th of the first n samples.
+  double MeasureKl(int n, int stride);
   pb::LearnerCheckpoint ToCheckpoint() const;
   Status FromCheckpoint(const pb::LearnerCheckpoint& c, const std::string& path);
 
@@ -166,11 +170,18 @@ void PpoLearner::Impl::Reserve(int samples, int eps) {
   order.resize(samples);
 }
 
-double PpoLearner::Impl::MeasureKl(int n) {
-  net.Means(obs.leftCols(n), new_mean.leftCols(n));
+double PpoLearner::Impl::MeasureKl(int n, int stride) {
+  // Every stride-th column of the batch: consecutive steps of an episode are alike, so a stride spreads the
+  // samples over every episode.
+  const int m = (n + stride - 1) / stride;
+  using Strided = Eigen::Map<Eigen::MatrixXf, 0, Eigen::OuterStride<>>;
+  const Eigen::Map<const Eigen::MatrixXf, 0, Eigen::OuterStride<>> picked(obs.data(), n_obs, m,
+                                                                          Eigen::OuterStride<>(stride * n_obs));
+  net.Means(picked, Strided(new_mean.data(), kActionSize, m, Eigen::OuterStride<>(stride * kActionSize)));
   double kl = 0;
-  for (int j = 0; j < n; ++j) kl += GaussianKl(old_mean.col(j), old_log_std, new_mean.col(j), net.log_std);
-  return kl / n;
+  for (int j = 0; j < n; j += stride)
+    kl += GaussianKl(old_mean.col(j), old_log_std, new_mean.col(j), net.log_std);
+  return kl / m;
 }
 
 UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
@@ -285,8 +296,12 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
     s.value_loss = epoch_stats.value_loss / minibatches;
     s.clip_fraction = static_cast<double>(epoch_stats.clipped) / samples;
     s.epochs = static_cast<int>(epoch) + 1;
-    kl = MeasureKl(samples);
+    // The early stop is checked on a quarter of the batch; the KL that adapts the step and is reported is the
+    // whole batch's.
+    const bool last = epoch + 1 == p.epochs();
+    kl = MeasureKl(samples, last ? 1 : kKlCheckStride);
     if (kl > p.kl_early_stop() * p.kl_target()) {
+      if (!last) kl = MeasureKl(samples, 1);
       s.early_stopped = true;
       break;
     }
