@@ -120,7 +120,15 @@ def main():
         predicted = model.wall_s(int(parts[1]), int(parts[2]), overlap, run)
         print(f"{parts[0]:<40} {parts[1]:>7} {parts[2]:>7} {run['wall_s']:>10.1f} {predicted:>8.1f} "
               f"{100 * (predicted - run['wall_s']) / run['wall_s']:>+6.1f}%")
-    print("\npredicted wall time of the run (s), on-policy | with overlap:")
+    # The serial part above is all of the 1 -> 2 thread loss, which on a bigger host partly is not serial (two cores
+    # sharing this machine's caches and memory): its optimistic counterpart runs every core at the per-thread rate
+    # measured with 2 threads.
+    per_thread_2 = model.a_ser + model.a_par / 2
+    for c in (8, 32, 64):
+        linear = per_thread_2 * 2 / min(c, MAX_LEARNER_THREADS)
+        print(f"learner on {c} cores: {1e9 * (model.a_ser + model.a_par / c):.0f} ns per sample-epoch (Amdahl) to "
+              f"{1e9 * linear:.0f} ns (each core at the 2-thread rate); 2 cores: {1e9 * per_thread_2:.0f} ns")
+    print("\npredicted wall time of the run (s), on-policy | with overlap (workers on their own cores):")
     cores = [1, 2, 8, 32, 64]
     workers = [1, 2, 4, 8, 16, 32, 64, 128, 256]
     print("workers " + " ".join(f"{'C=' + str(c):>15}" for c in cores))
@@ -137,17 +145,19 @@ def main():
             with open(points, "w") as f:
                 for check in args.check:
                     parts = check.split(":")
-                    f.write(f"{parts[1]} {read_run(parts[0])['wall_s']:.3f}\n")
+                    if len(parts) == 3:  # on-policy runs: an overlapped run here shares its cores with the workers
+                        f.write(f"{parts[1]} {read_run(parts[0])['wall_s']:.3f}\n")
             plots = [f"'{data}' using 1:{2 + 2 * k} with lines lw 2 lc {k + 1} title 'learner {c} core{'s' if c > 1 else ''}'"
                      for k, c in enumerate(cores)]
             plots += [f"'{data}' using 1:{3 + 2 * k} with lines lw 1 dt 2 lc {k + 1} notitle"
                       for k, c in enumerate(cores)]
             if args.check:
-                plots.append(f"'{points}' using 1:2 with points pt 7 ps 1.5 lc rgb 'black' title 'measured here'")
+                plots.append(f"'{points}' using 1:2 with points pt 7 ps 1.5 lc rgb 'black' title 'measured here (2 cores: 1 and 2 threads or workers)'")
             script = f"""set terminal pngcairo size 900,560 font ',11'
 set output '{args.png}'
 set logscale xy
 set xrange [1:256]
+set yrange [5:60]
 set grid
 set xlabel 'rollout workers (one core each)'
 set ylabel 'wall time of the run (s)'
