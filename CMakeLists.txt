@@ -188,6 +188,14 @@ add_dependencies(zerog-tests zerog zerog-learner zerog-worker zerog-edge zerog-p
 include(GoogleTest)
 gtest_discover_tests(zerog-tests DISCOVERY_TIMEOUT 60)
 
+# The learner's passes as a machine without AVX-512 runs them: their own copy of the kernels, built without it.
+add_executable(zerog-tests-portable ${CMAKE_SOURCE_DIR}/tests/portable/dense_portable_test.cpp
+  ${CMAKE_SOURCE_DIR}/learner/dense.cpp ${CMAKE_SOURCE_DIR}/learner/mlp_pass.cpp ${CMAKE_SOURCE_DIR}/learner/mlp.cpp)
+target_include_directories(zerog-tests-portable PRIVATE ${CMAKE_SOURCE_DIR})
+target_compile_options(zerog-tests-portable PRIVATE -mno-avx512f)
+target_link_libraries(zerog-tests-portable PRIVATE Eigen3::Eigen GTest::gtest GTest::gtest_main)
+gtest_discover_tests(zerog-tests-portable DISCOVERY_TIMEOUT 60)
+
 # Benchmarks (make bench): speed lives here, not in tests.
 file(GLOB ZEROG_BENCH_SRC CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/bench/*.cpp)
 add_executable(zerog-bench ${ZEROG_BENCH_SRC})

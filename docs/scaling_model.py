@@ -158,6 +158,7 @@ set output '{args.png}'
 set logscale xy
 set xrange [1:256]
 set yrange [5:60]
+set ytics (5, 7, 10, 15, 20, 25, 30, 40, 60)
 set grid
 set xlabel 'rollout workers (one core each)'
 set ylabel 'wall time of the run (s)'
