@@ -75,6 +75,17 @@ inline void AccumulateBf16(int pairs, const Bf16* a, int lda, const Bf16* b, int
 }
 #endif
 
+// Stores a tile of sums as they are (rows m0.., columns j0.. of a matrix with `ld` floats per column).
+template <int MV, int NT>
+[[gnu::always_inline]] inline void StoreSums(const __m512 (&acc)[MV][NT], int m0, int j0, __mmask16 last, float* out,
+                                             int ld) {
+#pragma GCC unroll 8
+  for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+    for (int v = 0; v < MV; ++v)
+      _mm512_mask_storeu_ps(out + (j0 + j) * ld + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+}
+
 // Stores a tile of results (rows m0.., columns j0..; the last vector's rows beyond `last` left alone) and, where
 // asked, their bf16 roundings (to nearest even) in either layout.
 template <int MV, int NT>
@@ -276,11 +287,7 @@ void WeightGradientBf16(const Bf16* dz_pairs, int lddz, int out, const Bf16* x_p
     const __mmask16 last = RowMask(rows - 16 * (MV - 1));
     __m512 acc[MV][NT];
     AccumulateBf16<MV, NT>((n + 1) / 2, dz_pairs + 2 * m0, lddz, x_pairs + 2 * j0, 2 * ldx, 2, acc);
-#pragma GCC unroll 8
-    for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-      for (int v = 0; v < MV; ++v)
-        _mm512_mask_storeu_ps(dw + (j0 + j) * lddw + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+    StoreSums<MV, NT>(acc, m0, j0, last, dw, lddw);
   });
 }
 #endif
@@ -293,22 +300,14 @@ void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx,
       const __mmask16 last = RowMask(rows - 16 * (MV - 1));
       __m512 acc[MV][NT];
       Accumulate<MV, NT>(n, x + m0, ldx, last, dz + j0, lddz, 1, acc);
-#pragma GCC unroll 8
-      for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-        for (int v = 0; v < MV; ++v)
-          _mm512_mask_storeu_ps(dw + (j0 + j) * in + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+      StoreSums<MV, NT>(acc, m0, j0, last, dw, in);
     });
   } else {
     ForEachTile(out, in, [&]<int MV, int NT>(int m0, int j0, int rows) {
       const __mmask16 last = RowMask(rows - 16 * (MV - 1));
       __m512 acc[MV][NT];
       Accumulate<MV, NT>(n, dz + m0, lddz, last, x + j0, ldx, 1, acc);
-#pragma GCC unroll 8
-      for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-        for (int v = 0; v < MV; ++v)
-          _mm512_mask_storeu_ps(dw + (j0 + j) * lddw + m0 + 16 * v, v + 1 < MV ? __mmask16(0xffff) : last, acc[v][j]);
+      StoreSums<MV, NT>(acc, m0, j0, last, dw, lddw);
     });
   }
   BiasGradient(dz, lddz, out, n, db);

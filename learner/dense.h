@@ -1,5 +1,5 @@
 // The three products of a dense layer on one block of samples, written for the learner's shapes (128 and 64 wide,
-// blocks of 64 samples): register tiles of 32 outputs x 8 samples on AVX-512, a plain loop elsewhere. Layers of
+// blocks of 64 samples): register tiles of 32 outputs x 8 samples on AVX-512, Eigen's products elsewhere. Layers of
 // few outputs (the last ones) lay the vectors along the inputs instead, so that fewer lanes idle.
 // Column-major throughout, one sample per column; every leading dimension is in floats.
 //
@@ -52,7 +52,7 @@ void WeightGradient(const float* dz, int lddz, int out, const float* x, int ldx,
 // db (out) = dz 1.
 void BiasGradient(const float* dz, int lddz, int out, int n, float* db);
 
-// The columns `columns[0..count)` of src (rows <= 16 of them, `ld` floats apart) into dst's first `count` columns
+// The columns `columns[0..count)` of src (`rows` floats each, `ld` floats apart) into dst's first `count` columns
 // (`lddst` floats apart): an epoch's shuffle gathered block by block.
 void GatherColumns(const float* src, int ld, int rows, const int* columns, int count, float* dst, int lddst);
 

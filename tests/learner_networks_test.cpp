@@ -355,6 +355,14 @@ TEST(MlpPass, Bf16HiddenLayersStayWithinBf16RoundingOfTheDoubleNetwork) {
   }
 }
 
+// The yardstick of the update's rate, by hand for the paper's 7 inputs: actor 7-128-64-3 forward 9,280
+// multiply-adds, as many for the weight gradients, 8,384 into the hidden layers; critic 7-128-64-8-1: 9,608, 9,608
+// and 8,712; two FLOPs each.
+TEST(ActorCritic, TrainingFlopsPerSampleCountsEveryPassesMultiplyAdds) {
+  EXPECT_EQ(TrainingFlopsPerSample(7), 2.0 * (2 * 9280 + 8384 + 2 * 9608 + 8712));
+  EXPECT_EQ(TrainingFlopsPerSample(7), 109744.0);
+}
+
 TEST(MlpPass, RefusesAnEmptyOrOversizedBlockAndABackwardWithoutForward) {
   const std::vector<int> sizes = {4, 8, 2};
   Mlp net(sizes, 1);
