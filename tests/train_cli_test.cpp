@@ -17,6 +17,7 @@
 
 #include "common/config.h"
 #include "common/episode.h"
+#include "common/files.h"
 #include "common/policy.h"
 #include "common/uncertainty.h"
 #include "tests/test_util.h"
@@ -207,6 +208,36 @@ TEST(ZerogTrain, ResumesFromItsCheckpointWithTheSameCounters) {
   ASSERT_TRUE(ReadPolicy(run + "/last_policy.pb", &resumed).ok());
   ASSERT_TRUE(ReadPolicy(dir + "/straight/last_policy.pb", &straight).ok());
   EXPECT_EQ(resumed.weights_checksum(), straight.weights_checksum());
+}
+
+// A run folder written before metrics.csv had its samples and update_gflops columns resumes with every earlier row
+// kept, padded with empty cells for the columns it lacked.
+TEST(ZerogTrain, ResumingAFolderWithTheOlderMetricsKeepsItsRows) {
+  const std::string dir = TempDir("train_resume_old_metrics"), run = dir + "/run";
+  const std::string config = TinyConfig(dir);
+  ASSERT_EQ(Zerog("train --config " + config + " --out " + run + " --episodes 20").code, 0);
+  // Cut the last two columns, as the older version wrote the file.
+  std::string text;
+  ASSERT_TRUE(ReadFile(run + "/metrics.csv", &text).ok());
+  std::istringstream in(text);
+  std::string older, line;
+  std::vector<std::string> old_rows;
+  while (std::getline(in, line)) {
+    for (int k = 0; k < 2; ++k) line.erase(line.rfind(','));
+    older += line + "\n";
+    old_rows.push_back(line);
+  }
+  ASSERT_EQ(old_rows.size(), 3u);
+  ASSERT_NE(old_rows[0].find("eval_s"), std::string::npos);
+  ASSERT_EQ(old_rows[0].find("samples"), std::string::npos);
+  ASSERT_TRUE(WriteFileAtomically(run + "/metrics.csv", older).ok());
+  const auto r = Zerog("train --config " + config + " --out " + run + " --episodes 40");
+  ASSERT_EQ(r.code, 0) << r.out;
+  ASSERT_TRUE(ReadFile(run + "/metrics.csv", &text).ok());
+  EXPECT_NE(text.find(",samples,update_gflops\n"), std::string::npos) << text;
+  EXPECT_NE(text.find(old_rows[1] + ",,\n"), std::string::npos) << text;
+  EXPECT_NE(text.find(old_rows[2] + ",,\n"), std::string::npos) << text;
+  EXPECT_EQ(Lines(run + "/metrics.csv"), 5);
 }
 
 // ppo.overlap_collection: the same bytes twice (here with 1 and with 2 threads), other bytes than on-policy, and
