@@ -123,8 +123,11 @@ template <int MV, int NT>
 // Calls tile.template operator()<MV, NT>(m0, j0, rows) over every tile of a rows x cols output.
 template <typename Tile>
 void ForEachTile(int rows, int cols, Tile&& tile) {
-  for (int j0 = 0; j0 < cols; j0 += kTileCols) {
-    const int nt = std::min(kTileCols, cols - j0);
+  // Columns 8 at a time, a remainder as 4 + 2 + 1: every output's sum is the same whatever the tile's width, and
+  // four widths keep the instantiations few (a sanitizer build compiles each unrolled one).
+  for (int j0 = 0; j0 < cols;) {
+    const int left = cols - j0;
+    const int nt = left >= kTileCols ? kTileCols : left >= 4 ? 4 : left >= 2 ? 2 : 1;
     for (int m0 = 0; m0 < rows; m0 += 16 * kTileVectors) {
       const int r = std::min(16 * kTileVectors, rows - m0);
       const bool two = r > 16;
@@ -135,14 +138,11 @@ void ForEachTile(int rows, int cols, Tile&& tile) {
       switch (nt) {
         case 1: run.template operator()<1>(); break;
         case 2: run.template operator()<2>(); break;
-        case 3: run.template operator()<3>(); break;
         case 4: run.template operator()<4>(); break;
-        case 5: run.template operator()<5>(); break;
-        case 6: run.template operator()<6>(); break;
-        case 7: run.template operator()<7>(); break;
-        default: run.template operator()<8>(); break;
+        default: run.template operator()<kTileCols>(); break;
       }
     }
+    j0 += nt;
   }
 }
 
