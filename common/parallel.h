@@ -61,7 +61,7 @@ class ThreadPool {
     }
     wake_.notify_all();
     Take(0);
-    // The helpers finish within microseconds of the caller when the work is balanced: spin that long before
+    // The helpers finish within microseconds of the caller when the work is balanced: spin a while before
     // sleeping, since a wake-up through the kernel costs more than a minibatch's hand-off is worth.
     for (int spin = 0; spin < kSpins && busy_.load(std::memory_order_acquire) != 0; ++spin) Pause();
     if (busy_.load(std::memory_order_acquire) != 0) {
@@ -72,7 +72,7 @@ class ThreadPool {
   }
 
  private:
-  static constexpr int kSpins = 20000;  // about 50 us
+  static constexpr int kSpins = 20000;  // 0.40-0.44 ms of PAUSE on this project's AMD EPYC
 
   static void Pause() {
 #if defined(__x86_64__)

@@ -19,7 +19,6 @@ inline Bf16 ToBf16(float f) {
   const std::uint32_t u = std::bit_cast<std::uint32_t>(f);
   return static_cast<Bf16>((u + 0x7fffu + ((u >> 16) & 1u)) >> 16);
 }
-inline float FromBf16(Bf16 b) { return std::bit_cast<float>(static_cast<std::uint32_t>(b) << 16); }
 
 // Rows padded to whole 16-float vectors: weights and activations are kept so that every column starts aligned.
 constexpr int Padded(int rows) { return (rows + 15) / 16 * 16; }

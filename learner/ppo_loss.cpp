@@ -11,6 +11,29 @@ namespace {
 // Both surrogates. kDecoupled: the ratio is taken against prox_log_prob and the advantage weighted by
 // pi_prox / pi_behaviour (w > 0, so w min(r A, clip(r) A) = min(r wA, clip(r) wA) and the flat test is unchanged);
 // otherwise prox_log_prob is not read and the loop is the plain clipped surrogate's.
+// The diagonal Gaussian's log-density, column by column: one expression for the losses and PolicyLogProbs, so that
+// a log-prob computed by one matches the other bit for bit.
+template <typename Scalar>
+struct GaussianColumns {
+  GaussianColumns(const Eigen::Ref<const Vec<Scalar>>& log_std)
+      : dims(static_cast<int>(log_std.size())),
+        inv_std((-log_std.array()).exp()),
+        log_norm(log_std.sum() + Scalar(0.5 * std::log(2.0 * std::numbers::pi)) * Scalar(dims)) {}
+  Scalar LogProb(const Eigen::Ref<const Mat<Scalar>>& mean, const Eigen::Ref<const Mat<Scalar>>& action,
+                 Eigen::Index j) const {
+    Scalar sq = 0;
+    for (int i = 0; i < dims; ++i) {
+      const Scalar z = (action(i, j) - mean(i, j)) * inv_std[i];
+      sq += z * z;
+    }
+    return Scalar(-0.5) * sq - log_norm;
+  }
+  int dims;
+  // Fixed-capacity storage: no heap allocation inside the training loop.
+  Eigen::Matrix<Scalar, Eigen::Dynamic, 1, 0, 8, 1> inv_std;
+  Scalar log_norm;
+};
+
 template <bool kDecoupled, typename Scalar>
 PolicyLossStats SurrogateLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& mean,
                                          const Eigen::Ref<const Vec<Scalar>>& log_std,
@@ -20,19 +43,13 @@ PolicyLossStats SurrogateLossAndGradient(const Eigen::Ref<const Mat<Scalar>>& me
                                          const Eigen::Ref<const Mat<Scalar>>& advantage, Scalar clip,
                                          int minibatch_size, Eigen::Ref<Mat<Scalar>> mean_grad,
                                          Eigen::Ref<Vec<Scalar>> log_std_grad) {
-  const int dims = static_cast<int>(mean.rows());
-  // Fixed-capacity storage: no heap allocation inside the training loop.
-  const Eigen::Matrix<Scalar, Eigen::Dynamic, 1, 0, 8, 1> inv_std = (-log_std.array()).exp();
-  const Scalar log_norm = log_std.sum() + Scalar(0.5 * std::log(2.0 * std::numbers::pi)) * Scalar(dims);
+  const GaussianColumns<Scalar> gaussian(log_std);
+  const int dims = gaussian.dims;
+  const auto& inv_std = gaussian.inv_std;
   const Scalar inv_n = Scalar(1) / Scalar(minibatch_size);
   PolicyLossStats stats;
   for (Eigen::Index j = 0; j < mean.cols(); ++j) {
-    Scalar sq = 0;
-    for (int i = 0; i < dims; ++i) {
-      const Scalar z = (action(i, j) - mean(i, j)) * inv_std[i];
-      sq += z * z;
-    }
-    const Scalar log_prob = Scalar(-0.5) * sq - log_norm;
+    const Scalar log_prob = gaussian.LogProb(mean, action, j);
     Scalar ratio, adv;
     if constexpr (kDecoupled) {
       const Scalar prox = (*prox_log_prob)(0, j);
@@ -88,18 +105,8 @@ PolicyLossStats DecoupledPolicyLossAndGradient(const Eigen::Ref<const Mat<Scalar
 template <typename Scalar>
 void PolicyLogProbs(const Eigen::Ref<const Mat<Scalar>>& mean, const Eigen::Ref<const Vec<Scalar>>& log_std,
                     const Eigen::Ref<const Mat<Scalar>>& action, Eigen::Ref<Mat<Scalar>> log_prob) {
-  const int dims = static_cast<int>(mean.rows());
-  // The same expressions, in the same order, as SurrogateLossAndGradient's log_prob.
-  const Eigen::Matrix<Scalar, Eigen::Dynamic, 1, 0, 8, 1> inv_std = (-log_std.array()).exp();
-  const Scalar log_norm = log_std.sum() + Scalar(0.5 * std::log(2.0 * std::numbers::pi)) * Scalar(dims);
-  for (Eigen::Index j = 0; j < mean.cols(); ++j) {
-    Scalar sq = 0;
-    for (int i = 0; i < dims; ++i) {
-      const Scalar z = (action(i, j) - mean(i, j)) * inv_std[i];
-      sq += z * z;
-    }
-    log_prob(0, j) = Scalar(-0.5) * sq - log_norm;
-  }
+  const GaussianColumns<Scalar> gaussian(log_std);
+  for (Eigen::Index j = 0; j < mean.cols(); ++j) log_prob(0, j) = gaussian.LogProb(mean, action, j);
 }
 
 template <typename Scalar>

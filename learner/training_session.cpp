@@ -12,6 +12,7 @@
 #include <optional>
 #include <sstream>
 #include <stdexcept>
+#include <string_view>
 
 #include "common/config.h"
 #include "common/files.h"
@@ -33,7 +34,7 @@ constexpr const char* kMetricsHeader =
     "update,episodes,success_rate,mean_return,kl,clip,lr,epochs,policy_loss,value_loss,entropy,"
     "explained_variance,mean_duration_s,steps_per_s,wall_s,eval_success_rate,reward_derivative,reward_action,"
     "reward_attitude_bonus,reward_position_bonus,collect_s,update_s,eval_s,samples,update_gflops";
-constexpr int kMetricsColumns = 25;  // the header's
+constexpr int kMetricsColumns = 1 + static_cast<int>(std::ranges::count(std::string_view(kMetricsHeader), ','));
 
 // update_gflops: the update's forward and backward passes (samples x epochs x TrainingFlopsPerSample) per second.
 double UpdateGflops(const UpdateSummary& s, int observation_size) {
@@ -312,7 +313,8 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
   const double eval_s = std::chrono::duration<double>(Clock::now() - entered).count();
   collect_s_ += collect_s;
   update_s_ += summary.seconds;
-  update_gflop_ += UpdateGflops(summary, ObservationSize(Resolved(config_.observation()))) * summary.seconds;
+  const double update_gflops = UpdateGflops(summary, ObservationSize(Resolved(config_.observation())));
+  update_gflop_ += update_gflops * summary.seconds;
   eval_s_ += eval_s;
   const double wall = std::chrono::duration<double>(Clock::now() - start_).count();
   double duration = 0, r_deriv = 0, r_action = 0, r_att = 0, r_pos = 0;
@@ -334,7 +336,7 @@ void TrainingSession::Record(const UpdateSummary& summary, std::span<const pb::T
                 summary.value_loss, summary.entropy, summary.explained_variance, duration / n,
                 steps_this_session_ / std::max(wall, 1e-9), wall, eval_cell.c_str(), r_deriv / n, r_action / n,
                 r_att / n, r_pos / n, collect_s, summary.seconds, eval_s, static_cast<long long>(summary.samples),
-                UpdateGflops(summary, ObservationSize(Resolved(config_.observation()))));
+                update_gflops);
   metrics_.push_back(row);
   std::string csv = std::string(kMetricsHeader) + "\n";
   for (const auto& m : metrics_) csv += m + "\n";
