@@ -61,6 +61,14 @@ std::uint64_t TrainingStepLimit(const pb::ExperimentConfig& config) {
 // A serialized Trajectory of `steps` steps: 12 floats per step in packed fields, and the scalars.
 std::size_t TrajectoryBytesBound(std::uint64_t steps) { return static_cast<std::size_t>(steps) * 48 + 128; }
 
+// A worker sends what it holds once it reaches delivery_steps, so it holds at most delivery_steps - 1 steps
+// before its last episode, in as many episodes (each has a step); each also costs its tag and length.
+std::size_t DeliveryBytesBound(std::uint64_t delivery_steps, std::uint64_t max_steps) {
+  if (delivery_steps == 0) return TrajectoryBytesBound(max_steps) + 16;
+  return TrajectoryBytesBound(delivery_steps - 1 + max_steps) + static_cast<std::size_t>(delivery_steps) * 136 + 16;
+}
+constexpr std::uint64_t kDeliveryEpisodes = 8;  // delivery_steps = this many of the longest episodes
+
 void Log(const char* fmt, const std::string& a, const std::string& b = "") {
   std::printf("learner: ");
   std::printf(fmt, a.c_str(), b.c_str());
@@ -128,8 +136,13 @@ class LearnerServer::Impl {
     if (batch_samples > static_cast<std::uint64_t>(std::numeric_limits<std::int32_t>::max()))
       throw std::invalid_argument("learner server: ppo.episodes_per_batch * steps per episode = " +
                                   std::to_string(batch_samples) + " samples, expected at most 2^31 - 1");
+    delivery_steps_ = kDeliveryEpisodes * max_steps_;
     if (options_.max_message_bytes == 0)
-      options_.max_message_bytes = std::min(kMaxMessageBytes, std::max(kMinMessageBytes, 2 * TrajectoryBytesBound(max_steps_)));
+      options_.max_message_bytes =
+          std::min(kMaxMessageBytes, std::max(kMinMessageBytes, 2 * DeliveryBytesBound(delivery_steps_, max_steps_)));
+    // A limit set by hand that cannot hold such a Delivery: the largest that fits, down to one per message.
+    while (delivery_steps_ > 0 && DeliveryBytesBound(delivery_steps_, max_steps_) > options_.max_message_bytes)
+      delivery_steps_ = delivery_steps_ > max_steps_ ? delivery_steps_ - max_steps_ : 0;
     socket_.set(zmq::sockopt::router_handover, 1);
     socket_.set(zmq::sockopt::router_mandatory, 1);
     socket_.set(zmq::sockopt::linger, 0);
@@ -162,6 +175,7 @@ class LearnerServer::Impl {
   int worker_count() const { return static_cast<int>(peers_.size()); }
   std::uint64_t max_episode_steps() const { return max_steps_; }
   std::size_t max_message_bytes() const { return options_.max_message_bytes; }
+  std::uint64_t delivery_steps() const { return delivery_steps_; }
 
   bool CollectBatch(const pb::PolicySnapshot& policy, std::uint64_t first, std::uint64_t count,
                     std::vector<pb::Trajectory>* batch, const std::function<bool()>& should_stop) {
@@ -333,11 +347,13 @@ class LearnerServer::Impl {
 
   void Assign() {
     if (pending_.empty() || peers_.empty()) return;
-    // Guided chunks: a quarter of each worker's fair share of what is left, so that they shrink towards the
+    // Guided chunks: half of each worker's fair share of what is left, so that they shrink towards the
     // end of the batch and no worker is left with a long tail while the others idle. Each worker holds up
-    // to two chunks, so that it never waits for the next one.
+    // to two chunks, so that it never waits for the next one. A worker delivers once per chunk (or per
+    // delivery_steps), so fewer, larger chunks mean fewer messages: with a quarter instead of a half, 2
+    // workers sharing this machine's 2 cores with the learner collected more slowly.
     const auto chunk = [this] {
-      const std::size_t shares = 4 * peers_.size();
+      const std::size_t shares = 2 * peers_.size();
       return std::max<std::size_t>(1, (pending_.size() + shares - 1) / shares);
     };
     const std::uint64_t version = policy_.policy_version();
@@ -432,7 +448,7 @@ class LearnerServer::Impl {
     }
     if (e.has_hello()) return OnHello(id, e.hello());
     auto it = peers_.find(id);
-    if (it == peers_.end() && (e.has_trajectory() || e.has_heartbeat() || e.has_decline())) {
+    if (it == peers_.end() && (e.has_trajectory() || e.has_delivery() || e.has_heartbeat() || e.has_decline())) {
       ++counters_.unknown_peer;
       SendReject(id, pb::UNKNOWN_PEER, "send Hello first");
       return;
@@ -447,11 +463,17 @@ class LearnerServer::Impl {
     }
     if (e.has_trajectory()) {
       it->second.last_seen = Clock::now();
-      return OnTrajectory(id, it->second, e.mutable_trajectory());
+      return Delivered(it->second, Keep(id, it->second, e.mutable_trajectory()));
+    }
+    if (e.has_delivery()) {
+      it->second.last_seen = Clock::now();
+      Kept d;
+      for (pb::Trajectory& t : *e.mutable_delivery()->mutable_trajectory()) d += Keep(id, it->second, &t);
+      return Delivered(it->second, d);
     }
     ++counters_.malformed;
     Log("rejected a message from %s: %s", name, "no body, or a body only the learner sends [malformed]");
-    SendReject(id, pb::MALFORMED, "expected hello, trajectory, heartbeat or decline");
+    SendReject(id, pb::MALFORMED, "expected hello, trajectory, delivery, heartbeat or decline");
   }
 
   void RejectOutOfBounds(const std::string& id, const std::string& what) {
@@ -492,11 +514,35 @@ class LearnerServer::Impl {
     *w->mutable_config() = config_;
     *w->mutable_policy() = policy_;
     w->set_heartbeat_interval_s(options_.heartbeat_interval_s);
+    w->set_delivery_steps(delivery_steps_);
     Send(id, Serialize(e));
   }
 
+  // What a message's episodes did: the steps of the new ones kept, and whether any was an owed episode.
+  struct Kept {
+    std::uint64_t steps = 0;
+    bool on_time = false;  // a new episode, or a copy of one a backup already delivered
+    Kept& operator+=(const Kept& o) {
+      steps += o.steps;
+      on_time = on_time || o.on_time;
+      return *this;
+    }
+  };
+
+  // A delivery restarts the worker's deadline and times its steps.
+  void Delivered(Peer& peer, const Kept& d) {
+    if (!d.on_time) return;
+    const auto now = Clock::now();
+    if (d.steps > 0) {
+      step_times_.push_back(Seconds(now - peer.owed_since) / static_cast<double>(d.steps));
+      if (step_times_.size() > kStepSamples) step_times_.pop_front();
+    }
+    peer.owed_since = now;
+    peer.late = false;
+  }
+
   // Takes *trajectory's contents when it is kept.
-  void OnTrajectory(const std::string& id, Peer& peer, pb::Trajectory* trajectory) {
+  Kept Keep(const std::string& id, Peer& peer, pb::Trajectory* trajectory) {
     const pb::Trajectory& t = *trajectory;
     const std::uint64_t current = policy_.policy_version();
     if (t.policy_version() > current || current - t.policy_version() > options_.max_policy_lag) {
@@ -505,7 +551,7 @@ class LearnerServer::Impl {
         Log("dropped a trajectory from %s: %s", PeerName(id),
             "policy version " + std::to_string(t.policy_version()) + ", current " + std::to_string(current) +
                 " [stale " + std::to_string(counters_.stale) + "]");
-      return;
+      return {};
     }
     // Checked before anything else, so that a bad episode is rejected whether or not another copy came first.
     if (const Status valid =
@@ -514,34 +560,27 @@ class LearnerServer::Impl {
       ++counters_.invalid_trajectories;
       Log("rejected a trajectory from %s: %s", PeerName(id), valid.message() + " [invalid trajectory]");
       SendReject(id, pb::INVALID_TRAJECTORY, valid.message());
-      return;  // its episode stays outstanding and is reassigned if the worker dies or is late
+      return {};  // its episode stays outstanding and is reassigned if the worker dies or is late
     }
     const std::uint64_t k = t.episode_index();
     if (k >= first_ && k - first_ < received_.size() && received_[k - first_]) {
       ++counters_.duplicates;  // a late worker's copy of an episode a backup already delivered
-      peer.late = false;
-      peer.owed_since = Clock::now();
-      return;
+      return {.steps = 0, .on_time = true};
     }
     if (k < first_ || k - first_ >= received_.size()) {
       ++counters_.unexpected;
-      return;
+      return {};
     }
     trajectory->set_worker(peer.index);
     trajectory->DiscardUnknownFields();  // what is kept is bounded by the steps
-    const auto now = Clock::now();
-    if (t.reward_size() > 0) {
-      step_times_.push_back(Seconds(now - peer.owed_since) / t.reward_size());
-      if (step_times_.size() > kStepSamples) step_times_.pop_front();
-    }
-    peer.owed_since = now;
-    peer.late = false;
+    const Kept kept{.steps = static_cast<std::uint64_t>(t.reward_size()), .on_time = true};
     received_[k - first_] = std::move(*trajectory);
     --missing_;
     for (auto& [other_id, other] : peers_) {  // every copy of it, wherever it went
       std::erase(other.outstanding, k);
     }
     std::erase(pending_, k);
+    return kept;
   }
 
   bool Owed(std::uint64_t k) const { return k >= first_ && k - first_ < received_.size() && !received_[k - first_]; }
@@ -619,7 +658,8 @@ class LearnerServer::Impl {
   void BackUpLateWorkers() {
     if (options_.backup_factor == 0 || step_times_.empty() || peers_.size() < 2) return;
     const double deadline_s =
-        options_.backup_factor * static_cast<double>(max_steps_) * StepTime() + options_.backup_slack_s;
+        (options_.backup_factor * static_cast<double>(max_steps_) + static_cast<double>(delivery_steps_)) * StepTime() +
+        options_.backup_slack_s;
     const auto now = Clock::now();
     for (auto& [id, peer] : peers_) {
       // A late worker holds only copies of episodes queued or held elsewhere.
@@ -633,10 +673,11 @@ class LearnerServer::Impl {
       if (first_time || ++late_logs_ % 100 == 0) {
         char why[200];
         std::snprintf(why, sizeof why,
-                      "no episode for %.3f s, deadline %.3f s (%g x %llu steps x %.2g s + %g s); %zu owed episodes "
-                      "backed up elsewhere [backup episodes %llu]",
+                      "no episode for %.3f s, deadline %.3f s ((%g x %llu + %llu) steps x %.2g s + %g s); %zu owed "
+                      "episodes backed up elsewhere [backup episodes %llu]",
                       Seconds(now - peer.owed_since), deadline_s, options_.backup_factor,
-                      static_cast<unsigned long long>(max_steps_), StepTime(), options_.backup_slack_s, owed,
+                      static_cast<unsigned long long>(max_steps_), static_cast<unsigned long long>(delivery_steps_),
+                      StepTime(), options_.backup_slack_s, owed,
                       static_cast<unsigned long long>(counters_.backup_episodes));
         Log("worker %s late: %s", PeerName(id), why);
       }
@@ -697,6 +738,7 @@ class LearnerServer::Impl {
   std::vector<std::optional<pb::Trajectory>> received_;
   std::uint64_t missing_ = 0;
   std::uint64_t max_steps_ = 0;
+  std::uint64_t delivery_steps_ = 0;  // what a worker may hold before it delivers (Welcome)
   std::deque<double> step_times_;  // seconds per step of the last deliveries, for the deadline
   std::uint64_t late_logs_ = 0;
   std::deque<std::uint64_t> pending_;  // unassigned episodes, ascending
@@ -722,5 +764,6 @@ int LearnerServer::worker_count() const { return impl_->worker_count(); }
 const ServerCounters& LearnerServer::counters() const { return impl_->counters(); }
 std::uint64_t LearnerServer::max_episode_steps() const { return impl_->max_episode_steps(); }
 std::size_t LearnerServer::max_message_bytes() const { return impl_->max_message_bytes(); }
+std::uint64_t LearnerServer::delivery_steps() const { return impl_->delivery_steps(); }
 
 }  // namespace zerog::learner

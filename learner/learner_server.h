@@ -39,7 +39,7 @@ struct ServerOptions {
   double worker_timeout_s = 3;          // a worker silent for longer is dropped
   double heartbeat_interval_s = 0.5;
   std::uint64_t max_policy_lag = 0;     // 0: on-policy
-  std::size_t max_message_bytes = 0;    // 0: twice the largest valid Trajectory for the config, >= 64 KiB
+  std::size_t max_message_bytes = 0;    // 0: twice the largest valid Delivery for the config, >= 64 KiB
   std::size_t max_workers = 1024;       // a Hello beyond this many workers is refused
   double backup_factor = 2;             // deadline = factor * max_steps * t_step + slack; 0: no backup tasks
   double backup_slack_s = 0.25;        // absorbs scheduling noise (a busy machine stalls a process ~0.1 s)
@@ -103,6 +103,7 @@ class LearnerServer {
   // The largest episode a worker may send (the time limit's steps) and the message limit in force.
   std::uint64_t max_episode_steps() const;
   std::size_t max_message_bytes() const;
+  std::uint64_t delivery_steps() const;  // what a worker may hold before it delivers (Welcome.delivery_steps)
   const ServerCounters& counters() const;
 
  private:

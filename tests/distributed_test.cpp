@@ -22,8 +22,10 @@
 #include "common/curve_keys.h"
 #include "common/policy.h"
 #include "distributed.pb.h"
+#include "learner/learner_server.h"
 #include "learner/ppo_learner.h"
 #include "tests/test_util.h"
+#include "worker/rollout_worker.h"
 
 namespace zerog {
 namespace {
@@ -258,6 +260,88 @@ TEST(DistributedTraining, MalformedMessagesAreRejectedAndCountedAndTheRunComplet
   // Its episodes came back when it missed its deadline, or when it was dropped for silence, whichever first.
   EXPECT_TRUE(std::regex_search(log, std::regex("worker intruder (late|dropped)"))) << log;
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
+// A peer (a thread here, over real TCP) answers each Assignment with one Delivery of real episodes; the first
+// Delivery also holds a broken copy of its first episode. The broken one is refused alone, with its reason;
+// every real one is kept as it was run.
+TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnItsOwn) {
+  const std::string dir = TempDir("dist_delivery");
+  const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
+  const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
+  learner::ServerOptions options;
+  options.bind = "tcp://127.0.0.1:0";
+  learner::LearnerServer server(config, options);
+  ASSERT_GT(server.delivery_steps(), 0u);
+
+  std::atomic<bool> stop{false};
+  std::uint64_t welcomed_delivery_steps = 0;
+  std::vector<pb::Reject> rejects;
+  std::thread peer([&] {
+    zmq::context_t context;
+    zmq::socket_t s(context, zmq::socket_type::dealer);
+    s.set(zmq::sockopt::routing_id, std::string("delivering"));
+    s.set(zmq::sockopt::linger, 0);
+    s.connect(server.endpoint());
+    pb::Envelope hello;
+    hello.set_protocol_version(pb::PROTOCOL_V1);
+    hello.mutable_hello()->set_worker_id("delivering");
+    s.send(zmq::buffer(hello.SerializeAsString()));
+    std::optional<worker::RolloutWorker> rollout;
+    bool broken_sent = false;
+    zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
+    while (!stop) {
+      zmq::poll(items, 1, std::chrono::milliseconds(20));
+      zmq::message_t m;
+      while (s.recv(m, zmq::recv_flags::dontwait)) {
+        pb::Envelope e;
+        if (!e.ParseFromArray(m.data(), static_cast<int>(m.size()))) continue;
+        if (e.has_welcome()) {
+          welcomed_delivery_steps = e.welcome().delivery_steps();
+          rollout.emplace(e.welcome().config(), 0);
+          (void)rollout->SetPolicy(e.welcome().policy());
+        } else if (e.has_reject()) {
+          rejects.push_back(e.reject());
+        } else if (e.has_assignment() && rollout) {
+          pb::Envelope d;
+          d.set_protocol_version(pb::PROTOCOL_V1);
+          for (std::uint32_t k = 0; k < e.assignment().episode_count(); ++k)
+            rollout->RunTrainingEpisode(e.assignment().first_episode() + k, d.mutable_delivery()->add_trajectory());
+          if (!broken_sent) {
+            pb::Trajectory broken = d.delivery().trajectory(0);
+            broken.set_observation(0, std::nanf(""));
+            *d.mutable_delivery()->mutable_trajectory()->Add() = broken;
+            d.mutable_delivery()->mutable_trajectory()->SwapElements(0, d.delivery().trajectory_size() - 1);
+            broken_sent = true;
+          }
+          s.send(zmq::buffer(d.SerializeAsString()));
+        }
+      }
+    }
+  });
+  const int count = static_cast<int>(config.ppo().episodes_per_batch());
+  std::vector<pb::Trajectory> batch;
+  const auto deadline = Clock::now() + std::chrono::seconds(60);
+  const bool complete =
+      server.CollectBatch(policy, 0, count, &batch, [&] { return Clock::now() > deadline; });
+  server.Shutdown("test over");
+  stop = true;
+  peer.join();
+  ASSERT_TRUE(complete) << server.counters().BriefReport();
+
+  EXPECT_EQ(welcomed_delivery_steps, server.delivery_steps());
+  EXPECT_EQ(server.counters().invalid_trajectories, 1u) << server.counters().BriefReport();
+  ASSERT_EQ(rejects.size(), 1u);
+  EXPECT_EQ(rejects[0].reason(), pb::INVALID_TRAJECTORY);
+  EXPECT_NE(rejects[0].detail().find("non-finite value in observation"), std::string::npos) << rejects[0].detail();
+  worker::RolloutWorker reference(config, 0);
+  ASSERT_TRUE(reference.SetPolicy(policy).ok());
+  ASSERT_EQ(batch.size(), static_cast<std::size_t>(count));
+  for (int i = 0; i < count; ++i) {
+    pb::Trajectory expected = reference.RunTrainingEpisode(i);
+    expected.set_worker(batch[i].worker());  // the learner's number for the peer
+    EXPECT_EQ(batch[i].SerializeAsString(), expected.SerializeAsString()) << "episode " << i;
+  }
 }
 
 TEST(DistributedTraining, RestartedLearnerResumesFromItsCheckpointAndWorkersRejoin) {
@@ -679,6 +763,71 @@ TEST(DistributedBounds, AWorkerRefusesAbsurdWelcomesAndAssignmentsAndKeepsWorkin
   fake.Send(shutdown);
   EXPECT_EQ(worker->Wait(15), 0) << worker->log();
   EXPECT_TRUE(Gone(worker->pid()));
+}
+
+// A learner that sets Welcome.delivery_steps gets an Assignment's episodes in one Delivery, or in several when
+// they reach that many steps; one that does not (an older learner) gets one Trajectory message per episode.
+TEST(DistributedBounds, AWorkerDeliversPerAssignmentOrPerDeliverySteps) {
+  const std::string dir = TempDir("worker_delivery");
+  const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
+  const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
+  FakeLearner fake;
+  auto worker = StartWorker(fake.endpoint(), dir + "/worker.log", {"--id", "w"});
+  ASSERT_TRUE(fake.Await(pb::Envelope::kHello));
+  std::uint64_t version = 0;
+  const auto welcome = [&](std::uint64_t delivery_steps) {
+    pb::Envelope e;
+    e.mutable_welcome()->set_worker_index(0);
+    *e.mutable_welcome()->mutable_config() = config;
+    *e.mutable_welcome()->mutable_policy() = policy;
+    e.mutable_welcome()->set_delivery_steps(delivery_steps);
+    fake.Send(e);
+  };
+  const auto assign = [&](std::uint64_t first, std::uint32_t count) {
+    pb::Envelope e;
+    e.mutable_assignment()->set_policy_version(version);
+    e.mutable_assignment()->set_first_episode(first);
+    e.mutable_assignment()->set_episode_count(count);
+    fake.Send(e);
+  };
+  welcome(2'000'000);
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "delivery_steps: 2e+06, expected at most 1000000"); }, 20))
+      << worker->log();
+
+  welcome(1'000'000);  // more steps than 3 episodes have: one Delivery when the Assignment is done
+  ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "welcomed as worker 0"); }, 20)) << worker->log();
+  assign(3, 3);
+  auto d = fake.Await(pb::Envelope::kDelivery);
+  ASSERT_TRUE(d) << worker->log();
+  ASSERT_EQ(d->delivery().trajectory_size(), 3);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(d->delivery().trajectory(i).episode_index(), 3u + i);
+    const Status ok = learner::ValidateTrajectory(d->delivery().trajectory(i), config.ppo(), kPaperObservationSize);
+    EXPECT_TRUE(ok.ok()) << ok.message();
+  }
+
+  welcome(1);  // every episode has a step: each is sent on its own
+  ASSERT_TRUE(WaitFor([&] { return worker->log().find("welcomed as worker 0") != worker->log().rfind("welcomed as worker 0"); }, 20));
+  assign(0, 2);
+  for (std::uint64_t k : {0u, 1u}) {
+    d = fake.Await(pb::Envelope::kDelivery);
+    ASSERT_TRUE(d) << worker->log();
+    ASSERT_EQ(d->delivery().trajectory_size(), 1);
+    EXPECT_EQ(d->delivery().trajectory(0).episode_index(), k);
+  }
+
+  welcome(0);  // an older learner
+  assign(9, 2);
+  for (std::uint64_t k : {9u, 10u}) {
+    const auto t = fake.Await(pb::Envelope::kTrajectory);
+    ASSERT_TRUE(t) << worker->log();
+    EXPECT_EQ(t->trajectory().episode_index(), k);
+  }
+
+  pb::Envelope shutdown;
+  shutdown.mutable_shutdown()->set_reason("test over");
+  fake.Send(shutdown);
+  EXPECT_EQ(worker->Wait(15), 0) << worker->log();
 }
 
 // --- CURVE ------------------------------------------------------------------------------------------------

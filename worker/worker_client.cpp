@@ -52,6 +52,8 @@ Status CheckWelcomeBounds(const pb::Welcome& w) {
     return out("ppo.episodes_per_batch", c.ppo().episodes_per_batch(), "at most 1000000");
   if (!(w.heartbeat_interval_s() == 0 || (w.heartbeat_interval_s() >= 0.001 && w.heartbeat_interval_s() <= 60)))
     return out("heartbeat_interval_s", w.heartbeat_interval_s(), "0.001..60 s (or 0: 0.5 s)");
+  if (w.delivery_steps() > kMaxEpisodeSteps)
+    return out("delivery_steps", static_cast<double>(w.delivery_steps()), "at most 1000000");
   return Status::Ok();
 }
 
@@ -114,6 +116,7 @@ class Client {
         if (const auto code = Drain()) return Done(*code, "learner said Shutdown");
       }
       if (welcomed_ && !queue_.empty()) RunOneEpisode();
+      if (held_ > 0 && queue_.empty()) Deliver();
       if (welcomed_ && Seconds(Clock::now() - last_tx_) >= heartbeat_interval_s_) {
         pb::Envelope e;
         e.mutable_heartbeat()->set_policy_version(rollout_ ? rollout_->policy_version() : 0);
@@ -137,7 +140,7 @@ class Client {
   std::uint64_t QueuedEpisodes() const {
     std::uint64_t n = 0;
     for (const Episodes& e : queue_) n += e.count;  // each <= episodes_per_batch: no overflow
-    return n;
+    return n + held_;
   }
 
   void Log(const char* fmt, double value) {
@@ -158,10 +161,11 @@ class Client {
 
   void Send(pb::Envelope& e) {
     e.set_protocol_version(pb::PROTOCOL_V1);
-    const std::string bytes = e.SerializeAsString();
+    zmq::message_t bytes(e.ByteSizeLong());  // serialized in place: no copy on the way to the socket
+    e.SerializeWithCachedSizesToArray(static_cast<std::uint8_t*>(bytes.data()));
     try {
       // Never blocks: with the learner gone the message is dropped and the learner re-runs the episode.
-      (void)socket_.send(zmq::buffer(bytes), zmq::send_flags::dontwait);
+      (void)socket_.send(bytes, zmq::send_flags::dontwait);
     } catch (const zmq::error_t& err) {
       Log(std::string("cannot send: ") + err.what());
     }
@@ -250,6 +254,9 @@ class Client {
     index_ = w.worker_index();
     if (w.heartbeat_interval_s() > 0) heartbeat_interval_s_ = w.heartbeat_interval_s();
     queue_.clear();
+    delivery_steps_ = w.delivery_steps();
+    delivery_.mutable_delivery()->mutable_trajectory()->Clear();  // for a learner that no longer expects them
+    held_ = held_steps_ = 0;
     assignments_received_ = 0;
     declined_version_.reset();
     welcomed_ = true;
@@ -317,21 +324,40 @@ class Client {
       std::uint32_t seed_stream;
     } ep{front.version, front.first, front.seed_stream};
     ++front.first;
-    if (--front.count == 0) queue_.pop_front();
+    const bool assignment_done = --front.count == 0;
+    if (assignment_done) queue_.pop_front();
     if (ep.seed_stream != seed_stream_) {
       RolloutWorker other(config_, ep.seed_stream);
       if (!other.SetPolicy(last_policy_).ok()) return;
       rollout_.emplace(std::move(other));
       seed_stream_ = ep.seed_stream;
     }
-    // One envelope for the worker's life: the trajectory is written into its buffers, kept from the last episode.
-    rollout_->RunTrainingEpisode(ep.index, envelope_.mutable_trajectory());
-    envelope_.mutable_trajectory()->set_worker(index_);
-    Send(envelope_);
     ++episodes_;
+    if (delivery_steps_ == 0) {  // an older learner: one message per episode
+      // One envelope for the worker's life: the trajectory is written into its buffers, kept from the last episode.
+      rollout_->RunTrainingEpisode(ep.index, envelope_.mutable_trajectory());
+      envelope_.mutable_trajectory()->set_worker(index_);
+      Send(envelope_);
+      return;
+    }
+    // A cleared Delivery keeps its trajectories' buffers, so the next ones do not allocate again.
+    pb::Trajectory* t = delivery_.mutable_delivery()->add_trajectory();
+    rollout_->RunTrainingEpisode(ep.index, t);
+    t->set_worker(index_);
+    ++held_;
+    held_steps_ += static_cast<std::uint64_t>(t->reward_size());
+    if (assignment_done || held_steps_ >= delivery_steps_) Deliver();
   }
 
-  pb::Envelope envelope_;  // the trajectory being sent
+  void Deliver() {
+    Send(delivery_);
+    delivery_.mutable_delivery()->mutable_trajectory()->Clear();
+    held_ = held_steps_ = 0;
+  }
+
+  pb::Envelope envelope_;  // the trajectory being sent, to a learner that takes one per message
+  pb::Envelope delivery_;  // the finished episodes held (Welcome.delivery_steps)
+  std::uint64_t delivery_steps_ = 0, held_ = 0, held_steps_ = 0;
   ClientOptions options_;
   zmq::context_t context_;
   zmq::socket_t socket_;
