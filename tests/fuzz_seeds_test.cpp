@@ -64,6 +64,10 @@ TEST(FuzzSeeds, MessageSeedsAreAccepted) {
       const Status status = learner::ValidateTrajectory(e.trajectory(), config.ppo(), kPaperObservationSize);
       EXPECT_TRUE(status.ok()) << status.message();
     }
+    for (const pb::Trajectory& t : e.delivery().trajectory()) {
+      const Status status = learner::ValidateTrajectory(t, config.ppo(), kPaperObservationSize);
+      EXPECT_TRUE(status.ok()) << path << ": " << status.message();
+    }
   }
   for (const auto& path : Seeds("worker_message")) {
     const std::string bytes = testing::ReadText(path);  // flags byte, then the frame

@@ -1,7 +1,7 @@
 // The learner's side of a worker's message (learner/learner_server.cpp, Handle): one frame that must parse as
-// a protocol 1 Envelope, and a Trajectory body that must pass ValidatePeerTrajectory before PPO takes it. A
-// trajectory that passes must be one PPO can use: within the time limit's steps, the shapes it promises, every
-// value finite.
+// a protocol 1 Envelope, and a Trajectory body, or a Delivery of them, each of which must pass
+// ValidatePeerTrajectory before PPO takes it. A trajectory that passes must be one PPO can use: within the time
+// limit's steps, the shapes it promises, every value finite.
 #include <cmath>
 
 #include "distributed.pb.h"
@@ -11,16 +11,9 @@
 
 using namespace zerog;
 
-extern "C" int LLVMFuzzerInitialize(int*, char***) {
-  fuzz::QuietProtobuf();
-  return 0;
-}
+namespace {
 
-extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
-  pb::Envelope e;
-  if (!e.ParseFromArray(data, static_cast<int>(size)) || e.protocol_version() != pb::PROTOCOL_V1) return 0;
-  if (!e.has_trajectory()) return 0;
-  const pb::Trajectory& t = e.trajectory();
+void CheckTrajectory(const pb::Trajectory& t) {
   for (const bool truncation : {false, true}) {
     pb::PpoParams params = fuzz::PaperConfig().ppo();
     params.set_success_is_truncation(truncation);
@@ -37,5 +30,20 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     for (float v : t.reward())
       if (!std::isfinite(v)) fuzz::Broken("a non-finite reward accepted");
   }
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerInitialize(int*, char***) {
+  fuzz::QuietProtobuf();
+  return 0;
+}
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  pb::Envelope e;
+  if (!e.ParseFromArray(data, static_cast<int>(size)) || e.protocol_version() != pb::PROTOCOL_V1) return 0;
+  if (e.has_trajectory()) CheckTrajectory(e.trajectory());
+  if (e.has_delivery())
+    for (const pb::Trajectory& t : e.delivery().trajectory()) CheckTrajectory(t);  // each on its own
   return 0;
 }

@@ -96,6 +96,11 @@ int main() {
     pb::Envelope trajectory;
     *trajectory.mutable_trajectory() = cut;
     Write("learner_envelope", "trajectory", Framed(trajectory));
+    pb::Envelope delivery;  // what a worker sends a learner that sets Welcome.delivery_steps
+    *delivery.mutable_delivery()->add_trajectory() = cut;
+    *delivery.mutable_delivery()->add_trajectory() = cut;
+    delivery.mutable_delivery()->mutable_trajectory(1)->set_episode_index(cut.episode_index() + 1);
+    Write("learner_envelope", "delivery", Framed(delivery));
   }
 
   // The worker's inputs: what the learner sends, behind the flags byte (0: as sent).
