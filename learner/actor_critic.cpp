@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <optional>
 
 #include "learner/dense.h"
 #include "learner/ppo_loss.h"
@@ -73,7 +74,8 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
                               const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                               const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                               const Eigen::Ref<const Eigen::MatrixXf>& target, std::span<const int> columns,
-                              float clip, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob) {
+                              float clip, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob,
+                              const KlLimit* kl_limit, const GaussianKlOfMeans* kl) {
   const int actor_size = static_cast<int>(actor.parameters().size());
   const int critic_size = static_cast<int>(critic.parameters().size());
   const int n_obs = actor.input_size();
@@ -109,13 +111,17 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
                                          lane.advantage.leftCols(m), clip, n, lane.mean_grad.leftCols(m),
                                          log_std_grad);
   lane.actor.Backward(packed_actor_, lane.mean_grad.data(), kActionSize, g);
+  double kl_sum = 0;
+  if (kl_limit)
+    for (int j = 0; j < m; ++j) kl_sum += (*kl)((*kl_limit->old_mean).col(picked[j]), mean_map.col(j));
 
   const float* value = lane.critic.Forward(packed_critic_, in, lane.actor.input_stride(), m);
   const double value_loss = ValueLossAndGradient<float>(
       StridedMap(value, 1, m, Eigen::OuterStride<>(lane.critic.output_stride())), lane.target.leftCols(m), n,
       lane.value_grad.leftCols(m));
   lane.critic.Backward(packed_critic_, lane.value_grad.data(), 1, g + actor_size);
-  leaf_stats_[leaf] = {p.loss, value_loss, static_cast<int>(p.clipped)};
+  leaf_stats_[leaf] = {.policy_loss = p.loss, .value_loss = value_loss, .clipped = static_cast<int>(p.clipped),
+                       .kl = kl_sum};
 }
 
 MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixXf>& obs,
@@ -124,7 +130,8 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
                                            const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                                            const Eigen::Ref<const Eigen::MatrixXf>& target,
                                            std::span<const int> columns, float clip, double actor_lr,
-                                           double critic_lr, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob) {
+                                           double critic_lr, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob,
+                                           const KlLimit* kl_limit) {
   const int n = static_cast<int>(columns.size());
   MinibatchStats stats;
   if (n == 0) return stats;
@@ -141,6 +148,8 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   // the column of its first leaf, so the root ends in column 0. Thread r computes the leaves [a_r, b_r) in order
   // and adds up every node inside its range as soon as the node is complete, in its core's cache; the nodes that
   // span ranges are added afterwards, by parameter slices. Which thread adds a node never changes its value.
+  std::optional<GaussianKlOfMeans> kl;
+  if (kl_limit) kl.emplace(kl_limit->old_log_std, log_std);
   const int ranges = static_cast<int>(std::min<unsigned>(pool_->threads(), static_cast<unsigned>(leaves)));
   const auto range_begin = [&](int r) { return static_cast<int>(static_cast<std::int64_t>(leaves) * r / ranges); };
   int height = 0;
@@ -148,7 +157,8 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   pool_->ParallelFor(ranges, [&](unsigned t, int r) {
     const int first = range_begin(r), end = range_begin(r + 1);
     for (int leaf = first; leaf < end; ++leaf) {
-      ComputeLeaf(lanes_[t], leaf, n, obs, action, old_log_prob, advantage, target, columns, clip, prox_log_prob);
+      ComputeLeaf(lanes_[t], leaf, n, obs, action, old_log_prob, advantage, target, columns, clip, prox_log_prob,
+                  kl_limit, kl ? &*kl : nullptr);
       for (int h = 1; h <= height; ++h) {
         const int node_first = (leaf >> h) << h, half = 1 << (h - 1);
         if (std::min(node_first + (1 << h), leaves) - 1 != leaf || node_first < first) break;
@@ -156,6 +166,14 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
       }
     }
   });
+  if (kl_limit) {
+    for (int leaf = 0; leaf < leaves; ++leaf) stats.kl += leaf_stats_[leaf].kl;
+    stats.kl /= n;
+    if (stats.kl > kl_limit->limit) {
+      stats.held = true;
+      return stats;
+    }
+  }
   cross_range_sums_.clear();
   for (int h = 1; h <= height; ++h)
     for (int node_first = 0; node_first < leaves; node_first += 1 << h) {

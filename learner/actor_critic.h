@@ -19,6 +19,7 @@
 #include "common/observation.h"
 #include "common/parallel.h"
 #include "learner/adam.h"
+#include "learner/gaussian.h"
 #include "learner/mlp.h"
 #include "learner/mlp_pass.h"
 
@@ -38,6 +39,16 @@ struct MinibatchStats {
   double policy_loss = 0;
   double value_loss = 0;
   int clipped = 0;  // samples whose policy gradient the clip removed
+  double kl = 0;    // with a KlLimit: the mean KL from the old policy over the minibatch, before the step
+  bool held = false;  // with a KlLimit: kl was above it, and no parameter changed
+};
+
+// PPO's early stop, tested in the minibatch's own forward pass: the KL from the old policy (its means, 3 x N,
+// and log-std) to the current one over the minibatch's samples; above `limit` the step is held back.
+struct KlLimit {
+  const Eigen::Ref<const Eigen::MatrixXf>* old_mean;
+  Eigen::Vector3f old_log_std;
+  double limit;
 };
 
 class ActorCritic {
@@ -56,7 +67,8 @@ class ActorCritic {
                                 const Eigen::Ref<const Eigen::MatrixXf>& advantage,
                                 const Eigen::Ref<const Eigen::MatrixXf>& target, std::span<const int> columns,
                                 float clip, double actor_lr, double critic_lr,
-                                const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob = nullptr);
+                                const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob = nullptr,
+                                const KlLimit* kl_limit = nullptr);
 
   // Actor means (3 x n) and values (1 x n) for normalized observations, any n.
   void Means(const Eigen::Ref<const Eigen::MatrixXf>& obs, Eigen::Ref<Eigen::MatrixXf> out);
@@ -89,7 +101,8 @@ class ActorCritic {
                    const Eigen::Ref<const Eigen::MatrixXf>& action,
                    const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                    const Eigen::Ref<const Eigen::MatrixXf>& advantage, const Eigen::Ref<const Eigen::MatrixXf>& target,
-                   std::span<const int> columns, float clip, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob);
+                   std::span<const int> columns, float clip, const Eigen::Ref<const Eigen::MatrixXf>* prox_log_prob,
+                   const KlLimit* kl_limit, const GaussianKlOfMeans* kl);
 
   PackedMlp packed_actor_, packed_critic_;
   std::vector<Lane> lanes_;              // one per thread: activations stay in that core's cache

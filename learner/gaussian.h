@@ -35,4 +35,18 @@ auto GaussianKl(const Eigen::MatrixBase<M1>& mean_p, const Eigen::MatrixBase<S1>
       .sum();
 }
 
+// GaussianKl of two 3-dimensional policies whose log-stds do not depend on the state, for many states: the
+// exponentials are taken once, and each state's means cost a few multiply-adds.
+struct GaussianKlOfMeans {
+  GaussianKlOfMeans(const Eigen::Vector3f& log_std_p, const Eigen::Vector3f& log_std_q)
+      : log_ratio(log_std_q.array() - log_std_p.array()),
+        var_p((2.0f * log_std_p.array()).exp()),
+        twice_var_q(2.0f * (2.0f * log_std_q.array()).exp()) {}
+  template <typename A, typename B>
+  float operator()(const Eigen::MatrixBase<A>& mean_p, const Eigen::MatrixBase<B>& mean_q) const {
+    return (log_ratio + (var_p + (mean_p - mean_q).array().square()) / twice_var_q - 0.5f).sum();
+  }
+  Eigen::Array3f log_ratio, var_p, twice_var_q;
+};
+
 }  // namespace zerog::learner

@@ -31,9 +31,6 @@ constexpr std::uint32_t kCheckpointFormatVersion = 1;
 constexpr char kCheckpointMagic[8] = {'Z', 'G', 'L', 'E', 'A', 'R', 'N', '1'};
 constexpr std::size_t kHeaderSize = 24;  // magic, payload length, payload FNV-1a (little-endian u64s)
 constexpr float kObservationClip = 10.0f;
-// The early-stop test after each epoch but the last reads every 4th sample: over a paper batch (~37,000 samples)
-// that is ~9,000, within a few percent of the whole batch's KL, at a quarter of the pass.
-constexpr int kKlCheckStride = 4;
 
 void PutU64(std::string* out, std::uint64_t v) {
   for (int i = 0; i < 8; ++i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xff));
@@ -134,8 +131,7 @@ class PpoLearner::Impl {
 
   UpdateSummary Update(std::span<const pb::Trajectory> batch);
   void Reserve(int samples, int episodes);
-  // KL(start of the update || now), the mean over every stride-th of the first n samples.
-  double MeasureKl(int n, int stride);
+  double MeasureKl(int n);  // the mean KL from the update's starting policy over the first n samples
   pb::LearnerCheckpoint ToCheckpoint() const;
   Status FromCheckpoint(const pb::LearnerCheckpoint& c, const std::string& path);
 
@@ -170,18 +166,12 @@ void PpoLearner::Impl::Reserve(int samples, int eps) {
   order.resize(samples);
 }
 
-double PpoLearner::Impl::MeasureKl(int n, int stride) {
-  // Every stride-th column of the batch: consecutive steps of an episode are alike, so a stride spreads the
-  // samples over every episode.
-  const int m = (n + stride - 1) / stride;
-  using Strided = Eigen::Map<Eigen::MatrixXf, 0, Eigen::OuterStride<>>;
-  const Eigen::Map<const Eigen::MatrixXf, 0, Eigen::OuterStride<>> picked(obs.data(), n_obs, m,
-                                                                          Eigen::OuterStride<>(stride * n_obs));
-  net.Means(picked, Strided(new_mean.data(), kActionSize, m, Eigen::OuterStride<>(stride * kActionSize)));
+double PpoLearner::Impl::MeasureKl(int n) {
+  net.Means(obs.leftCols(n), new_mean.leftCols(n));
+  const GaussianKlOfMeans kl_of(old_log_std, net.log_std);
   double kl = 0;
-  for (int j = 0; j < n; j += stride)
-    kl += GaussianKl(old_mean.col(j), old_log_std, new_mean.col(j), net.log_std);
-  return kl / m;
+  for (int j = 0; j < n; ++j) kl += kl_of(old_mean.col(j), new_mean.col(j));
+  return kl / n;
 }
 
 UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
@@ -276,7 +266,12 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
   const int minibatches = std::max(1, (samples + static_cast<int>(p.minibatch_size()) - 1) /
                                           static_cast<int>(p.minibatch_size()));
   std::iota(order.begin(), order.end(), 0);
-  double kl = 0;
+  // The early stop after an epoch is tested in the next epoch's first minibatch, whose forward pass sees the
+  // parameters that epoch ended with: the KL over its random ~4,000 samples, with no pass of its own. Above the
+  // limit that minibatch's step is held back. The KL that adapts the step and is reported is the whole batch's.
+  const double kl_limit = p.kl_early_stop() * p.kl_target();
+  const Eigen::Ref<const Eigen::MatrixXf> old_means = old_mean.leftCols(samples);
+  const KlLimit early_stop{.old_mean = &old_means, .old_log_std = old_log_std, .limit = kl_limit};
   for (std::uint32_t epoch = 0; epoch < p.epochs(); ++epoch) {
     std::shuffle(order.begin(), order.begin() + samples, rng);
     MinibatchStats epoch_stats;
@@ -287,25 +282,24 @@ UpdateSummary PpoLearner::Impl::Update(std::span<const pb::Trajectory> batch) {
           obs.leftCols(samples), action.leftCols(samples), old_log_prob.leftCols(samples),
           advantage.leftCols(samples), target.leftCols(samples),
           std::span<const int>(order).subspan(start, n), static_cast<float>(schedule.clip()),
-          schedule.learning_rate(), p.critic_lr(), decoupled ? &prox : nullptr);
+          schedule.learning_rate(), p.critic_lr(), decoupled ? &prox : nullptr,
+          epoch > 0 && k == 0 ? &early_stop : nullptr);
+      if (m.held) {
+        s.early_stopped = true;
+        break;
+      }
       epoch_stats.policy_loss += m.policy_loss;
       epoch_stats.value_loss += m.value_loss;
       epoch_stats.clipped += m.clipped;
     }
+    if (s.early_stopped) break;
     s.policy_loss = epoch_stats.policy_loss / minibatches;
     s.value_loss = epoch_stats.value_loss / minibatches;
     s.clip_fraction = static_cast<double>(epoch_stats.clipped) / samples;
     s.epochs = static_cast<int>(epoch) + 1;
-    // The early stop is checked on a quarter of the batch; the KL that adapts the step and is reported is the
-    // whole batch's.
-    const bool last = epoch + 1 == p.epochs();
-    kl = MeasureKl(samples, last ? 1 : kKlCheckStride);
-    if (kl > p.kl_early_stop() * p.kl_target()) {
-      if (!last) kl = MeasureKl(samples, 1);
-      s.early_stopped = true;
-      break;
-    }
   }
+  const double kl = MeasureKl(samples);
+  if (kl > kl_limit) s.early_stopped = true;  // a limit passed in the last epoch is reported as a stop too
 
   schedule.Adapt(kl);
   ++updates;

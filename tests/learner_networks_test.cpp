@@ -468,6 +468,61 @@ TEST(ActorCritic, DecoupledStepWithTheProximalAtTheActingLogProbsIsThePlainStep)
   EXPECT_FALSE((plain.actor.parameters().array() == other.actor.parameters().array()).all());
 }
 
+// The early stop's KL is measured in the minibatch's own forward pass: it is the minibatch's mean KL from the old
+// policy, computed in double apart; under the limit the step is the one taken without a limit, bit for bit,
+// and over it no parameter moves.
+TEST(ActorCritic, AKlLimitMeasuresTheMinibatchsKlAndHoldsTheStepOverIt) {
+  std::mt19937_64 rng(23);
+  const int n_obs = kPaperObservationSize, total = 300;
+  std::mt19937_64 init_a(9), init_b(9), init_c(9);
+  ActorCritic free(n_obs, -0.5f, init_a, 2), limited(n_obs, -0.5f, init_b, 2), held(n_obs, -0.5f, init_c, 2);
+  const Eigen::MatrixXf obs = Gaussian(n_obs, total, rng).cast<float>();
+  const Eigen::MatrixXf action = Gaussian(kActionSize, total, rng, 0.5).cast<float>();
+  const Eigen::MatrixXf advantage = Gaussian(1, total, rng).cast<float>();
+  const Eigen::MatrixXf target = Gaussian(1, total, rng).cast<float>();
+  Eigen::MatrixXf means(kActionSize, total), old_log_prob(1, total);
+  free.Means(obs, means);
+  PolicyLogProbs<float>(means, free.log_std, action, old_log_prob);
+  // An old policy some way from the current one.
+  const Eigen::MatrixXf old_mean = means + Gaussian(kActionSize, total, rng, 0.2).cast<float>();
+  const Eigen::Vector3f old_log_std = free.log_std + Eigen::Vector3f(0.1f, -0.05f, 0.02f);
+  std::vector<int> columns(200);  // a minibatch of 200 of the 300
+  std::vector<int> all(total);
+  std::iota(all.begin(), all.end(), 0);
+  std::shuffle(all.begin(), all.end(), rng);
+  std::copy(all.begin(), all.begin() + 200, columns.begin());
+  double expected_kl = 0;
+  for (int c : columns)
+    expected_kl += GaussianKl(old_mean.col(c).cast<double>(), old_log_std.cast<double>(),
+                              means.col(c).cast<double>(), free.log_std.cast<double>());
+  expected_kl /= static_cast<double>(columns.size());
+  ASSERT_GT(expected_kl, 1e-3);
+
+  const Eigen::Ref<const Eigen::MatrixXf> old_means(old_mean);
+  const Eigen::VectorXf before = held.actor.parameters();
+  const Eigen::VectorXf log_std_before = held.log_std;
+  const MinibatchStats a =
+      free.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-3, 1e-3);
+  const KlLimit loose{.old_mean = &old_means, .old_log_std = old_log_std, .limit = 10 * expected_kl};
+  const MinibatchStats b =
+      limited.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-3, 1e-3, nullptr, &loose);
+  const KlLimit tight{.old_mean = &old_means, .old_log_std = old_log_std, .limit = expected_kl / 2};
+  const MinibatchStats c =
+      held.TrainMinibatch(obs, action, old_log_prob, advantage, target, columns, 0.2f, 1e-3, 1e-3, nullptr, &tight);
+
+  EXPECT_FALSE(b.held);
+  EXPECT_NEAR(b.kl, expected_kl, 1e-5 * expected_kl);
+  EXPECT_EQ(a.policy_loss, b.policy_loss);
+  EXPECT_TRUE((free.actor.parameters().array() == limited.actor.parameters().array()).all());
+  EXPECT_TRUE((free.critic.parameters().array() == limited.critic.parameters().array()).all());
+  EXPECT_FALSE((free.actor.parameters().array() == before.array()).all());
+  EXPECT_TRUE(c.held);
+  EXPECT_EQ(c.kl, b.kl);
+  EXPECT_TRUE((held.actor.parameters().array() == before.array()).all());
+  EXPECT_TRUE((held.log_std.array() == log_std_before.array()).all());
+  EXPECT_EQ(held.actor_adam.step(), 0u);
+}
+
 TEST(Mlp, ForwardRejectsABatchLargerThanItsBuffers) {
   Mlp net({7, 4, 3}, 2);
   EXPECT_THROW(net.Forward(Eigen::MatrixXf::Zero(7, 3)), std::invalid_argument);
