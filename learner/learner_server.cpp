@@ -67,7 +67,7 @@ std::size_t DeliveryBytesBound(std::uint64_t delivery_steps, std::uint64_t max_s
   if (delivery_steps == 0) return TrajectoryBytesBound(max_steps) + 16;
   return TrajectoryBytesBound(delivery_steps - 1 + max_steps) + static_cast<std::size_t>(delivery_steps) * 136 + 16;
 }
-constexpr std::uint64_t kDeliveryEpisodes = 8;  // delivery_steps = this many of the longest episodes
+constexpr std::uint64_t kDeliveryEpisodes = 16;  // delivery_steps = this many of the longest episodes
 
 void Log(const char* fmt, const std::string& a, const std::string& b = "") {
   std::printf("learner: ");
@@ -256,6 +256,7 @@ class LearnerServer::Impl {
     bool late = false;                       // missed a deadline and has not delivered since
     std::optional<std::uint64_t> declined_version;  // a policy version it refused
     std::uint64_t assignments_sent = 0;      // since its last Welcome
+    std::size_t last_chunk = 0;              // the size of the last Assignment it was sent
   };
 
   // The ZAP handler must be bound before the first handshake, so before the ROUTER binds.
@@ -348,10 +349,10 @@ class LearnerServer::Impl {
   void Assign() {
     if (pending_.empty() || peers_.empty()) return;
     // Guided chunks: half of each worker's fair share of what is left, so that they shrink towards the
-    // end of the batch and no worker is left with a long tail while the others idle. Each worker holds up
-    // to two chunks, so that it never waits for the next one. A worker delivers once per chunk (or per
-    // delivery_steps), so fewer, larger chunks mean fewer messages: with a quarter instead of a half, 2
-    // workers sharing this machine's 2 cores with the learner collected more slowly.
+    // end of the batch and no worker is left with a long tail while the others idle. A worker holds the
+    // chunk it runs and the next one, so that it never waits for work: it gets another once everything
+    // it owes is its last chunk. It delivers once per chunk (or per delivery_steps), so fewer, larger
+    // chunks mean fewer messages.
     const auto chunk = [this] {
       const std::size_t shares = 2 * peers_.size();
       return std::max<std::size_t>(1, (pending_.size() + shares - 1) / shares);
@@ -371,7 +372,7 @@ class LearnerServer::Impl {
             SendAssignment(id, peer, pending_.front(), 1, /*replaces_queue=*/true);
           continue;
         }
-        for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() < 2 * c; c = chunk()) {
+        for (std::size_t c = chunk(); !pending_.empty() && peer.outstanding.size() <= peer.last_chunk; c = chunk()) {
           // The longest run of consecutive indices at the front, up to one chunk.
           const std::uint64_t start = pending_.front();
           std::uint32_t n = 0;
@@ -388,6 +389,7 @@ class LearnerServer::Impl {
   void SendAssignment(const std::string& id, Peer& peer, std::uint64_t first, std::uint32_t count,
                       bool replaces_queue = false) {
     if (peer.outstanding.empty()) peer.owed_since = Clock::now();
+    peer.last_chunk = count;
     for (std::uint32_t i = 0; i < count; ++i) peer.outstanding.push_back(first + i);
     pb::Envelope e;
     auto* a = e.mutable_assignment();
