@@ -69,7 +69,7 @@ ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt199
                       Eigen::MatrixXf(1, kLeafSamples)});
 }
 
-void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
+void ActorCritic::ComputeLeaf(Lane& lane, int leaf, float* g, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
                               const Eigen::Ref<const Eigen::MatrixXf>& action,
                               const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                               const Eigen::Ref<const Eigen::MatrixXf>& advantage,
@@ -95,7 +95,6 @@ void ActorCritic::ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<cons
   }
   if (prox_log_prob)
     for (int j = 0; j < m; ++j) lane.prox_log_prob(0, j) = (*prox_log_prob)(0, picked[j]);
-  float* g = leaf_gradients_.col(leaf).data();
   Eigen::Map<Eigen::VectorXf> log_std_grad(g + actor_size + critic_size, kActionSize);
   log_std_grad.setZero();
 
@@ -144,10 +143,12 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   pool_->ParallelFor(2, [&](unsigned, int k) { k == 0 ? packed_actor_.Pack(actor) : packed_critic_.Pack(critic); });
 
   // The leaves' sum is a fixed binary tree: node (h, k) covers leaves [k 2^h, (k + 1) 2^h), cut at `leaves`, and is
-  // its left half plus its right half, or its left half alone when the right one is empty; its value is kept in
-  // the column of its first leaf, so the root ends in column 0. Thread r computes the leaves [a_r, b_r) in order
-  // and adds up every node inside its range as soon as the node is complete, in its core's cache; the nodes that
-  // span ranges are added afterwards, by parameter slices. Which thread adds a node never changes its value.
+  // its left half plus its right half, or its left half alone when the right one is empty. Thread r computes the
+  // leaves [a_r, b_r) in order onto a stack of subtrees and adds up every node inside its range as soon as the
+  // node is complete (its two halves are then the stack's top two), in its core's cache. The subtrees left go
+  // to leaf_gradients_, each in the column of its first leaf, and the nodes that span ranges are added there
+  // afterwards, by parameter slices, so the root ends in column 0. Which thread adds a node never changes its
+  // value.
   std::optional<GaussianKlOfMeans> kl;
   if (kl_limit) kl.emplace(kl_limit->old_log_std, log_std);
   const int ranges = static_cast<int>(std::min<unsigned>(pool_->threads(), static_cast<unsigned>(leaves)));
@@ -155,16 +156,28 @@ MinibatchStats ActorCritic::TrainMinibatch(const Eigen::Ref<const Eigen::MatrixX
   int height = 0;
   while ((1 << height) < leaves) ++height;
   pool_->ParallelFor(ranges, [&](unsigned t, int r) {
+    Lane& lane = lanes_[t];
+    // At most one subtree per height left of the first aligned node, and one per height of the rest.
+    if (lane.subtrees.rows() != total || lane.subtrees.cols() < 2 * height + 2) lane.subtrees.resize(total, 2 * height + 2);
+    lane.subtree_first.clear();
     const int first = range_begin(r), end = range_begin(r + 1);
     for (int leaf = first; leaf < end; ++leaf) {
-      ComputeLeaf(lanes_[t], leaf, n, obs, action, old_log_prob, advantage, target, columns, clip, prox_log_prob,
-                  kl_limit, kl ? &*kl : nullptr);
+      int top = static_cast<int>(lane.subtree_first.size());
+      lane.subtree_first.push_back(leaf);
+      ComputeLeaf(lane, leaf, lane.subtrees.col(top).data(), n, obs, action, old_log_prob, advantage, target, columns,
+                  clip, prox_log_prob, kl_limit, kl ? &*kl : nullptr);
       for (int h = 1; h <= height; ++h) {
         const int node_first = (leaf >> h) << h, half = 1 << (h - 1);
         if (std::min(node_first + (1 << h), leaves) - 1 != leaf || node_first < first) break;
-        if (node_first + half < leaves) leaf_gradients_.col(node_first) += leaf_gradients_.col(node_first + half);
+        if (node_first + half < leaves) {  // else the node is its left half, already on top
+          lane.subtrees.col(top - 1) += lane.subtrees.col(top);
+          lane.subtree_first.pop_back();
+          --top;
+        }
       }
     }
+    for (std::size_t i = 0; i < lane.subtree_first.size(); ++i)
+      leaf_gradients_.col(lane.subtree_first[i]) = lane.subtrees.col(static_cast<Eigen::Index>(i));
   });
   if (kl_limit) {
     for (int leaf = 0; leaf < leaves; ++leaf) stats.kl += leaf_stats_[leaf].kl;

@@ -94,10 +94,15 @@ class ActorCritic {
     Eigen::MatrixXf prox_log_prob;                       // 1 x leaf (the decoupled loss only)
     Eigen::MatrixXf mean_grad;                           // 3 x leaf
     Eigen::MatrixXf value_grad;                          // 1 x leaf
+    // The thread's completed subtrees of the leaves' sum, a stack (one column each, the first leaf of each in
+    // subtree_first): a few columns that stay in the core's cache, where a column per leaf would not.
+    Eigen::MatrixXf subtrees;
+    std::vector<int> subtree_first;
   };
 
-  // One leaf's passes on `lane`: its gradient into leaf_gradients_.col(leaf), its losses into leaf_stats_.
-  void ComputeLeaf(Lane& lane, int leaf, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
+  // One leaf's passes on `lane`: its gradient into `gradient` (actor, critic, log-std), its losses into
+  // leaf_stats_.
+  void ComputeLeaf(Lane& lane, int leaf, float* gradient, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
                    const Eigen::Ref<const Eigen::MatrixXf>& action,
                    const Eigen::Ref<const Eigen::MatrixXf>& old_log_prob,
                    const Eigen::Ref<const Eigen::MatrixXf>& advantage, const Eigen::Ref<const Eigen::MatrixXf>& target,
