@@ -658,6 +658,13 @@ class FakeLearner {
     (void)socket_.send(zmq::buffer(worker_), zmq::send_flags::sndmore);
     (void)socket_.send(zmq::buffer(e.SerializeAsString()), zmq::send_flags::none);
   }
+  void Assign(std::uint64_t version, std::uint64_t first, std::uint32_t count) {
+    pb::Envelope e;
+    e.mutable_assignment()->set_policy_version(version);
+    e.mutable_assignment()->set_first_episode(first);
+    e.mutable_assignment()->set_episode_count(count);
+    Send(e);
+  }
   // The next message with the wanted body (others are skipped), within `seconds`.
   std::optional<pb::Envelope> Await(pb::Envelope::BodyCase body, double seconds = 20) {
     zmq::pollitem_t items[] = {{socket_.handle(), 0, ZMQ_POLLIN, 0}};
@@ -709,11 +716,7 @@ TEST(DistributedBounds, AWorkerRefusesAbsurdWelcomesAndAssignmentsAndKeepsWorkin
   ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "welcomed as worker 0"); }, 20)) << worker->log();
 
   const auto assign = [&](std::uint64_t version, std::uint64_t first, std::uint32_t count) {
-    pb::Envelope e;
-    e.mutable_assignment()->set_policy_version(version);
-    e.mutable_assignment()->set_first_episode(first);
-    e.mutable_assignment()->set_episode_count(count);
-    fake.Send(e);
+    fake.Assign(version, first, count);
   };
   assign(0, 0, 0xffffffffu);  // 2^32 - 1 episodes
   auto d = fake.Await(pb::Envelope::kDecline);
@@ -774,7 +777,6 @@ TEST(DistributedBounds, AWorkerDeliversPerAssignmentOrPerDeliverySteps) {
   FakeLearner fake;
   auto worker = StartWorker(fake.endpoint(), dir + "/worker.log", {"--id", "w"});
   ASSERT_TRUE(fake.Await(pb::Envelope::kHello));
-  std::uint64_t version = 0;
   const auto welcome = [&](std::uint64_t delivery_steps) {
     pb::Envelope e;
     e.mutable_welcome()->set_worker_index(0);
@@ -783,13 +785,7 @@ TEST(DistributedBounds, AWorkerDeliversPerAssignmentOrPerDeliverySteps) {
     e.mutable_welcome()->set_delivery_steps(delivery_steps);
     fake.Send(e);
   };
-  const auto assign = [&](std::uint64_t first, std::uint32_t count) {
-    pb::Envelope e;
-    e.mutable_assignment()->set_policy_version(version);
-    e.mutable_assignment()->set_first_episode(first);
-    e.mutable_assignment()->set_episode_count(count);
-    fake.Send(e);
-  };
+  const auto assign = [&](std::uint64_t first, std::uint32_t count) { fake.Assign(0, first, count); };
   welcome(2'000'000);
   ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "delivery_steps: 2e+06, expected at most 1000000"); }, 20))
       << worker->log();

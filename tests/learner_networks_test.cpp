@@ -432,6 +432,21 @@ TEST(ActorCritic, MinibatchGradientIsTheGradientOverTheListedColumns) {
   EXPECT_EQ(s.clipped, static_cast<int>(p.clipped));
 }
 
+// A minibatch's inputs drawn at random, with the acting log-probs of `net`'s current policy.
+struct RandomMinibatch {
+  RandomMinibatch(ActorCritic& net, int total, std::mt19937_64& rng)
+      : obs(Gaussian(net.actor.input_size(), total, rng).cast<float>()),
+        action(Gaussian(kActionSize, total, rng, 0.5).cast<float>()),
+        advantage(Gaussian(1, total, rng).cast<float>()),
+        target(Gaussian(1, total, rng).cast<float>()),
+        means(kActionSize, total),
+        old_log_prob(1, total) {
+    net.Means(obs, means);
+    PolicyLogProbs<float>(means, net.log_std, action, old_log_prob);
+  }
+  Eigen::MatrixXf obs, action, advantage, target, means, old_log_prob;
+};
+
 // The minibatch step with proximal log-probs equal to the acting ones takes the plain step, bit for bit; with
 // others it takes another.
 TEST(ActorCritic, DecoupledStepWithTheProximalAtTheActingLogProbsIsThePlainStep) {
@@ -439,13 +454,9 @@ TEST(ActorCritic, DecoupledStepWithTheProximalAtTheActingLogProbsIsThePlainStep)
   const int n_obs = kPaperObservationSize, total = 300;  // 4 leaves of 64 and one of 44
   std::mt19937_64 init_a(5), init_b(5), init_c(5);
   ActorCritic plain(n_obs, -0.5f, init_a, 2), decoupled(n_obs, -0.5f, init_b, 2), other(n_obs, -0.5f, init_c, 2);
-  const Eigen::MatrixXf obs = Gaussian(n_obs, total, rng).cast<float>();
-  const Eigen::MatrixXf action = Gaussian(kActionSize, total, rng, 0.5).cast<float>();
-  const Eigen::MatrixXf advantage = Gaussian(1, total, rng).cast<float>();
-  const Eigen::MatrixXf target = Gaussian(1, total, rng).cast<float>();
-  Eigen::MatrixXf means(kActionSize, total), old_log_prob(1, total);
-  plain.Means(obs, means);
-  PolicyLogProbs<float>(means, plain.log_std, action, old_log_prob);
+  RandomMinibatch in(plain, total, rng);
+  const auto& [obs, action, advantage, target, means, _] = in;
+  Eigen::MatrixXf& old_log_prob = in.old_log_prob;
   std::uniform_real_distribution<float> shift(-0.3f, 0.3f);
   for (int j = 0; j < total; ++j) old_log_prob(0, j) += shift(rng);
   Eigen::MatrixXf prox_log_prob = old_log_prob;
@@ -476,13 +487,8 @@ TEST(ActorCritic, AKlLimitMeasuresTheMinibatchsKlAndHoldsTheStepOverIt) {
   const int n_obs = kPaperObservationSize, total = 300;
   std::mt19937_64 init_a(9), init_b(9), init_c(9);
   ActorCritic free(n_obs, -0.5f, init_a, 2), limited(n_obs, -0.5f, init_b, 2), held(n_obs, -0.5f, init_c, 2);
-  const Eigen::MatrixXf obs = Gaussian(n_obs, total, rng).cast<float>();
-  const Eigen::MatrixXf action = Gaussian(kActionSize, total, rng, 0.5).cast<float>();
-  const Eigen::MatrixXf advantage = Gaussian(1, total, rng).cast<float>();
-  const Eigen::MatrixXf target = Gaussian(1, total, rng).cast<float>();
-  Eigen::MatrixXf means(kActionSize, total), old_log_prob(1, total);
-  free.Means(obs, means);
-  PolicyLogProbs<float>(means, free.log_std, action, old_log_prob);
+  const RandomMinibatch in(free, total, rng);
+  const auto& [obs, action, advantage, target, means, old_log_prob] = in;
   // An old policy some way from the current one.
   const Eigen::MatrixXf old_mean = means + Gaussian(kActionSize, total, rng, 0.2).cast<float>();
   const Eigen::Vector3f old_log_std = free.log_std + Eigen::Vector3f(0.1f, -0.05f, 0.02f);
