@@ -469,8 +469,14 @@ class LearnerServer::Impl {
     }
     if (e.has_delivery()) {
       it->second.last_seen = Clock::now();
+      // A bad episode is logged and answered once per Delivery (a Delivery may hold thousands), and counted each.
+      const std::uint64_t invalid_before = counters_.invalid_trajectories;
       Kept d;
-      for (pb::Trajectory& t : *e.mutable_delivery()->mutable_trajectory()) d += Keep(id, it->second, &t);
+      for (pb::Trajectory& t : *e.mutable_delivery()->mutable_trajectory())
+        d += Keep(id, it->second, &t, /*tell=*/counters_.invalid_trajectories == invalid_before);
+      if (const std::uint64_t more = counters_.invalid_trajectories - invalid_before; more > 1)
+        Log("rejected %s more trajectories in the same delivery from %s [invalid trajectory]", std::to_string(more - 1),
+            name);
       return Delivered(it->second, d);
     }
     ++counters_.malformed;
@@ -543,8 +549,8 @@ class LearnerServer::Impl {
     peer.late = false;
   }
 
-  // Takes *trajectory's contents when it is kept.
-  Kept Keep(const std::string& id, Peer& peer, pb::Trajectory* trajectory) {
+  // Takes *trajectory's contents when it is kept. tell: log and answer a bad one.
+  Kept Keep(const std::string& id, Peer& peer, pb::Trajectory* trajectory, bool tell = true) {
     const pb::Trajectory& t = *trajectory;
     const std::uint64_t current = policy_.policy_version();
     if (t.policy_version() > current || current - t.policy_version() > options_.max_policy_lag) {
@@ -560,8 +566,10 @@ class LearnerServer::Impl {
             ValidatePeerTrajectory(t, config_.ppo(), max_steps_, ObservationSize(config_.observation()));
         !valid.ok()) {
       ++counters_.invalid_trajectories;
-      Log("rejected a trajectory from %s: %s", PeerName(id), valid.message() + " [invalid trajectory]");
-      SendReject(id, pb::INVALID_TRAJECTORY, valid.message());
+      if (tell) {
+        Log("rejected a trajectory from %s: %s", PeerName(id), valid.message() + " [invalid trajectory]");
+        SendReject(id, pb::INVALID_TRAJECTORY, valid.message());
+      }
       return {};  // its episode stays outstanding and is reassigned if the worker dies or is late
     }
     const std::uint64_t k = t.episode_index();

@@ -263,8 +263,8 @@ TEST(DistributedTraining, MalformedMessagesAreRejectedAndCountedAndTheRunComplet
 }
 
 // A peer (a thread here, over real TCP) answers each Assignment with one Delivery of real episodes; the first
-// Delivery also holds a broken copy of its first episode. The broken one is refused alone, with its reason;
-// every real one is kept as it was run.
+// Delivery also holds two broken copies of its first episode. Each broken one is refused and counted, the peer
+// is answered once with the first one's reason, and every real episode is kept as it was run.
 TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnItsOwn) {
   const std::string dir = TempDir("dist_delivery");
   const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
@@ -310,8 +310,11 @@ TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnIts
           if (!broken_sent) {
             pb::Trajectory broken = d.delivery().trajectory(0);
             broken.set_observation(0, std::nanf(""));
+            pb::Trajectory short_one = d.delivery().trajectory(0);
+            short_one.mutable_reward()->RemoveLast();
             *d.mutable_delivery()->mutable_trajectory()->Add() = broken;
             d.mutable_delivery()->mutable_trajectory()->SwapElements(0, d.delivery().trajectory_size() - 1);
+            *d.mutable_delivery()->mutable_trajectory()->Add() = short_one;
             broken_sent = true;
           }
           s.send(zmq::buffer(d.SerializeAsString()));
@@ -330,7 +333,7 @@ TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnIts
   ASSERT_TRUE(complete) << server.counters().BriefReport();
 
   EXPECT_EQ(welcomed_delivery_steps, server.delivery_steps());
-  EXPECT_EQ(server.counters().invalid_trajectories, 1u) << server.counters().BriefReport();
+  EXPECT_EQ(server.counters().invalid_trajectories, 2u) << server.counters().BriefReport();
   ASSERT_EQ(rejects.size(), 1u);
   EXPECT_EQ(rejects[0].reason(), pb::INVALID_TRAJECTORY);
   EXPECT_NE(rejects[0].detail().find("non-finite value in observation"), std::string::npos) << rejects[0].detail();
