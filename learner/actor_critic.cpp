@@ -66,7 +66,7 @@ ActorCritic::ActorCritic(int observation_size, float initial_log_std, std::mt199
                       Eigen::MatrixXf(kActionSize, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
                       Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(1, kLeafSamples),
                       Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(kActionSize, kLeafSamples),
-                      Eigen::MatrixXf(1, kLeafSamples)});
+                      Eigen::MatrixXf(1, kLeafSamples), Eigen::MatrixXf(), std::vector<int>()});
 }
 
 void ActorCritic::ComputeLeaf(Lane& lane, int leaf, float* g, int n, const Eigen::Ref<const Eigen::MatrixXf>& obs,
