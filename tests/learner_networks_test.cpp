@@ -83,6 +83,23 @@ double WorstRelativeError(VecD& params, const VecD& analytic, LossFn loss, int s
   return worst;
 }
 
+// The actor's backpropagated gradient and log_std_grad against finite differences of p.Loss(): a sample of every
+// layer, every parameter of the output layer (where a transposition error would show first), and log-std.
+template <typename Problem>
+void ExpectActorGradientsMatchFiniteDifferences(Problem& p, const VecD& log_std_grad) {
+  const VecD analytic = p.actor.gradients();
+  EXPECT_LT(WorstRelativeError(p.actor.parameters(), analytic, [&] { return p.Loss(); }, 7), 1e-5);
+  const int last = static_cast<int>(p.actor.parameters().size()) - 3 * 64 - 3;
+  VecD tail = p.actor.parameters().tail(3 * 64 + 3);
+  auto tail_loss = [&] {
+    p.actor.parameters().tail(3 * 64 + 3) = tail;
+    return p.Loss();
+  };
+  EXPECT_LT(WorstRelativeError(tail, analytic.segment(last, 3 * 64 + 3), tail_loss, 1), 1e-5);
+  p.actor.parameters().tail(3 * 64 + 3) = tail;
+  EXPECT_LT(WorstRelativeError(p.log_std, log_std_grad, [&] { return p.Loss(); }, 1), 1e-5);
+}
+
 TEST(MlpGradient, PolicyLossGradientMatchesFiniteDifferences) {
   std::mt19937_64 rng(7);
   PolicyProblem p(rng);
@@ -97,18 +114,7 @@ TEST(MlpGradient, PolicyLossGradientMatchesFiniteDifferences) {
   ASSERT_GT(stats.clipped, 0);
   ASSERT_LT(stats.clipped, PolicyProblem::kBatch);
 
-  const VecD analytic = p.actor.gradients();
-  EXPECT_LT(WorstRelativeError(p.actor.parameters(), analytic, [&] { return p.Loss(); }, 7), 1e-5);
-  // Every parameter of the output layer, where a transposition error would show first.
-  const int last = static_cast<int>(p.actor.parameters().size()) - 3 * 64 - 3;
-  VecD tail = p.actor.parameters().tail(3 * 64 + 3);
-  auto tail_loss = [&] {
-    p.actor.parameters().tail(3 * 64 + 3) = tail;
-    return p.Loss();
-  };
-  EXPECT_LT(WorstRelativeError(tail, analytic.segment(last, 3 * 64 + 3), tail_loss, 1), 1e-5);
-  p.actor.parameters().tail(3 * 64 + 3) = tail;
-  EXPECT_LT(WorstRelativeError(p.log_std, log_std_grad, [&] { return p.Loss(); }, 1), 1e-5);
+  ExpectActorGradientsMatchFiniteDifferences(p, log_std_grad);
 }
 
 // The decoupled surrogate: proximal log-probs a little off the behaviour ones (weights pi_prox / pi_behaviour
@@ -144,17 +150,7 @@ TEST(MlpGradient, DecoupledPolicyLossGradientMatchesFiniteDifferences) {
   ASSERT_GT(stats.clipped, 0);
   ASSERT_LT(stats.clipped, PolicyProblem::kBatch);
 
-  const VecD analytic = p.actor.gradients();
-  EXPECT_LT(WorstRelativeError(p.actor.parameters(), analytic, [&] { return p.Loss(); }, 7), 1e-5);
-  const int last = static_cast<int>(p.actor.parameters().size()) - 3 * 64 - 3;
-  VecD tail = p.actor.parameters().tail(3 * 64 + 3);
-  auto tail_loss = [&] {
-    p.actor.parameters().tail(3 * 64 + 3) = tail;
-    return p.Loss();
-  };
-  EXPECT_LT(WorstRelativeError(tail, analytic.segment(last, 3 * 64 + 3), tail_loss, 1), 1e-5);
-  p.actor.parameters().tail(3 * 64 + 3) = tail;
-  EXPECT_LT(WorstRelativeError(p.log_std, log_std_grad, [&] { return p.Loss(); }, 1), 1e-5);
+  ExpectActorGradientsMatchFiniteDifferences(p, log_std_grad);
 }
 
 TEST(MlpGradient, DecoupledPolicyLossIsTheWeightedSurrogateOfTheRatioToTheProximalPolicy) {
