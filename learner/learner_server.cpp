@@ -104,13 +104,14 @@ std::string ServerCounters::BriefReport() const {
   std::snprintf(buf, sizeof buf,
                 "malformed %llu, wrong version %llu, oversized %llu, invalid trajectories %llu, unknown peer %llu, "
                 "stale %llu, unexpected %llu, workers joined %llu, workers dropped %llu, episodes reassigned %llu, "
-                "refused handshakes %llu, out of bounds %llu, declines %llu, backup episodes %llu, duplicates %llu",
+                "refused handshakes %llu, out of bounds %llu, declines %llu, backup episodes %llu, duplicates %llu, "
+                "released episodes %llu",
                 (unsigned long long)malformed, (unsigned long long)wrong_version, (unsigned long long)oversized,
                 (unsigned long long)invalid_trajectories, (unsigned long long)unknown_peer, (unsigned long long)stale,
                 (unsigned long long)unexpected, (unsigned long long)joined, (unsigned long long)dropped_workers,
                 (unsigned long long)reassigned_episodes, (unsigned long long)refused_handshakes,
                 (unsigned long long)out_of_bounds, (unsigned long long)declined, (unsigned long long)backup_episodes,
-                (unsigned long long)duplicates);
+                (unsigned long long)duplicates, (unsigned long long)released_episodes);
   return buf;
 }
 
@@ -194,6 +195,7 @@ class LearnerServer::Impl {
     for (auto& [id, peer] : peers_) {
       peer.owed_since = now;
       peer.outstanding.clear();
+      peer.release_asked = peer.stealing = false;
       Send(id, update_bytes);
     }
     last_heartbeat_ = now;
@@ -251,12 +253,15 @@ class LearnerServer::Impl {
     std::string host;
     std::uint32_t pid = 0;
     Clock::time_point last_seen;
-    std::vector<std::uint64_t> outstanding;  // assigned episodes not yet received, ascending
+    std::vector<std::uint64_t> outstanding;  // assigned episodes not yet received, in the order assigned
     Clock::time_point owed_since;            // since when it owes a delivery (its deadline's start)
     bool late = false;                       // missed a deadline and has not delivered since
     std::optional<std::uint64_t> declined_version;  // a policy version it refused
     std::uint64_t assignments_sent = 0;      // since its last Welcome
     std::size_t last_chunk = 0;              // the size of the last Assignment it was sent
+    bool release_asked = false;              // sent a Release since its last delivery
+    std::string release_for;                 // the worker its released episodes go to
+    bool stealing = false;                   // a Release was sent on its behalf, not yet answered
   };
 
   // The ZAP handler must be bound before the first handshake, so before the ROUTER binds.
@@ -347,7 +352,8 @@ class LearnerServer::Impl {
   }
 
   void Assign() {
-    if (pending_.empty() || peers_.empty()) return;
+    if (peers_.empty()) return;
+    if (pending_.empty()) return AskForReleases(policy_.policy_version());
     // Guided chunks: half of each worker's fair share of what is left, so that they shrink towards the
     // end of the batch and no worker is left with a long tail while the others idle. A worker holds the
     // chunk it runs and the next one, so that it never waits for work: it gets another once everything
@@ -383,6 +389,55 @@ class LearnerServer::Impl {
           SendAssignment(id, peer, start, n);
         }
       }
+    }
+    if (pending_.empty()) AskForReleases(version);
+  }
+
+  // Work stealing at a batch's end: nothing is left to assign, and an on-time worker is on its last chunk
+  // (it would be sent the next one now). The on-time worker that owes the most, if it owes at least two
+  // more, is asked to give back half of what it has not started, and what it gives back (Released) is
+  // assigned to the first. Without it, a worker with a chunk of long episodes finishes the batch alone while
+  // the others idle. A worker is asked at most once between its deliveries.
+  void AskForReleases(std::uint64_t version) {
+    const auto on_time = [&](const Peer& p) { return !p.late && p.declined_version != version; };
+    for (auto& [id, peer] : peers_) {
+      if (!on_time(peer) || peer.stealing || peer.outstanding.size() > peer.last_chunk) continue;
+      std::pair<const std::string, Peer>* donor = nullptr;
+      for (auto& other : peers_) {
+        const Peer& o = other.second;
+        if (&o == &peer || !on_time(o) || o.release_asked || o.outstanding.size() < peer.outstanding.size() + 2)
+          continue;
+        if (!donor || o.outstanding.size() > donor->second.outstanding.size()) donor = &other;
+      }
+      if (!donor) continue;
+      donor->second.release_asked = true;
+      donor->second.release_for = id;
+      peer.stealing = true;
+      pb::Envelope e;
+      e.mutable_release()->set_policy_version(version);
+      Send(donor->first, Serialize(e));
+    }
+  }
+
+  void OnReleased(Peer& peer, const pb::Released& r) {
+    const auto thief = peers_.find(peer.release_for);
+    if (thief != peers_.end()) thief->second.stealing = false;
+    if (r.policy_version() != policy_.policy_version() || r.episode_count() == 0) return;
+    const std::uint64_t lo = r.first_episode();
+    const std::uint64_t hi = lo + std::min(r.episode_count(), std::numeric_limits<std::uint64_t>::max() - lo);
+    std::vector<std::uint64_t> back;  // what it owed of the range (never more), ascending
+    for (std::uint64_t k : peer.outstanding)
+      if (k >= lo && k < hi) back.push_back(k);
+    std::erase_if(peer.outstanding, [&](std::uint64_t k) { return k >= lo && k < hi; });
+    std::sort(back.begin(), back.end());
+    const bool direct = thief != peers_.end() && &thief->second != &peer && !thief->second.late &&
+                        thief->second.declined_version != policy_.policy_version();
+    if (!direct) return Requeue(back, &counters_.released_episodes);
+    counters_.released_episodes += back.size();
+    for (std::size_t i = 0, j = 0; i < back.size(); i = j) {  // each run of consecutive indices, one Assignment
+      for (j = i + 1; j < back.size() && back[j] == back[i] + (j - i); ++j) {
+      }
+      SendAssignment(thief->first, thief->second, back[i], static_cast<std::uint32_t>(j - i));
     }
   }
 
@@ -450,7 +505,8 @@ class LearnerServer::Impl {
     }
     if (e.has_hello()) return OnHello(id, e.hello());
     auto it = peers_.find(id);
-    if (it == peers_.end() && (e.has_trajectory() || e.has_delivery() || e.has_heartbeat() || e.has_decline())) {
+    if (it == peers_.end() &&
+        (e.has_trajectory() || e.has_delivery() || e.has_heartbeat() || e.has_decline() || e.has_released())) {
       ++counters_.unknown_peer;
       SendReject(id, pb::UNKNOWN_PEER, "send Hello first");
       return;
@@ -462,6 +518,10 @@ class LearnerServer::Impl {
     if (e.has_decline()) {
       it->second.last_seen = Clock::now();
       return OnDecline(id, it->second, e.decline());
+    }
+    if (e.has_released()) {
+      it->second.last_seen = Clock::now();
+      return OnReleased(it->second, e.released());
     }
     if (e.has_trajectory()) {
       it->second.last_seen = Clock::now();
@@ -481,7 +541,7 @@ class LearnerServer::Impl {
     }
     ++counters_.malformed;
     Log("rejected a message from %s: %s", name, "no body, or a body only the learner sends [malformed]");
-    SendReject(id, pb::MALFORMED, "expected hello, trajectory, delivery, heartbeat or decline");
+    SendReject(id, pb::MALFORMED, "expected hello, trajectory, delivery, heartbeat, decline or released");
   }
 
   void RejectOutOfBounds(const std::string& id, const std::string& what) {
@@ -516,6 +576,7 @@ class LearnerServer::Impl {
     it->second.last_seen = Clock::now();
     it->second.assignments_sent = 0;
     it->second.declined_version.reset();
+    it->second.release_asked = it->second.stealing = false;
     pb::Envelope e;
     auto* w = e.mutable_welcome();
     w->set_worker_index(it->second.index);
@@ -547,6 +608,7 @@ class LearnerServer::Impl {
     }
     peer.owed_since = now;
     peer.late = false;
+    peer.release_asked = false;
   }
 
   // Takes *trajectory's contents when it is kept. tell: log and answer a bad one.

@@ -61,6 +61,7 @@ struct ServerCounters {
   std::uint64_t reassigned_episodes = 0;   // taken back from dropped, re-joined or declining workers
   std::uint64_t backup_episodes = 0;       // copies handed out because their worker was late
   std::uint64_t duplicates = 0;            // second copies of an episode already received (dropped)
+  std::uint64_t released_episodes = 0;     // given back at a batch's end (Release) and run by an idle worker
   std::uint64_t declined = 0;              // Declines received
   std::uint64_t out_of_bounds = 0;         // Hellos beyond a bound (id or host length, worker count)
   std::uint64_t refused_handshakes = 0; // CURVE clients not authorized (a refused peer keeps retrying)

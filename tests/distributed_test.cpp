@@ -9,6 +9,7 @@
 #include <gtest/gtest.h>
 #include <zmq.hpp>
 
+#include <algorithm>
 #include <cerrno>
 #include <atomic>
 #include <chrono>
@@ -343,6 +344,128 @@ TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnIts
   for (int i = 0; i < count; ++i) {
     pb::Trajectory expected = reference.RunTrainingEpisode(i);
     expected.set_worker(batch[i].worker());  // the learner's number for the peer
+    EXPECT_EQ(batch[i].SerializeAsString(), expected.SerializeAsString()) << "episode " << i;
+  }
+}
+
+// A peer over real TCP that runs its episodes with a real RolloutWorker. One that holds sits on what it is
+// given until its first Release, gives back half of it (from the back of its last range, as a worker does),
+// and from then on runs everything at once; one that does not hold runs each Assignment as it comes, so a
+// Release finds it with nothing to give.
+class ScriptedPeer {
+ public:
+  ScriptedPeer(const std::string& endpoint, const std::string& name, bool hold)
+      : thread_([this, endpoint, name, hold] { Run(endpoint, name, hold); }) {}
+  ~ScriptedPeer() { Stop(); }
+  void Stop() {
+    stop_ = true;
+    if (thread_.joinable()) thread_.join();
+  }
+  // Read after Stop().
+  std::vector<std::uint64_t> ran, released;
+  int releases_asked = 0;
+
+ private:
+  void Run(const std::string& endpoint, const std::string& name, bool hold) {
+    zmq::context_t context;
+    zmq::socket_t s(context, zmq::socket_type::dealer);
+    s.set(zmq::sockopt::routing_id, name);
+    s.set(zmq::sockopt::linger, 0);
+    s.connect(endpoint);
+    const auto send = [&](pb::Envelope e) {
+      e.set_protocol_version(pb::PROTOCOL_V1);
+      s.send(zmq::buffer(e.SerializeAsString()));
+    };
+    pb::Envelope hello;
+    hello.mutable_hello()->set_worker_id(name);
+    send(hello);
+    std::optional<worker::RolloutWorker> rollout;
+    std::vector<std::uint64_t> held;
+    const auto run_held = [&] {
+      pb::Envelope d;
+      for (std::uint64_t k : held) rollout->RunTrainingEpisode(k, d.mutable_delivery()->add_trajectory());
+      ran.insert(ran.end(), held.begin(), held.end());
+      held.clear();
+      if (d.delivery().trajectory_size() > 0) send(d);
+    };
+    zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
+    while (!stop_) {
+      zmq::poll(items, 1, std::chrono::milliseconds(20));
+      zmq::message_t m;
+      while (s.recv(m, zmq::recv_flags::dontwait)) {
+        pb::Envelope e;
+        if (!e.ParseFromArray(m.data(), static_cast<int>(m.size()))) continue;
+        if (e.has_welcome()) {
+          rollout.emplace(e.welcome().config(), 0);
+          (void)rollout->SetPolicy(e.welcome().policy());
+        } else if (e.has_assignment() && rollout) {
+          for (std::uint32_t k = 0; k < e.assignment().episode_count(); ++k)
+            held.push_back(e.assignment().first_episode() + k);
+          if (!hold || releases_asked > 0) run_held();
+        } else if (e.has_release() && rollout) {
+          ++releases_asked;
+          std::size_t run = held.empty() ? 0 : 1;  // the last run of consecutive indices
+          while (run < held.size() && held[held.size() - run - 1] + run == held.back()) ++run;
+          const std::size_t n = std::min(held.size() / 2, run);
+          released.insert(released.end(), held.end() - static_cast<std::ptrdiff_t>(n), held.end());
+          pb::Envelope r;
+          r.mutable_released()->set_policy_version(e.release().policy_version());
+          r.mutable_released()->set_first_episode(n == 0 ? 0 : held[held.size() - n]);
+          r.mutable_released()->set_episode_count(n);
+          held.resize(held.size() - n);
+          send(r);
+          run_held();
+        }
+      }
+    }
+  }
+
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
+
+// Work stealing: a peer sits on its episodes while the other runs dry; the learner asks the first to release
+// some and hands what it gives back to the second. The batch is the same bytes as one run in one place.
+TEST(DistributedTraining, AnIdleWorkerRunsWhatABusyOneReleases) {
+  const std::string dir = TempDir("dist_release");
+  const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
+  const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
+  learner::ServerOptions options;
+  options.bind = "tcp://127.0.0.1:0";
+  options.backup_factor = 0;      // no deadline: only a Release takes the busy peer's episodes elsewhere
+  options.worker_timeout_s = 60;  // the busy peer says nothing until it is asked
+  learner::LearnerServer server(config, options);
+  ScriptedPeer busy(server.endpoint(), "busy", /*hold=*/true);
+  ScriptedPeer idle(server.endpoint(), "idle", /*hold=*/false);
+  ASSERT_EQ(server.WaitForWorkers(policy, 2, 60, nullptr), 2);
+  const int count = static_cast<int>(config.ppo().episodes_per_batch());
+  std::vector<pb::Trajectory> batch;
+  const auto deadline = Clock::now() + std::chrono::seconds(60);
+  const bool complete = server.CollectBatch(policy, 0, count, &batch, [&] { return Clock::now() > deadline; });
+  server.Shutdown("test over");
+  busy.Stop();
+  idle.Stop();
+  ASSERT_TRUE(complete) << server.counters().BriefReport();
+
+  // Asked once: it had delivered nothing before, and owed nothing after.
+  EXPECT_EQ(busy.releases_asked, 1);
+  ASSERT_GE(busy.released.size(), 1u);
+  EXPECT_TRUE(idle.released.empty());  // asked or not, it never had anything waiting
+  EXPECT_EQ(server.counters().released_episodes, busy.released.size()) << server.counters().BriefReport();
+  EXPECT_EQ(server.counters().backup_episodes + server.counters().reassigned_episodes, 0u);
+  EXPECT_EQ(server.counters().duplicates, 0u);
+  std::vector<int> runs(count, 0);
+  for (std::uint64_t k : busy.ran) ++runs[k];
+  for (std::uint64_t k : idle.ran) ++runs[k];
+  for (std::uint64_t k : busy.released)
+    EXPECT_NE(std::find(idle.ran.begin(), idle.ran.end(), k), idle.ran.end()) << "released episode " << k;
+  worker::RolloutWorker reference(config, 0);
+  ASSERT_TRUE(reference.SetPolicy(policy).ok());
+  ASSERT_EQ(batch.size(), static_cast<std::size_t>(count));
+  for (int i = 0; i < count; ++i) {
+    EXPECT_EQ(runs[i], 1) << "episode " << i;
+    pb::Trajectory expected = reference.RunTrainingEpisode(i);
+    expected.set_worker(batch[i].worker());
     EXPECT_EQ(batch[i].SerializeAsString(), expected.SerializeAsString()) << "episode " << i;
   }
 }
@@ -822,6 +945,64 @@ TEST(DistributedBounds, AWorkerDeliversPerAssignmentOrPerDeliverySteps) {
     ASSERT_TRUE(t) << worker->log();
     EXPECT_EQ(t->trajectory().episode_index(), k);
   }
+
+  pb::Envelope shutdown;
+  shutdown.mutable_shutdown()->set_reason("test over");
+  fake.Send(shutdown);
+  EXPECT_EQ(worker->Wait(15), 0) << worker->log();
+}
+
+// A Release is answered with up to half of the episodes not started, from the back of the queue (the last
+// Assignment), and the worker never runs them; with nothing to give, or for another version, it answers none.
+TEST(DistributedBounds, AWorkerAskedToReleaseGivesBackPartOfItsLastAssignmentAndNeverRunsIt) {
+  const std::string dir = TempDir("worker_release");
+  pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
+  config.mutable_ppo()->set_episodes_per_batch(1000);  // room for 4 queued Assignments of 1000
+  const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
+  FakeLearner fake;
+  auto worker = StartWorker(fake.endpoint(), dir + "/worker.log", {"--id", "w"});
+  ASSERT_TRUE(fake.Await(pb::Envelope::kHello));
+  pb::Envelope welcome;
+  welcome.mutable_welcome()->set_worker_index(0);
+  *welcome.mutable_welcome()->mutable_config() = config;
+  *welcome.mutable_welcome()->mutable_policy() = policy;
+  welcome.mutable_welcome()->set_delivery_steps(1'000'000);  // one Delivery per Assignment
+  fake.Send(welcome);
+  const auto release = [&](std::uint64_t version) {
+    pb::Envelope e;
+    e.mutable_release()->set_policy_version(version);
+    fake.Send(e);
+    return fake.Await(pb::Envelope::kReleased);
+  };
+  auto r = release(0);  // nothing queued
+  ASSERT_TRUE(r) << worker->log();
+  EXPECT_EQ(r->released().episode_count(), 0u);
+
+  for (std::uint64_t first : {0u, 1000u, 2000u, 3000u}) fake.Assign(0, first, 1000);
+  r = release(7);  // a version it does not have
+  ASSERT_TRUE(r) << worker->log();
+  EXPECT_EQ(r->released().policy_version(), 7u);
+  EXPECT_EQ(r->released().episode_count(), 0u);
+  r = release(0);
+  ASSERT_TRUE(r) << worker->log();
+  // Half of what it had not started when the Release came, at most the last Assignment: a tail of [3000, 4000).
+  const std::uint64_t given = r->released().episode_count();
+  ASSERT_GE(given, 1u);
+  ASSERT_LE(given, 1000u);
+  EXPECT_EQ(r->released().first_episode() + given, 4000u);
+
+  std::vector<int> runs(4000, 0);
+  for (std::uint64_t seen = 0; seen < 4000 - given;) {
+    const auto d = fake.Await(pb::Envelope::kDelivery);
+    ASSERT_TRUE(d) << seen << " episodes delivered\n" << worker->log();
+    for (const pb::Trajectory& t : d->delivery().trajectory()) {
+      ASSERT_LT(t.episode_index(), 4000u);
+      ++runs[t.episode_index()];
+      ++seen;
+    }
+  }
+  for (std::uint64_t k = 0; k < 4000; ++k) EXPECT_EQ(runs[k], k < 4000 - given ? 1 : 0) << "episode " << k;
+  EXPECT_FALSE(fake.Await(pb::Envelope::kDelivery, 0.5)) << "a released episode was run";
 
   pb::Envelope shutdown;
   shutdown.mutable_shutdown()->set_reason("test over");

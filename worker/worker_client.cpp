@@ -219,6 +219,7 @@ class Client {
         case pb::Envelope::kWelcome: OnWelcome(e.welcome()); break;
         case pb::Envelope::kPolicy: OnPolicy(e.policy().policy()); break;
         case pb::Envelope::kAssignment: OnAssignment(e.assignment()); break;
+        case pb::Envelope::kRelease: OnRelease(e.release().policy_version()); break;
         case pb::Envelope::kHeartbeat: break;
         case pb::Envelope::kShutdown: return 0;
         case pb::Envelope::kReject:
@@ -315,6 +316,25 @@ class Client {
     if (!why.empty()) return decline(why);
     if (a.replaces_queue()) queue_.clear();
     queue_.push_back({a.policy_version(), a.first_episode(), a.episode_count(), a.seed_stream()});
+  }
+
+  // Work stealing: up to half of the episodes not started, from the back of the queue (the last
+  // Assignment), go back to the learner, which hands them to an idle worker.
+  void OnRelease(std::uint64_t version) {
+    pb::Envelope e;
+    auto* r = e.mutable_released();
+    r->set_policy_version(version);
+    if (!queue_.empty() && queue_.back().version == version) {
+      std::uint64_t waiting = 0;
+      for (const Episodes& q : queue_) waiting += q.version == version ? q.count : 0;
+      Episodes& back = queue_.back();
+      const std::uint64_t n = std::min(waiting / 2, back.count);
+      back.count -= n;
+      r->set_first_episode(back.first + back.count);
+      r->set_episode_count(n);
+      if (back.count == 0) queue_.pop_back();  // the one it was running: what it holds goes out, the queue empty
+    }
+    Send(e);
   }
 
   void RunOneEpisode() {
