@@ -18,6 +18,7 @@
 #include <regex>
 #include <set>
 #include <thread>
+#include <tuple>
 
 #include "common/config.h"
 #include "common/curve_keys.h"
@@ -349,8 +350,9 @@ TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnIts
 }
 
 // A peer over real TCP that runs its episodes with a real RolloutWorker. One that holds sits on what it is
-// given until its first Release, gives back half of it (from the back of its last range, as a worker does),
-// and from then on runs everything at once; one that does not hold runs each Assignment as it comes, so a
+// given until its first Release, answers it first with a Released of another version and one whose range
+// overflows, then gives back half of what it holds (from the back of its last range, as a worker does), and
+// from then on runs everything at once; one that does not hold runs each Assignment as it comes, so a
 // Release finds it with nothing to give.
 class ScriptedPeer {
  public:
@@ -403,6 +405,17 @@ class ScriptedPeer {
             held.push_back(e.assignment().first_episode() + k);
           if (!hold || releases_asked > 0) run_held();
         } else if (e.has_release() && rollout) {
+          if (hold && releases_asked == 0) {  // first two that must change nothing: another version, a wild range
+            for (const auto& [version, first, count] :
+                 {std::tuple{e.release().policy_version() + 99, std::uint64_t{0}, std::uint64_t{5}},
+                  std::tuple{e.release().policy_version(), UINT64_MAX - 1, UINT64_MAX}}) {
+              pb::Envelope bogus;
+              bogus.mutable_released()->set_policy_version(version);
+              bogus.mutable_released()->set_first_episode(first);
+              bogus.mutable_released()->set_episode_count(count);
+              send(bogus);
+            }
+          }
           ++releases_asked;
           std::size_t run = held.empty() ? 0 : 1;  // the last run of consecutive indices
           while (run < held.size() && held[held.size() - run - 1] + run == held.back()) ++run;
