@@ -400,22 +400,27 @@ class LearnerServer::Impl {
   // the others idle. A worker is asked at most once between its deliveries.
   void AskForReleases(std::uint64_t version) {
     const auto on_time = [&](const Peer& p) { return !p.late && p.declined_version != version; };
+    // Donors, the most owed first: one pass over them for all the workers that ran dry (a large cluster
+    // comes here with every message at a batch's end).
+    std::vector<std::pair<const std::string, Peer>*> donors;
+    for (auto& p : peers_)
+      if (on_time(p.second) && !p.second.release_asked && p.second.outstanding.size() >= 2) donors.push_back(&p);
+    std::sort(donors.begin(), donors.end(),
+              [](const auto* a, const auto* b) { return a->second.outstanding.size() > b->second.outstanding.size(); });
+    std::size_t next = 0;  // donors before it have been asked
     for (auto& [id, peer] : peers_) {
       if (!on_time(peer) || peer.stealing || peer.outstanding.size() > peer.last_chunk) continue;
-      std::pair<const std::string, Peer>* donor = nullptr;
-      for (auto& other : peers_) {
-        const Peer& o = other.second;
-        if (&o == &peer || !on_time(o) || o.release_asked || o.outstanding.size() < peer.outstanding.size() + 2)
-          continue;
-        if (!donor || o.outstanding.size() > donor->second.outstanding.size()) donor = &other;
-      }
-      if (!donor) continue;
-      donor->second.release_asked = true;
-      donor->second.release_for = id;
+      while (next < donors.size() && donors[next]->second.release_asked) ++next;
+      std::size_t d = next;
+      if (d < donors.size() && &donors[d]->second == &peer) ++d;  // not from itself
+      if (d >= donors.size() || donors[d]->second.outstanding.size() < peer.outstanding.size() + 2) continue;
+      Peer& donor = donors[d]->second;
+      donor.release_asked = true;
+      donor.release_for = id;
       peer.stealing = true;
       pb::Envelope e;
       e.mutable_release()->set_policy_version(version);
-      Send(donor->first, Serialize(e));
+      Send(donors[d]->first, Serialize(e));
     }
   }
 

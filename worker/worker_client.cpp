@@ -332,7 +332,7 @@ class Client {
       back.count -= n;
       r->set_first_episode(back.first + back.count);
       r->set_episode_count(n);
-      if (back.count == 0) queue_.pop_back();  // the one it was running: what it holds goes out, the queue empty
+      if (back.count == 0) queue_.pop_back();  // if it was the one running, what it holds goes out now
     }
     Send(e);
   }
