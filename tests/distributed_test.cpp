@@ -267,6 +267,35 @@ TEST(DistributedTraining, MalformedMessagesAreRejectedAndCountedAndTheRunComplet
 // A peer (a thread here, over real TCP) answers each Assignment with one Delivery of real episodes; the first
 // Delivery also holds two broken copies of its first episode. Each broken one is refused and counted, the peer
 // is answered once with the first one's reason, and every real episode is kept as it was run.
+using SendEnvelope = std::function<void(pb::Envelope)>;
+
+// A peer over real TCP: says Hello as `name`, then hands every Envelope that comes to `handle` (with a way to
+// answer) until `stop`.
+void RunPeer(const std::string& endpoint, const std::string& name, const std::atomic<bool>& stop,
+             const std::function<void(const pb::Envelope&, const SendEnvelope&)>& handle) {
+  zmq::context_t context;
+  zmq::socket_t s(context, zmq::socket_type::dealer);
+  s.set(zmq::sockopt::routing_id, name);
+  s.set(zmq::sockopt::linger, 0);
+  s.connect(endpoint);
+  const SendEnvelope send = [&](pb::Envelope e) {
+    e.set_protocol_version(pb::PROTOCOL_V1);
+    s.send(zmq::buffer(e.SerializeAsString()));
+  };
+  pb::Envelope hello;
+  hello.mutable_hello()->set_worker_id(name);
+  send(hello);
+  zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
+  while (!stop) {
+    zmq::poll(items, 1, std::chrono::milliseconds(20));
+    zmq::message_t m;
+    while (s.recv(m, zmq::recv_flags::dontwait)) {
+      pb::Envelope e;
+      if (e.ParseFromArray(m.data(), static_cast<int>(m.size()))) handle(e, send);
+    }
+  }
+}
+
 TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnItsOwn) {
   const std::string dir = TempDir("dist_delivery");
   const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
@@ -279,50 +308,33 @@ TEST(DistributedTraining, ADeliveryKeepsEachGoodEpisodeAndRefusesEachBadOneOnIts
   std::atomic<bool> stop{false};
   std::uint64_t welcomed_delivery_steps = 0;
   std::vector<pb::Reject> rejects;
+  std::optional<worker::RolloutWorker> rollout;
+  bool broken_sent = false;
   std::thread peer([&] {
-    zmq::context_t context;
-    zmq::socket_t s(context, zmq::socket_type::dealer);
-    s.set(zmq::sockopt::routing_id, std::string("delivering"));
-    s.set(zmq::sockopt::linger, 0);
-    s.connect(server.endpoint());
-    pb::Envelope hello;
-    hello.set_protocol_version(pb::PROTOCOL_V1);
-    hello.mutable_hello()->set_worker_id("delivering");
-    s.send(zmq::buffer(hello.SerializeAsString()));
-    std::optional<worker::RolloutWorker> rollout;
-    bool broken_sent = false;
-    zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
-    while (!stop) {
-      zmq::poll(items, 1, std::chrono::milliseconds(20));
-      zmq::message_t m;
-      while (s.recv(m, zmq::recv_flags::dontwait)) {
-        pb::Envelope e;
-        if (!e.ParseFromArray(m.data(), static_cast<int>(m.size()))) continue;
-        if (e.has_welcome()) {
-          welcomed_delivery_steps = e.welcome().delivery_steps();
-          rollout.emplace(e.welcome().config(), 0);
-          (void)rollout->SetPolicy(e.welcome().policy());
-        } else if (e.has_reject()) {
-          rejects.push_back(e.reject());
-        } else if (e.has_assignment() && rollout) {
-          pb::Envelope d;
-          d.set_protocol_version(pb::PROTOCOL_V1);
-          for (std::uint32_t k = 0; k < e.assignment().episode_count(); ++k)
-            rollout->RunTrainingEpisode(e.assignment().first_episode() + k, d.mutable_delivery()->add_trajectory());
-          if (!broken_sent) {
-            pb::Trajectory broken = d.delivery().trajectory(0);
-            broken.set_observation(0, std::nanf(""));
-            pb::Trajectory short_one = d.delivery().trajectory(0);
-            short_one.mutable_reward()->RemoveLast();
-            *d.mutable_delivery()->mutable_trajectory()->Add() = broken;
-            d.mutable_delivery()->mutable_trajectory()->SwapElements(0, d.delivery().trajectory_size() - 1);
-            *d.mutable_delivery()->mutable_trajectory()->Add() = short_one;
-            broken_sent = true;
-          }
-          s.send(zmq::buffer(d.SerializeAsString()));
+    RunPeer(server.endpoint(), "delivering", stop, [&](const pb::Envelope& e, const SendEnvelope& send) {
+      if (e.has_welcome()) {
+        welcomed_delivery_steps = e.welcome().delivery_steps();
+        rollout.emplace(e.welcome().config(), 0);
+        (void)rollout->SetPolicy(e.welcome().policy());
+      } else if (e.has_reject()) {
+        rejects.push_back(e.reject());
+      } else if (e.has_assignment() && rollout) {
+        pb::Envelope d;
+        for (std::uint32_t k = 0; k < e.assignment().episode_count(); ++k)
+          rollout->RunTrainingEpisode(e.assignment().first_episode() + k, d.mutable_delivery()->add_trajectory());
+        if (!broken_sent) {
+          pb::Trajectory broken = d.delivery().trajectory(0);
+          broken.set_observation(0, std::nanf(""));
+          pb::Trajectory short_one = d.delivery().trajectory(0);
+          short_one.mutable_reward()->RemoveLast();
+          *d.mutable_delivery()->mutable_trajectory()->Add() = broken;
+          d.mutable_delivery()->mutable_trajectory()->SwapElements(0, d.delivery().trajectory_size() - 1);
+          *d.mutable_delivery()->mutable_trajectory()->Add() = short_one;
+          broken_sent = true;
         }
+        send(d);
       }
-    }
+    });
   });
   const int count = static_cast<int>(config.ppo().episodes_per_batch());
   std::vector<pb::Trajectory> batch;
@@ -369,68 +381,49 @@ class ScriptedPeer {
 
  private:
   void Run(const std::string& endpoint, const std::string& name, bool hold) {
-    zmq::context_t context;
-    zmq::socket_t s(context, zmq::socket_type::dealer);
-    s.set(zmq::sockopt::routing_id, name);
-    s.set(zmq::sockopt::linger, 0);
-    s.connect(endpoint);
-    const auto send = [&](pb::Envelope e) {
-      e.set_protocol_version(pb::PROTOCOL_V1);
-      s.send(zmq::buffer(e.SerializeAsString()));
-    };
-    pb::Envelope hello;
-    hello.mutable_hello()->set_worker_id(name);
-    send(hello);
     std::optional<worker::RolloutWorker> rollout;
     std::vector<std::uint64_t> held;
-    const auto run_held = [&] {
-      pb::Envelope d;
-      for (std::uint64_t k : held) rollout->RunTrainingEpisode(k, d.mutable_delivery()->add_trajectory());
-      ran.insert(ran.end(), held.begin(), held.end());
-      held.clear();
-      if (d.delivery().trajectory_size() > 0) send(d);
-    };
-    zmq::pollitem_t items[] = {{s.handle(), 0, ZMQ_POLLIN, 0}};
-    while (!stop_) {
-      zmq::poll(items, 1, std::chrono::milliseconds(20));
-      zmq::message_t m;
-      while (s.recv(m, zmq::recv_flags::dontwait)) {
-        pb::Envelope e;
-        if (!e.ParseFromArray(m.data(), static_cast<int>(m.size()))) continue;
-        if (e.has_welcome()) {
-          rollout.emplace(e.welcome().config(), 0);
-          (void)rollout->SetPolicy(e.welcome().policy());
-        } else if (e.has_assignment() && rollout) {
-          for (std::uint32_t k = 0; k < e.assignment().episode_count(); ++k)
-            held.push_back(e.assignment().first_episode() + k);
-          if (!hold || releases_asked > 0) run_held();
-        } else if (e.has_release() && rollout) {
-          if (hold && releases_asked == 0) {  // first two that must change nothing: another version, a wild range
-            for (const auto& [version, first, count] :
-                 {std::tuple{e.release().policy_version() + 99, std::uint64_t{0}, std::uint64_t{5}},
-                  std::tuple{e.release().policy_version(), UINT64_MAX - 1, UINT64_MAX}}) {
-              pb::Envelope bogus;
-              bogus.mutable_released()->set_policy_version(version);
-              bogus.mutable_released()->set_first_episode(first);
-              bogus.mutable_released()->set_episode_count(count);
-              send(bogus);
-            }
+    RunPeer(endpoint, name, stop_, [&](const pb::Envelope& e, const SendEnvelope& send) {
+      const auto run_held = [&] {
+        pb::Envelope d;
+        for (std::uint64_t k : held) rollout->RunTrainingEpisode(k, d.mutable_delivery()->add_trajectory());
+        ran.insert(ran.end(), held.begin(), held.end());
+        held.clear();
+        if (d.delivery().trajectory_size() > 0) send(d);
+      };
+      if (e.has_welcome()) {
+        rollout.emplace(e.welcome().config(), 0);
+        (void)rollout->SetPolicy(e.welcome().policy());
+      } else if (e.has_assignment() && rollout) {
+        for (std::uint32_t k = 0; k < e.assignment().episode_count(); ++k)
+          held.push_back(e.assignment().first_episode() + k);
+        if (!hold || releases_asked > 0) run_held();
+      } else if (e.has_release() && rollout) {
+        if (hold && releases_asked == 0) {  // first two that must change nothing: another version, a wild range
+          for (const auto& [version, first, count] :
+               {std::tuple{e.release().policy_version() + 99, std::uint64_t{0}, std::uint64_t{5}},
+                std::tuple{e.release().policy_version(), UINT64_MAX - 1, UINT64_MAX}}) {
+            pb::Envelope bogus;
+            bogus.mutable_released()->set_policy_version(version);
+            bogus.mutable_released()->set_first_episode(first);
+            bogus.mutable_released()->set_episode_count(count);
+            send(bogus);
           }
-          ++releases_asked;
-          std::size_t run = held.empty() ? 0 : 1;  // the last run of consecutive indices
-          while (run < held.size() && held[held.size() - run - 1] + run == held.back()) ++run;
-          const std::size_t n = std::min(held.size() / 2, run);
-          released.insert(released.end(), held.end() - static_cast<std::ptrdiff_t>(n), held.end());
-          pb::Envelope r;
-          r.mutable_released()->set_policy_version(e.release().policy_version());
-          r.mutable_released()->set_first_episode(n == 0 ? 0 : held[held.size() - n]);
-          r.mutable_released()->set_episode_count(n);
-          held.resize(held.size() - n);
-          send(r);
-          run_held();
         }
+        ++releases_asked;
+        std::size_t run = held.empty() ? 0 : 1;  // the last run of consecutive indices
+        while (run < held.size() && held[held.size() - run - 1] + run == held.back()) ++run;
+        const std::size_t n = std::min(held.size() / 2, run);
+        released.insert(released.end(), held.end() - static_cast<std::ptrdiff_t>(n), held.end());
+        pb::Envelope r;
+        r.mutable_released()->set_policy_version(e.release().policy_version());
+        r.mutable_released()->set_first_episode(n == 0 ? 0 : held[held.size() - n]);
+        r.mutable_released()->set_episode_count(n);
+        held.resize(held.size() - n);
+        send(r);
+        run_held();
       }
-    }
+    });
   }
 
   std::atomic<bool> stop_{false};
