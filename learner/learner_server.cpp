@@ -10,6 +10,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cmath>
+#include <iterator>
 #include <limits>
 #include <cstdio>
 #include <deque>
@@ -424,16 +425,22 @@ class LearnerServer::Impl {
     }
   }
 
+  // The episodes of [first, first + count) that the worker owes, taken from it: a peer's range is
+  // intersected with what it owes, never expanded.
+  std::vector<std::uint64_t> TakeOwed(Peer& peer, std::uint64_t first, std::uint64_t count) {
+    const std::uint64_t end = first + std::min(count, std::numeric_limits<std::uint64_t>::max() - first);
+    const auto in = [&](std::uint64_t k) { return k >= first && k < end; };
+    std::vector<std::uint64_t> taken;
+    std::copy_if(peer.outstanding.begin(), peer.outstanding.end(), std::back_inserter(taken), in);
+    std::erase_if(peer.outstanding, in);
+    return taken;
+  }
+
   void OnReleased(Peer& peer, const pb::Released& r) {
     const auto thief = peers_.find(peer.release_for);
     if (thief != peers_.end()) thief->second.stealing = false;
     if (r.policy_version() != policy_.policy_version() || r.episode_count() == 0) return;
-    const std::uint64_t lo = r.first_episode();
-    const std::uint64_t hi = lo + std::min(r.episode_count(), std::numeric_limits<std::uint64_t>::max() - lo);
-    std::vector<std::uint64_t> back;  // what it owed of the range (never more), ascending
-    for (std::uint64_t k : peer.outstanding)
-      if (k >= lo && k < hi) back.push_back(k);
-    std::erase_if(peer.outstanding, [&](std::uint64_t k) { return k >= lo && k < hi; });
+    std::vector<std::uint64_t> back = TakeOwed(peer, r.first_episode(), r.episode_count());
     std::sort(back.begin(), back.end());
     const bool direct = thief != peers_.end() && &thief->second != &peer && !thief->second.late &&
                         thief->second.declined_version != policy_.policy_version();
@@ -687,12 +694,8 @@ class LearnerServer::Impl {
       if (d.episode_count() == 0) {
         peer.declined_version = current;
         back.swap(peer.outstanding);
-      } else {  // the range, intersected with what it owes: never expanded
-        const std::uint64_t lo = d.first_episode();
-        const std::uint64_t hi = lo + std::min(d.episode_count(), std::numeric_limits<std::uint64_t>::max() - lo);
-        for (std::uint64_t k : peer.outstanding)
-          if (k >= lo && k < hi) back.push_back(k);
-        std::erase_if(peer.outstanding, [&](std::uint64_t k) { return k >= lo && k < hi; });
+      } else {
+        back = TakeOwed(peer, d.first_episode(), d.episode_count());
       }
     }
     Requeue(back, &counters_.reassigned_episodes);

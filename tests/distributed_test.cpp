@@ -790,6 +790,14 @@ class FakeLearner {
     (void)socket_.send(zmq::buffer(worker_), zmq::send_flags::sndmore);
     (void)socket_.send(zmq::buffer(e.SerializeAsString()), zmq::send_flags::none);
   }
+  void Welcome(const pb::ExperimentConfig& config, const pb::PolicySnapshot& policy, std::uint64_t delivery_steps) {
+    pb::Envelope e;
+    e.mutable_welcome()->set_worker_index(0);
+    *e.mutable_welcome()->mutable_config() = config;
+    *e.mutable_welcome()->mutable_policy() = policy;
+    e.mutable_welcome()->set_delivery_steps(delivery_steps);
+    Send(e);
+  }
   void Assign(std::uint64_t version, std::uint64_t first, std::uint32_t count) {
     pb::Envelope e;
     e.mutable_assignment()->set_policy_version(version);
@@ -909,14 +917,7 @@ TEST(DistributedBounds, AWorkerDeliversPerAssignmentOrPerDeliverySteps) {
   FakeLearner fake;
   auto worker = StartWorker(fake.endpoint(), dir + "/worker.log", {"--id", "w"});
   ASSERT_TRUE(fake.Await(pb::Envelope::kHello));
-  const auto welcome = [&](std::uint64_t delivery_steps) {
-    pb::Envelope e;
-    e.mutable_welcome()->set_worker_index(0);
-    *e.mutable_welcome()->mutable_config() = config;
-    *e.mutable_welcome()->mutable_policy() = policy;
-    e.mutable_welcome()->set_delivery_steps(delivery_steps);
-    fake.Send(e);
-  };
+  const auto welcome = [&](std::uint64_t delivery_steps) { fake.Welcome(config, policy, delivery_steps); };
   const auto assign = [&](std::uint64_t first, std::uint32_t count) { fake.Assign(0, first, count); };
   welcome(2'000'000);
   ASSERT_TRUE(WaitFor([&] { return LogHas(*worker, "delivery_steps: 2e+06, expected at most 1000000"); }, 20))
@@ -968,12 +969,7 @@ TEST(DistributedBounds, AWorkerAskedToReleaseGivesBackPartOfItsLastAssignmentAnd
   FakeLearner fake;
   auto worker = StartWorker(fake.endpoint(), dir + "/worker.log", {"--id", "w"});
   ASSERT_TRUE(fake.Await(pb::Envelope::kHello));
-  pb::Envelope welcome;
-  welcome.mutable_welcome()->set_worker_index(0);
-  *welcome.mutable_welcome()->mutable_config() = config;
-  *welcome.mutable_welcome()->mutable_policy() = policy;
-  welcome.mutable_welcome()->set_delivery_steps(1'000'000);  // one Delivery per Assignment
-  fake.Send(welcome);
+  fake.Welcome(config, policy, 1'000'000);  // one Delivery per Assignment
   const auto release = [&](std::uint64_t version) {
     pb::Envelope e;
     e.mutable_release()->set_policy_version(version);
