@@ -3,7 +3,7 @@
 // batch and writes the same run folder as `zerog train` (learner/training_session.h); run again with the same
 // command it resumes from the folder's checkpoint, and the workers re-join by themselves.
 //
-//   zerog-learner --config FILE --bind tcp://*:PORT --out DIR [--episodes N] [--seed S]
+//   zerog-learner --config FILE (--bind tcp://*:PORT | --local-workers N) --out DIR [--episodes N] [--seed S]
 //                 [--worker-timeout SECONDS] [--max-lag VERSIONS] [--max-message-mib MIB] [--max-workers N]
 //                 [--backup-factor F] [--threads T] [--ready-fd FD] [--curve-secret FILE --curve-authorized DIR_OR_FILE]
 //                 [--wait-workers N [--wait-timeout SECONDS]] [--calibration FILE]
@@ -16,6 +16,10 @@
 // time per step) + 0.25 s is late and its episodes are also run elsewhere, first copy wins (default 2; 0: off).
 //
 // --calibration: a zerog sysid calibration applied to the config (common/sysid/calibration.h), as zerog train does.
+//
+// --local-workers: N workers on this host (zerog-worker --attach NAME) take their episodes from a shared-memory
+// batch (learner/local_workers.h) in place of a socket; the options that set the socket are refused. --ready-fd
+// then gets the region's NAME.
 //
 // --ready-fd: once bound, the endpoint (with the port ZeroMQ chose for :0) is written to FD as one line and
 // FD is closed; `zerog train --workers N` uses it. SIGINT/SIGTERM: the workers are told to shut down and
@@ -45,20 +49,76 @@
 #include "common/curve_keys.h"
 #include "deploy/ground/policy_push.h"
 #include "learner/learner_server.h"
+#include "learner/local_workers.h"
 #include "learner/training_session.h"
 
 namespace {
 
 
+using zerog::cli::UsageError;
+
+// Writes `line` to --ready-fd's descriptor and closes it, when asked.
+void SayReady(const zerog::cli::Args& args, const std::string& what) {
+  if (const auto fd = args.Get("ready-fd")) {
+    const int n = static_cast<int>(args.GetUint("ready-fd", 0));
+    const std::string line = what + "\n";
+    if (write(n, line.data(), line.size()) != static_cast<ssize_t>(line.size()))
+      std::fprintf(stderr, "zerog-learner: cannot write to --ready-fd %s\n", fd->c_str());
+    close(n);
+  }
+}
+
+unsigned UpdateThreads(const zerog::cli::Args& args) {
+  const unsigned threads =
+      static_cast<unsigned>(args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
+  if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
+  return threads;
+}
+
+// --local-workers N: the session's batches from a shared-memory region.
+int RunWithLocalWorkers(const zerog::cli::Args& args, const zerog::pb::ExperimentConfig& config) {
+  for (const char* socket_option : {"bind", "worker-timeout", "max-lag", "max-message-mib", "max-workers",
+                                    "backup-factor", "curve-secret", "curve-authorized"})
+    if (args.Get(socket_option))
+      throw UsageError(std::string("--") + socket_option + " and --local-workers: choose one (--" + socket_option +
+                       " sets the socket that local workers do not use)");
+  const std::uint64_t workers = args.GetUint("local-workers", 0);
+  if (workers < 1 || workers > 256) throw UsageError("--local-workers: " + std::to_string(workers) + ", expected 1..256");
+  const unsigned threads = UpdateThreads(args);
+  zerog::learner::TrainingSession session(args.Require("out"), config, threads);
+  zerog::ground::PolicyPublication publication(args,
+                                               (std::filesystem::path(args.Require("out")) / "policy.pb").string());
+  zerog::learner::LocalWorkers local(session.config(), session.policy(), static_cast<unsigned>(workers),
+                                     zerog::cli::StopRequested);
+  std::printf("learner: shared batch %s for %llu local workers\n", local.name().c_str(),
+              static_cast<unsigned long long>(workers));
+  std::fflush(stdout);
+  SayReady(args, local.name());
+  if (const int wanted = static_cast<int>(args.GetUint("wait-workers", 0)); wanted > 0) {
+    const int joined = local.WaitForWorkers(wanted, args.GetSeconds("wait-timeout", 60));
+    std::printf("learner: %d of %d workers joined%s\n", joined, wanted, joined < wanted ? " before the timeout" : "");
+  }
+  const bool complete = session.Run(local);  // on an exception too, the destructor tells the workers to exit
+  local.Shutdown();
+  if (!complete) {
+    std::printf("learner: stopped by a signal at update %llu; counters: %s\n",
+                static_cast<unsigned long long>(session.learner().update_count()),
+                local.counters().BriefReport().c_str());
+    return 130;
+  }
+  std::printf("learner: counters: %s\n", local.counters().BriefReport().c_str());
+  return publication.Finish();
+}
+
 int Run(const std::vector<std::string>& argv) {
-  using zerog::cli::UsageError;
   std::set<std::string> names = {"bind", "out", "worker-timeout", "max-lag", "max-message-mib", "max-workers",
                                  "backup-factor", "threads", "ready-fd", "curve-secret", "curve-authorized",
-                                 "wait-workers", "wait-timeout"};
+                                 "wait-workers", "wait-timeout", "local-workers"};
   names.insert(zerog::learner::kRunConfigOptionNames.begin(), zerog::learner::kRunConfigOptionNames.end());
   names.insert(zerog::ground::kPublishOptionNames.begin(), zerog::ground::kPublishOptionNames.end());
   const zerog::cli::Args args(argv, names, zerog::ground::kPublishSwitchNames);
   const zerog::pb::ExperimentConfig config = zerog::learner::RunConfigFromArgs(args);
+  if (args.Get("local-workers")) return RunWithLocalWorkers(args, config);
 
   zerog::learner::ServerOptions options;
   options.bind = args.Require("bind");
@@ -98,9 +158,7 @@ int Run(const std::vector<std::string>& argv) {
   if (const zerog::Status s = options.IsValid(); !s.ok()) throw UsageError(s.message());
   // The PPO update and the evaluation; the workers wait for the update (on-policy), so their cores are free
   // (with ppo.overlap_collection they collect the next batch meanwhile).
-  const unsigned threads =
-      static_cast<unsigned>(args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
-  if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
+  const unsigned threads = UpdateThreads(args);
 
   zerog::learner::TrainingSession session(args.Require("out"), config, threads);
   zerog::ground::PolicyPublication publication(args,
@@ -110,13 +168,7 @@ int Run(const std::vector<std::string>& argv) {
               secret ? (" (CURVE, " + std::to_string(options.curve_authorized.size()) + " authorized worker keys)").c_str()
                      : "");
   std::fflush(stdout);
-  if (const auto fd = args.Get("ready-fd")) {
-    const int n = static_cast<int>(args.GetUint("ready-fd", 0));
-    const std::string line = server.endpoint() + "\n";
-    if (write(n, line.data(), line.size()) != static_cast<ssize_t>(line.size()))
-      std::fprintf(stderr, "zerog-learner: cannot write the endpoint to --ready-fd %s\n", fd->c_str());
-    close(n);
-  }
+  SayReady(args, server.endpoint());
 
   if (const int wanted = static_cast<int>(args.GetUint("wait-workers", 0)); wanted > 0) {
     const int joined = server.WaitForWorkers(session.policy(), wanted, args.GetSeconds("wait-timeout", 60),

@@ -52,13 +52,6 @@ constexpr std::size_t kMaxMessageBytes = std::size_t{1024} << 20;
 constexpr std::size_t kQueueBytesPerPeer = 16u << 20;
 constexpr std::size_t kStepSamples = 64;  // deliveries the step time's median is taken over
 
-// Steps of the longest training episode, as EpisodeRunner counts them; 0 when the config has none.
-std::uint64_t TrainingStepLimit(const pb::ExperimentConfig& config) {
-  const double steps = config.success().train_time_limit_s() / config.control_period_s();
-  if (!std::isfinite(steps) || steps < 0.5) return 0;
-  return steps > 1e18 ? std::numeric_limits<std::uint64_t>::max() : static_cast<std::uint64_t>(std::llround(steps));
-}
-
 // A serialized Trajectory of `steps` steps: 12 floats per step in packed fields, and the scalars.
 std::size_t TrajectoryBytesBound(std::uint64_t steps) { return static_cast<std::size_t>(steps) * 48 + 128; }
 
@@ -114,6 +107,12 @@ std::string ServerCounters::BriefReport() const {
                 (unsigned long long)out_of_bounds, (unsigned long long)declined, (unsigned long long)backup_episodes,
                 (unsigned long long)duplicates, (unsigned long long)released_episodes);
   return buf;
+}
+
+std::uint64_t TrainingStepLimit(const pb::ExperimentConfig& config) {
+  const double steps = config.success().train_time_limit_s() / config.control_period_s();
+  if (!std::isfinite(steps) || steps < 0.5) return 0;
+  return steps > 1e18 ? std::numeric_limits<std::uint64_t>::max() : static_cast<std::uint64_t>(std::llround(steps));
 }
 
 Status ValidatePeerTrajectory(const pb::Trajectory& t, const pb::PpoParams& params, std::uint64_t max_steps,

@@ -68,6 +68,9 @@ struct ServerCounters {
   std::string BriefReport() const;      // "malformed 1, wrong version 1, ..."
 };
 
+// Steps of the longest training episode, as EpisodeRunner counts them; 0 when the config has none.
+std::uint64_t TrainingStepLimit(const pb::ExperimentConfig& config);
+
 // A worker's episode as the learner takes it: at most the training time limit's steps (max_steps =
 // success.train_time_limit_s / control_period_s), then ValidateTrajectory's shapes and finite values.
 Status ValidatePeerTrajectory(const pb::Trajectory& trajectory, const pb::PpoParams& params, std::uint64_t max_steps,

@@ -56,6 +56,14 @@ bool AllFinite(const Range& values) {
   return true;
 }
 
+// The floats without a branch per value, so that it vectorizes (every batch passes through it): a float is finite unless its
+// exponent bits are all ones.
+bool AllFinite(const google::protobuf::RepeatedField<float>& values) {
+  std::uint32_t non_finite = 0;
+  for (const float v : values) non_finite |= (std::bit_cast<std::uint32_t>(v) & 0x7f800000u) == 0x7f800000u;
+  return non_finite == 0;
+}
+
 Eigen::VectorXf ToVector(const google::protobuf::RepeatedField<float>& values) {
   return Eigen::Map<const Eigen::VectorXf>(values.data(), values.size());
 }

@@ -500,25 +500,46 @@ TEST(DistributedTraining, RestartedLearnerResumesFromItsCheckpointAndWorkersRejo
   EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
 }
 
-// Pids of the workers the learner saw join, from its "joined (... pid N ...)" lines.
+// Pids of the workers the learner saw join, from its "joined (... pid N ...)" lines (over TCP) or its "local worker
+// K joined (pid N)" lines (over shared memory).
 std::set<pid_t> WorkerPids(const std::string& log) {
   std::set<pid_t> pids;
-  const std::regex re("joined \\(index [0-9]+, host \\S+, pid ([0-9]+)");
+  const std::regex re("joined \\((index [0-9]+, host \\S+, )?pid ([0-9]+)");
   for (auto it = std::sregex_iterator(log.begin(), log.end(), re); it != std::sregex_iterator(); ++it)
-    pids.insert(std::stoi((*it)[1]));
+    pids.insert(std::stoi((*it)[2]));
   return pids;
 }
 
-TEST(DistributedTraining, ZerogTrainWithWorkersLeavesNoProcessBehind) {
+TEST(DistributedTraining, ZerogTrainWithWorkersLeavesNoProcessBehindOverEitherTransport) {
   const std::string dir = TempDir("dist_cli");
   const std::string config = TinyConfig(dir);
-  const auto r = testing::Zerog("train --config " + config + " --out " + dir + "/run --episodes 30 --workers 2");
-  ASSERT_EQ(r.code, 0) << r.out;
-  EXPECT_NE(r.out.find("update    3  episodes     30/30"), std::string::npos) << r.out;
-  const auto pids = WorkerPids(r.out);
-  EXPECT_EQ(pids.size(), 2u) << r.out;
-  for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
-  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), InProcessChecksum(dir, config, 30));
+  const std::uint64_t reference = InProcessChecksum(dir, config, 30);
+  for (const std::string transport : {"shared-memory", "tcp"}) {
+    const auto r = testing::Zerog("train --config " + config + " --out " + dir + "/" + transport +
+                                  " --episodes 30 --workers 2 --transport " + transport);
+    ASSERT_EQ(r.code, 0) << r.out;
+    EXPECT_NE(r.out.find("update    3  episodes     30/30"), std::string::npos) << r.out;
+    EXPECT_NE(r.out.find(transport == "tcp" ? "rollout workers over tcp://" : "2 local workers over shared memory"),
+              std::string::npos)
+        << r.out;
+    const auto pids = WorkerPids(r.out);
+    EXPECT_EQ(pids.size(), 2u) << r.out;
+    for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
+    EXPECT_EQ(Checksum(dir + "/" + transport + "/last_policy.pb"), reference) << transport;
+  }
+  std::smatch m;
+  const std::string log = testing::Zerog("train --config " + config + " --out " + dir + "/again --episodes 10 "
+                                         "--workers 1").out;
+  ASSERT_TRUE(std::regex_search(log, m, std::regex("shared memory (/zerog-[0-9a-f-]+)"))) << log;
+  EXPECT_NE(access(("/dev/shm" + std::string(m[1])).c_str(), F_OK), 0) << "left " << m[1];
+  for (const auto& [args, expected] : std::vector<std::pair<std::string, std::string>>{
+           {"--workers 2 --transport udp", "--transport: 'udp', expected shared-memory or tcp"},
+           {"--workers 2 --transport shared-memory --curve-dir " + dir, "--curve-dir and --transport shared-memory"},
+           {"--threads 2 --transport tcp", "--transport: only with --workers"}}) {
+    const auto r = testing::Zerog("train --config " + config + " --out " + dir + "/bad " + args);
+    EXPECT_EQ(r.code, 2) << args << ": " << r.out;
+    EXPECT_NE(r.out.find(expected), std::string::npos) << args << ": " << r.out;
+  }
 }
 
 TEST(DistributedTraining, ZerogTrainStopsEveryProcessOnSigterm) {

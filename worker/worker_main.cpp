@@ -3,6 +3,10 @@
 //
 //   zerog-worker --connect tcp://HOST:PORT [--id NAME] [--learner-timeout SECONDS] [--give-up SECONDS]
 //                [--curve-server-pub FILE --curve-secret FILE --curve-public FILE]
+//   zerog-worker --attach NAME
+//
+// --attach: a worker on the learner's host, taking its episodes from the learner's shared-memory batch NAME
+// (zerog-learner --local-workers, worker/local_worker.h); it ends when the learner's process does.
 //
 // --curve-*: CURVE authentication and encryption (common/curve_keys.h for the files): the learner's public
 // key and this worker's keypair, whose public key the learner must list in its --curve-authorized.
@@ -20,6 +24,7 @@
 
 #include "common/curve_keys.h"
 #include "common/args.h"
+#include "worker/local_worker.h"
 #include "worker/worker_client.h"
 
 namespace {
@@ -27,7 +32,15 @@ namespace {
 
 int Run(const std::vector<std::string>& argv) {
   const zerog::cli::Args args(argv, {"connect", "id", "learner-timeout", "give-up", "curve-server-pub", "curve-secret",
-                                          "curve-public"}, {});
+                                          "curve-public", "attach"}, {});
+  if (const auto name = args.Get("attach")) {
+    for (const char* other : {"connect", "id", "learner-timeout", "give-up", "curve-server-pub", "curve-secret",
+                              "curve-public"})
+      if (args.Get(other))
+        throw zerog::cli::UsageError(std::string("--attach and --") + other + ": choose one (--" + other +
+                                     " is for a worker that connects over ZeroMQ)");
+    return zerog::worker::RunLocalWorker(*name, zerog::cli::StopRequested).exit_code;
+  }
   zerog::worker::ClientOptions options;
   options.connect = args.Require("connect");
   options.worker_id = args.GetOr("id", "");

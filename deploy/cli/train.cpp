@@ -1,8 +1,9 @@
 // zerog train: the paper's protocol. In one process (default): rollout threads run episodes with the current
 // policy (batches of ppo.episodes_per_batch), the learner updates on each batch, deterministic evaluations
 // keep the best policy. With --workers N: the same run as processes, one zerog-learner and N zerog-worker
-// on this machine talking over ZeroMQ (protos/distributed.proto); the result is the same policy. --curve-dir DIR
-// (written by zerog keygen) turns on CURVE between them.
+// on this machine; the result is the same policy. They share each batch in shared memory (learner/local_workers.h)
+// unless --transport tcp, which runs them over ZeroMQ (protos/distributed.proto) as on a cluster. --curve-dir DIR
+// (written by zerog keygen) turns on CURVE between them, over tcp.
 //
 // Run folder (learner/training_session.h): config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb
 // (best by deterministic evaluation), last_policy.pb, reward.png.
@@ -11,6 +12,7 @@
 #include <fcntl.h>
 #include <poll.h>
 #include <signal.h>
+#include <sys/mman.h>
 #include <sys/prctl.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -153,7 +155,7 @@ bool StopPending() {
   return sigismember(&pending, SIGINT) || sigismember(&pending, SIGTERM);
 }
 
-int TrainWithWorkers(const Args& args, unsigned workers) {
+int TrainWithWorkers(const Args& args, unsigned workers, bool shared_memory) {
   const fs::path dir = ToolDir();
   const std::string learner_bin = (dir / "zerog-learner").string(), worker_bin = (dir / "zerog-worker").string();
   for (const auto& bin : {learner_bin, worker_bin})
@@ -171,8 +173,9 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   int ready[2];
   if (pipe(ready) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
   fcntl(ready[0], F_SETFD, FD_CLOEXEC);  // only the learner gets the write end
-  std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out",
-                                           out, "--bind", "tcp://127.0.0.1:0",
+  std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out", out,
+                                           shared_memory ? "--local-workers" : "--bind",
+                                           shared_memory ? std::to_string(workers) : "tcp://127.0.0.1:0",
                                            "--ready-fd", std::to_string(ready[1]),
                                            // The first batch starts with every worker (they start in ms).
                                            "--wait-workers", std::to_string(workers),
@@ -196,7 +199,8 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
   const pid_t learner_pid = children.learner;
   close(ready[1]);
 
-  // The learner writes its endpoint once bound, or closes the pipe by dying (the deadline only guards a hang).
+  // The learner writes its endpoint (or region) once bound, or closes the pipe by dying (the deadline only guards a
+  // hang).
   std::string endpoint;
   pollfd p{ready[0], POLLIN, 0};
   const auto deadline = Clock::now() + std::chrono::seconds(120);
@@ -221,12 +225,12 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
     return kTrainChildDied;
   }
   endpoint.resize(endpoint.find('\n'));
-  std::vector<std::string> worker_argv = {worker_bin, "--connect", endpoint};
+  std::vector<std::string> worker_argv = {worker_bin, shared_memory ? "--attach" : "--connect", endpoint};
   worker_argv.insert(worker_argv.end(), worker_curve.begin(), worker_curve.end());
   std::string pids;
   for (unsigned i = 0; i < workers; ++i) {
     children.workers.emplace_back(Spawn(worker_argv, original), i + 1);
-    pids += " " + std::to_string(children.workers.back().first);
+    pids.append(" ").append(std::to_string(children.workers.back().first));
   }
   std::printf("zerog train: learner pid %d, workers 1..%u pid%s\n", learner_pid, workers, pids.c_str());
   std::fflush(stdout);
@@ -263,6 +267,8 @@ int TrainWithWorkers(const Args& args, unsigned workers) {
     }
   }
   sigprocmask(SIG_SETMASK, &original, nullptr);
+  // A learner that did not end by itself leaves its region's name (it unlinks it once its workers joined).
+  if (shared_memory) shm_unlink(endpoint.c_str());
   return code;
 }
 
@@ -271,9 +277,16 @@ int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
     const std::uint64_t workers = args.GetUint("workers", 0);
     if (workers < 1 || workers > 256) throw UsageError("--workers: expected 1..256");
     if (args.Get("threads")) throw UsageError("--threads and --workers: choose one");
-    return TrainWithWorkers(args, static_cast<unsigned>(workers));
+    // CURVE secures a socket: with --curve-dir the workers connect over TCP.
+    const std::string transport = args.GetOr("transport", args.Get("curve-dir") ? "tcp" : "shared-memory");
+    if (transport != "shared-memory" && transport != "tcp")
+      throw UsageError("--transport: '" + transport + "', expected shared-memory or tcp");
+    if (transport == "shared-memory" && args.Get("curve-dir"))
+      throw UsageError("--curve-dir and --transport shared-memory: choose one (CURVE is for --transport tcp)");
+    return TrainWithWorkers(args, static_cast<unsigned>(workers), transport == "shared-memory");
   }
   if (args.Get("curve-dir")) throw UsageError("--curve-dir: only with --workers");
+  if (args.Get("transport")) throw UsageError("--transport: only with --workers");
   const unsigned threads = static_cast<unsigned>(
       args.GetUint("threads", std::max(1u, std::thread::hardware_concurrency())));
   if (threads < 1 || threads > 256) throw UsageError("--threads: expected 1..256");
@@ -283,7 +296,7 @@ int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
 }  // namespace
 
 int Train(const std::vector<std::string>& argv) {
-  std::set<std::string> names = {"out", "threads", "workers", "curve-dir"};
+  std::set<std::string> names = {"out", "threads", "workers", "curve-dir", "transport"};
   names.insert(learner::kRunConfigOptionNames.begin(), learner::kRunConfigOptionNames.end());
   names.insert(ground::kPublishOptionNames.begin(), ground::kPublishOptionNames.end());
   const Args args(argv, names, ground::kPublishSwitchNames);
