@@ -1,21 +1,25 @@
 #!/bin/bash
-# One set of the README's "Training speed" measurements: BM_FmaPeak, then PAIRS alternating paper runs in one
-# process and with --workers 2, then BM_FmaPeak again, and a byte check of every run's policy against the first.
+# One set of the README's "Training speed" measurements: BM_FmaPeak, then PAIRS rounds of paper runs in one
+# process, with --workers 2 (shared memory) and with --workers 2 --transport tcp, then BM_FmaPeak again, and a byte
+# check of every run's policy against the first.
 #   docs/speed_set.sh [PAIRS (5)] [RUN_DIR (/tmp/zerog_speed)]      from the repository root, after make build
+#   MODES="in-process workers" docs/speed_set.sh ...                  a subset of in-process, workers, workers-tcp
 set -u
 pairs=${1:-5}
 dir=${2:-/tmp/zerog_speed}
+modes=${MODES:-in-process workers workers-tcp}
 peak() {
   build/zerog-bench --benchmark_filter='BM_FmaPeak' --benchmark_repetitions=3 --benchmark_report_aggregates_only=true \
     2>&1 | grep median
 }
 echo "== $(date -u +%FT%TZ) peak before"; peak
 for i in $(seq 1 "$pairs"); do
-  for mode in in-process workers; do
+  for mode in $modes; do
     out="$dir/${mode}_$i"
     rm -rf "$out"
     extra=()
     [ "$mode" = workers ] && extra=(--workers 2)
+    [ "$mode" = workers-tcp ] && extra=(--workers 2 --transport tcp)
     start=$(date +%s.%N)
     build/zerog train --config deploy/configs/paper.pbtxt --out "$out" "${extra[@]}" 2>&1 | grep -E '^time' |
       sed "s/^/$mode $i: /"
@@ -24,7 +28,7 @@ for i in $(seq 1 "$pairs"); do
 done
 echo "== $(date -u +%FT%TZ) peak after"; peak
 for i in $(seq 1 "$pairs"); do
-  for mode in in-process workers; do
+  for mode in $modes; do
     cmp -s "$dir/in-process_1/last_policy.pb" "$dir/${mode}_$i/last_policy.pb" || echo "DIFFERENT: $mode $i"
   done
 done

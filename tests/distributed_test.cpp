@@ -542,6 +542,36 @@ TEST(DistributedTraining, ZerogTrainWithWorkersLeavesNoProcessBehindOverEitherTr
   }
 }
 
+// A worker killed in the middle of a run over shared memory: the run goes on with the other one and ends with the
+// policy of the run in one process.
+TEST(DistributedTraining, ZerogTrainOverSharedMemoryGoesOnWhenAWorkerIsKilled) {
+  const std::string dir = TempDir("dist_shm_kill");
+  const std::string config = TinyConfig(dir);
+  const int episodes = 300;
+  const std::uint64_t reference = InProcessChecksum(dir, config, episodes);
+  Process train({ZEROG_CLI, "train", "--config", config, "--out", dir + "/run", "--episodes",
+                 std::to_string(episodes), "--workers", "2"},
+                dir + "/train.log");
+  ASSERT_TRUE(WaitFor([&] { return LogHas(train, "update    2 "); }, 60)) << train.log();
+  const auto pids = WorkerPids(train.log());
+  ASSERT_EQ(pids.size(), 2u) << train.log();
+  const pid_t victim = *pids.begin();
+  ASSERT_EQ(kill(victim, SIGKILL), 0);
+  const auto code = train.Wait(120);
+  ASSERT_TRUE(code.has_value()) << train.log();
+  const std::string log = train.log();
+  EXPECT_EQ(*code, 0) << log;
+  EXPECT_NE(log.find("(pid " + std::to_string(victim) + ") was killed by signal 9 (Killed); 1 worker left, the "
+                     "episodes it left are run again"),
+            std::string::npos)
+      << log;
+  EXPECT_NE(log.find("(pid " + std::to_string(victim) + ") ended"), std::string::npos) << log;  // the learner's line
+  EXPECT_NE(log.find("update   30  episodes    300/300"), std::string::npos) << log;
+  EXPECT_NE(log.find("ended 1,"), std::string::npos) << log;
+  for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;
+  EXPECT_EQ(Checksum(dir + "/run/last_policy.pb"), reference);
+}
+
 TEST(DistributedTraining, ZerogTrainStopsEveryProcessOnSigterm) {
   const std::string dir = TempDir("dist_sigterm");
   Process train({ZEROG_CLI, "train", "--config", TinyConfig(dir), "--out", dir + "/run", "--episodes", "100000",

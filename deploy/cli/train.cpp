@@ -105,7 +105,7 @@ struct Children {
       } else if (!stopping) {
         std::fprintf(stderr, "zerog train: worker %u (pid %d) %s; %zu worker%s left%s\n", number, pid,
                      HowItEnded(status).c_str(), workers.size(), workers.size() == 1 ? "" : "s",
-                     workers.empty() ? "" : ", the learner re-runs its episodes on them");
+                     workers.empty() ? "" : ", the episodes it left are run again");
       }
     }
   }
