@@ -4,7 +4,8 @@
 //
 // Protocol (kSharedBatchLayout; all atomics are lock-free, so address-free across processes):
 //   - The learner creates the region (0600, O_EXCL) and writes the serialized ExperimentConfig into it.
-//   - A worker joins by taking a free `workers` entry (CAS of its pid on 0) and waits on `generation`.
+//   - A worker joins by taking a free `workers` entry (CAS of its pid on 0), wakes `finished` (the learner may be
+//     waiting for its workers) and waits on `generation`.
 //   - Post (learner): policy bytes, range, every owner[i] = (g << 32), finished = 0, claim = (g << 32), then
 //     generation = g; every waiting worker is woken.
 //   - A worker copies the policy (and drops it if `generation` moved meanwhile), then claims episode indices by CAS

@@ -86,8 +86,9 @@ class LocalWorkers::Impl {
 
   int WaitForWorkers(int count, double timeout_s) {
     const auto start = Clock::now();
+    SharedBatchHeader& h = region_->header();
     while (Live() < count && Seconds(Clock::now() - start) < timeout_s && !(should_stop_ && should_stop_())) {
-      usleep(static_cast<useconds_t>(kPollS * 1e6));
+      FutexWait(h.finished, h.finished.load(std::memory_order_acquire), kPollS);  // a joining worker wakes it
       ScanWorkers();
     }
     return Live();

@@ -59,6 +59,7 @@ ClientSummary RunLocalWorker(const std::string& region_name, const std::function
   }
   if (entry == h.max_workers)
     throw std::runtime_error(where + ": all " + std::to_string(h.max_workers) + " worker places are taken");
+  FutexWake(h.finished, 1);  // a learner waiting for its workers looks at once
   const std::uint64_t tag = entry + 1;
   RolloutWorker rollout(welcome.config(), kTrainingSeedStream);
   std::printf("worker: joined %s as local worker %u (pid %d)\n", region_name.c_str(), entry + 1,
