@@ -117,11 +117,15 @@ void OnStopSignal(int) { g_stop = 1; }
 
 bool StopRequested() { return g_stop != 0; }
 
-int RunProgram(const char* name, int argc, char** argv, int (*run)(const std::vector<std::string>& args)) {
+void CatchStopSignals() {
   struct sigaction sa = {};
   sa.sa_handler = OnStopSignal;
   sigaction(SIGINT, &sa, nullptr);
   sigaction(SIGTERM, &sa, nullptr);
+}
+
+int RunProgram(const char* name, int argc, char** argv, int (*run)(const std::vector<std::string>& args)) {
+  CatchStopSignals();
   try {
     return run(std::vector<std::string>(argv + 1, argv + argc));
   } catch (const std::exception& e) {

@@ -49,6 +49,7 @@ class Args {
 // The frame of a zerog process: SIGINT and SIGTERM make StopRequested() true (the process winds down by itself),
 // and an exception escaping `run` becomes one line "NAME: what" on stderr and exit code 2.
 bool StopRequested();
+void CatchStopSignals();  // from here on SIGINT and SIGTERM make StopRequested() true (RunProgram does it first)
 int RunProgram(const char* name, int argc, char** argv, int (*run)(const std::vector<std::string>& args));
 
 }  // namespace zerog::cli

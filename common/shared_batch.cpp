@@ -6,6 +6,7 @@
 #include <sys/mman.h>
 #include <sys/stat.h>
 #include <sys/syscall.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -190,6 +191,18 @@ int OpenProcessWatch(int pid) { return static_cast<int>(syscall(SYS_pidfd_open, 
 bool ProcessEnded(int watch) {
   pollfd p{watch, POLLIN, 0};
   return poll(&p, 1, 0) > 0;
+}
+
+std::string HowProcessEnded(int watch) {
+#ifndef P_PIDFD
+  constexpr idtype_t P_PIDFD = static_cast<idtype_t>(3);
+#endif
+  siginfo_t info{};
+  if (watch < 0 || waitid(P_PIDFD, static_cast<id_t>(watch), &info, WEXITED | WNOHANG) != 0 || info.si_pid == 0)
+    return "ended";
+  if (info.si_code == CLD_KILLED || info.si_code == CLD_DUMPED)
+    return "was killed by signal " + std::to_string(info.si_status) + " (" + strsignal(info.si_status) + ")";
+  return "ended with exit code " + std::to_string(info.si_status);
 }
 
 }  // namespace zerog

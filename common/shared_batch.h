@@ -113,5 +113,8 @@ void FutexWake(std::atomic<std::uint32_t>& word, int count);
 // pidfd_open(2): a descriptor that turns readable when the process ends; -1 when it has already ended.
 int OpenProcessWatch(int pid);
 bool ProcessEnded(int watch);  // true once the process behind OpenProcessWatch's descriptor has ended
+// For an ended child of this process: reaps it and says how it ended ("was killed by signal 9 (Killed)", "ended with
+// exit code 1"); for any other process, "ended".
+std::string HowProcessEnded(int watch);
 
 }  // namespace zerog

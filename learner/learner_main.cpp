@@ -85,15 +85,15 @@ int RunWithLocalWorkers(const zerog::cli::Args& args, const zerog::pb::Experimen
   const std::uint64_t workers = args.GetUint("local-workers", 0);
   if (workers < 1 || workers > 256) throw UsageError("--local-workers: " + std::to_string(workers) + ", expected 1..256");
   const unsigned threads = UpdateThreads(args);
-  zerog::learner::TrainingSession session(args.Require("out"), config, threads);
-  zerog::ground::PolicyPublication publication(args,
-                                               (std::filesystem::path(args.Require("out")) / "policy.pb").string());
-  zerog::learner::LocalWorkers local(session.config(), session.policy(), static_cast<unsigned>(workers),
-                                     zerog::cli::StopRequested);
+  // The region first, so that the workers start while the session opens its folder.
+  zerog::learner::LocalWorkers local(config, static_cast<unsigned>(workers), zerog::cli::StopRequested);
   std::printf("learner: shared batch %s for %llu local workers\n", local.name().c_str(),
               static_cast<unsigned long long>(workers));
   std::fflush(stdout);
   SayReady(args, local.name());
+  zerog::learner::TrainingSession session(args.Require("out"), config, threads);
+  zerog::ground::PolicyPublication publication(args,
+                                               (std::filesystem::path(args.Require("out")) / "policy.pb").string());
   if (const int wanted = static_cast<int>(args.GetUint("wait-workers", 0)); wanted > 0) {
     const int joined = local.WaitForWorkers(wanted, args.GetSeconds("wait-timeout", 60));
     std::printf("learner: %d of %d workers joined%s\n", joined, wanted, joined < wanted ? " before the timeout" : "");

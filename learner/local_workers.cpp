@@ -21,6 +21,7 @@ using Clock = std::chrono::steady_clock;
 constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;  // protos/distributed.proto, "Bounds"
 constexpr double kPollS = 0.05;                        // between looks at should_stop() and the workers' processes
 constexpr double kReportS = 10;                        // a batch waiting this long says what it waits for
+constexpr std::uint64_t kPolicyCapacity = 4u << 20;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
@@ -46,8 +47,7 @@ std::string LocalWorkerCounters::BriefReport() const {
 
 class LocalWorkers::Impl {
  public:
-  Impl(const pb::ExperimentConfig& config, const pb::PolicySnapshot& initial_policy, unsigned workers,
-       std::function<bool()> should_stop)
+  Impl(const pb::ExperimentConfig& config, unsigned workers, std::function<bool()> should_stop)
       : config_(config), expected_(workers), should_stop_(std::move(should_stop)),
         rollout_(config, kTrainingSeedStream) {
     if (workers < 1 || workers > 65536) throw std::invalid_argument("local workers: " + std::to_string(workers) +
@@ -64,8 +64,9 @@ class LocalWorkers::Impl {
     SharedBatchRegion::Sizes sizes;
     sizes.max_workers = workers;
     sizes.max_episodes = static_cast<std::uint32_t>(episodes);
-    // A snapshot's size is fixed by the networks' shapes; twice the first one leaves room for any varint.
-    sizes.policy_capacity = 2 * initial_policy.ByteSizeLong() + (64u << 10);
+    // A snapshot of the networks (at most 10-128-64-3 and 10-128-64-8-1) is under 200 KB; only what is written
+    // takes memory.
+    sizes.policy_capacity = kPolicyCapacity;
     sizes.slot_capacity = SlotBytes(max_steps_, ObservationSize(config_.observation()));
     region_ = std::make_unique<SharedBatchRegion>(SharedBatchRegion::Create(sizes, config_.SerializeAsString()));
     watches_.resize(workers);
@@ -183,8 +184,9 @@ class LocalWorkers::Impl {
       }
       if (w.pid != 0 && (w.fd < 0 || ProcessEnded(w.fd))) {
         const std::uint64_t ran = TakeOver(k);
-        Log("learner: local worker %s (pid %s) ended%s", std::to_string(k + 1), std::to_string(w.pid),
-            ran == 0 ? "" : "; the learner ran its " + std::to_string(ran) + " unfinished episodes");
+        std::printf("learner: local worker %u (pid %d) %s%s\n", k + 1, w.pid, HowProcessEnded(w.fd).c_str(),
+                    ran == 0 ? "" : ("; the learner ran its " + std::to_string(ran) + " unfinished episodes").c_str());
+        std::fflush(stdout);
         if (w.fd >= 0) close(w.fd);
         w = {};
         ++counters_.ended;
@@ -316,9 +318,8 @@ class LocalWorkers::Impl {
   std::vector<pb::Trajectory>* batch_ = nullptr;
 };
 
-LocalWorkers::LocalWorkers(const pb::ExperimentConfig& config, const pb::PolicySnapshot& initial_policy,
-                           unsigned workers, std::function<bool()> should_stop)
-    : impl_(std::make_unique<Impl>(config, initial_policy, workers, std::move(should_stop))) {}
+LocalWorkers::LocalWorkers(const pb::ExperimentConfig& config, unsigned workers, std::function<bool()> should_stop)
+    : impl_(std::make_unique<Impl>(config, workers, std::move(should_stop))) {}
 LocalWorkers::~LocalWorkers() = default;
 const std::string& LocalWorkers::name() const { return impl_->name(); }
 int LocalWorkers::WaitForWorkers(int count, double timeout_s) { return impl_->WaitForWorkers(count, timeout_s); }

@@ -38,8 +38,7 @@ class LocalWorkers final : public BatchSource {
  public:
   // Throws std::invalid_argument for a config beyond the bounds (as LearnerServer), std::runtime_error when the
   // region cannot be made (naming the call and why).
-  LocalWorkers(const pb::ExperimentConfig& config, const pb::PolicySnapshot& initial_policy, unsigned workers,
-               std::function<bool()> should_stop);
+  LocalWorkers(const pb::ExperimentConfig& config, unsigned workers, std::function<bool()> should_stop);
   ~LocalWorkers() override;  // tells the workers to exit
   LocalWorkers(const LocalWorkers&) = delete;
   LocalWorkers& operator=(const LocalWorkers&) = delete;

@@ -561,11 +561,9 @@ TEST(DistributedTraining, ZerogTrainOverSharedMemoryGoesOnWhenAWorkerIsKilled) {
   ASSERT_TRUE(code.has_value()) << train.log();
   const std::string log = train.log();
   EXPECT_EQ(*code, 0) << log;
-  EXPECT_NE(log.find("(pid " + std::to_string(victim) + ") was killed by signal 9 (Killed); 1 worker left, the "
-                     "episodes it left are run again"),
-            std::string::npos)
+  EXPECT_TRUE(std::regex_search(log, std::regex("learner: local worker [12] \\(pid " + std::to_string(victim) +
+                                                 "\\) was killed by signal 9 \\(Killed\\)")))
       << log;
-  EXPECT_NE(log.find("(pid " + std::to_string(victim) + ") ended"), std::string::npos) << log;  // the learner's line
   EXPECT_NE(log.find("update   30  episodes    300/300"), std::string::npos) << log;
   EXPECT_NE(log.find("ended 1,"), std::string::npos) << log;
   for (pid_t pid : pids) EXPECT_TRUE(Gone(pid)) << pid;

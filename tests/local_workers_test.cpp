@@ -60,7 +60,7 @@ TEST(LocalWorkers, TwoWorkerProcessesCollectTheSameBatchesAsOneRolloutWorker) {
   const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
   learner::PpoLearner learner(learner::OptionsFromConfig(config, "test"));
   const pb::PolicySnapshot first_policy = learner.Snapshot();
-  learner::LocalWorkers local(config, first_policy, 2, nullptr);
+  learner::LocalWorkers local(config, 2, nullptr);
   const std::string name = local.name();
   EXPECT_TRUE(NameExists(name));
   auto a = Attach(name, dir + "/a.log"), b = Attach(name, dir + "/b.log");
@@ -97,7 +97,7 @@ TEST(LocalWorkers, AWorkerThatDiesHoldingEpisodesLeavesThemToTheLearner) {
   const std::string dir = TempDir("local_dies");
   const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
   const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
-  learner::LocalWorkers local(config, policy, 2, nullptr);  // two places: the name stays for the second worker
+  learner::LocalWorkers local(config, 2, nullptr);  // two places: the name stays for the second worker
   const int count = static_cast<int>(config.ppo().episodes_per_batch());
   ASSERT_GE(count, 5);
 
@@ -207,11 +207,10 @@ TEST(LocalWorkers, AWorkerRefusesWhatIsNotALearnersRegion) {
     close(fd);
   };
   const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
-  const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
   std::vector<std::unique_ptr<learner::LocalWorkers>> kept;
   // A real region with one header field changed.
   const auto edited = [&](const std::function<void(SharedBatchRegion&)>& edit) {
-    kept.push_back(std::make_unique<learner::LocalWorkers>(config, policy, 1, nullptr));
+    kept.push_back(std::make_unique<learner::LocalWorkers>(config, 1, nullptr));
     SharedBatchRegion region = SharedBatchRegion::Attach(kept.back()->name());
     edit(region);
     return kept.back()->name();
@@ -236,7 +235,7 @@ TEST(LocalWorkers, AWorkerRefusesWhatIsNotALearnersRegion) {
   shm_unlink((prefix + "-other").c_str());
 
   // Every place taken: the next worker is refused.
-  kept.push_back(std::make_unique<learner::LocalWorkers>(config, policy, 1, nullptr));
+  kept.push_back(std::make_unique<learner::LocalWorkers>(config, 1, nullptr));
   SharedBatchRegion region = SharedBatchRegion::Attach(kept.back()->name());
   region.worker(0).pid.store(getpid());
   const auto full = attach(kept.back()->name());

@@ -117,7 +117,8 @@ TEST(ZerogTrain, KilledLearnerIsNamedAndTheSameCommandResumesToTheSamePolicy) {
   const std::string dir = TempDir("train_killed"), run = dir + "/run", config = TinyConfig(dir);
   const int updates = 50;  // batches of 10 episodes
   const std::vector<std::string> command = {ZEROG_CLI, "train", "--config", config, "--out", run,
-                                            "--episodes", std::to_string(10 * updates), "--workers", "2"};
+                                            "--episodes", std::to_string(10 * updates), "--workers", "2",
+                                            "--transport", "tcp"};  // a learner process of its own
   GatedProcess train(command);
   // A progress line is over 128 bytes: with the test not reading, the run gets at most 32 updates past the line
   // it waits for, so the kill lands before the end (asserted below: no "done").

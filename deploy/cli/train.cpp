@@ -1,9 +1,10 @@
 // zerog train: the paper's protocol. In one process (default): rollout threads run episodes with the current
 // policy (batches of ppo.episodes_per_batch), the learner updates on each batch, deterministic evaluations
 // keep the best policy. With --workers N: the same run as processes, one zerog-learner and N zerog-worker
-// on this machine; the result is the same policy. They share each batch in shared memory (learner/local_workers.h)
-// unless --transport tcp, which runs them over ZeroMQ (protos/distributed.proto) as on a cluster. --curve-dir DIR
-// (written by zerog keygen) turns on CURVE between them, over tcp.
+// on this machine; the result is the same policy. By default this process is the learner and shares each batch with
+// N zerog-worker children in shared memory (learner/local_workers.h); --transport tcp runs one zerog-learner and N
+// zerog-worker over ZeroMQ (protos/distributed.proto), as on a cluster. --curve-dir DIR (written by zerog keygen)
+// turns on CURVE between them, over tcp.
 //
 // Run folder (learner/training_session.h): config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb
 // (best by deterministic evaluation), last_policy.pb, reward.png.
@@ -12,7 +13,6 @@
 #include <fcntl.h>
 #include <poll.h>
 #include <signal.h>
-#include <sys/mman.h>
 #include <sys/prctl.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -29,6 +29,7 @@
 #include "common/args.h"
 #include "deploy/ground/policy_push.h"
 #include "learner/batch_source.h"
+#include "learner/local_workers.h"
 #include "learner/training_session.h"
 
 namespace zerog::cli {
@@ -155,7 +156,7 @@ bool StopPending() {
   return sigismember(&pending, SIGINT) || sigismember(&pending, SIGTERM);
 }
 
-int TrainWithWorkers(const Args& args, unsigned workers, bool shared_memory) {
+int TrainWithWorkers(const Args& args, unsigned workers) {
   const fs::path dir = ToolDir();
   const std::string learner_bin = (dir / "zerog-learner").string(), worker_bin = (dir / "zerog-worker").string();
   for (const auto& bin : {learner_bin, worker_bin})
@@ -173,9 +174,8 @@ int TrainWithWorkers(const Args& args, unsigned workers, bool shared_memory) {
   int ready[2];
   if (pipe(ready) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
   fcntl(ready[0], F_SETFD, FD_CLOEXEC);  // only the learner gets the write end
-  std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out", out,
-                                           shared_memory ? "--local-workers" : "--bind",
-                                           shared_memory ? std::to_string(workers) : "tcp://127.0.0.1:0",
+  std::vector<std::string> learner_argv = {learner_bin, "--config", args.Require("config"), "--out",
+                                           out, "--bind", "tcp://127.0.0.1:0",
                                            "--ready-fd", std::to_string(ready[1]),
                                            // The first batch starts with every worker (they start in ms).
                                            "--wait-workers", std::to_string(workers),
@@ -199,8 +199,7 @@ int TrainWithWorkers(const Args& args, unsigned workers, bool shared_memory) {
   const pid_t learner_pid = children.learner;
   close(ready[1]);
 
-  // The learner writes its endpoint (or region) once bound, or closes the pipe by dying (the deadline only guards a
-  // hang).
+  // The learner writes its endpoint once bound, or closes the pipe by dying (the deadline only guards a hang).
   std::string endpoint;
   pollfd p{ready[0], POLLIN, 0};
   const auto deadline = Clock::now() + std::chrono::seconds(120);
@@ -225,7 +224,7 @@ int TrainWithWorkers(const Args& args, unsigned workers, bool shared_memory) {
     return kTrainChildDied;
   }
   endpoint.resize(endpoint.find('\n'));
-  std::vector<std::string> worker_argv = {worker_bin, shared_memory ? "--attach" : "--connect", endpoint};
+  std::vector<std::string> worker_argv = {worker_bin, "--connect", endpoint};
   worker_argv.insert(worker_argv.end(), worker_curve.begin(), worker_curve.end());
   std::string pids;
   for (unsigned i = 0; i < workers; ++i) {
@@ -267,9 +266,58 @@ int TrainWithWorkers(const Args& args, unsigned workers, bool shared_memory) {
     }
   }
   sigprocmask(SIG_SETMASK, &original, nullptr);
-  // A learner that did not end by itself leaves its region's name (it unlinks it once its workers joined).
-  if (shared_memory) shm_unlink(endpoint.c_str());
   return code;
+}
+
+// --- zerog train --workers N over shared memory: this process is the learner, the workers its children ---------
+
+int TrainWithLocalWorkers(const Args& args, const pb::ExperimentConfig& config, unsigned workers) {
+  const std::string worker_bin = (ToolDir() / "zerog-worker").string();
+  if (access(worker_bin.c_str(), X_OK) != 0) throw UsageError("--workers: " + worker_bin + " not found (built with zerog)");
+  CatchStopSignals();  // Ctrl-C ends the batch, tells the workers and exits 130; the checkpoint stays
+  // The region first, so that the workers start while the session opens its folder.
+  learner::LocalWorkers local(config, workers, StopRequested);
+  sigset_t mask;
+  sigprocmask(SIG_SETMASK, nullptr, &mask);
+  std::vector<pid_t> children;
+  std::string pids;
+  // However this function ends, no worker outlives it (they also end with this process: PR_SET_PDEATHSIG).
+  struct Reaper {
+    learner::LocalWorkers& local;
+    std::vector<pid_t>& children;
+    ~Reaper() {
+      local.Shutdown();
+      const auto deadline = Clock::now() + std::chrono::seconds(10);
+      for (const pid_t pid : children) {
+        pid_t reaped = 0;  // -1: reaped already, by the learner's watch when it ended
+        while ((reaped = waitpid(pid, nullptr, WNOHANG)) == 0 && Clock::now() < deadline)
+          std::this_thread::sleep_for(std::chrono::milliseconds(5));
+        if (reaped == 0) {
+          kill(pid, SIGKILL);
+          waitpid(pid, nullptr, 0);
+        }
+      }
+    }
+  } reaper{local, children};
+  for (unsigned i = 0; i < workers; ++i) {
+    children.push_back(Spawn({worker_bin, "--attach", local.name()}, mask));
+    pids.append(" ").append(std::to_string(children.back()));
+  }
+  std::printf("zerog train: learner pid %d, workers 1..%u pid%s\n", static_cast<int>(getpid()), workers, pids.c_str());
+  std::fflush(stdout);
+  const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
+  learner::TrainingSession session(args.Require("out"), config, threads);
+  if (const int joined = local.WaitForWorkers(static_cast<int>(workers), 60); joined < static_cast<int>(workers))
+    std::printf("zerog train: %d of %u workers joined within 60 s; the learner runs what the others leave\n", joined,
+                workers);
+  if (!session.Run(local)) {
+    std::printf("learner: stopped by a signal at update %llu; counters: %s\n",
+                static_cast<unsigned long long>(session.learner().update_count()),
+                local.counters().BriefReport().c_str());
+    return 130;
+  }
+  std::printf("learner: counters: %s\n", local.counters().BriefReport().c_str());
+  return 0;
 }
 
 int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
@@ -283,7 +331,8 @@ int TrainBody(const Args& args, const pb::ExperimentConfig& config) {
       throw UsageError("--transport: '" + transport + "', expected shared-memory or tcp");
     if (transport == "shared-memory" && args.Get("curve-dir"))
       throw UsageError("--curve-dir and --transport shared-memory: choose one (CURVE is for --transport tcp)");
-    return TrainWithWorkers(args, static_cast<unsigned>(workers), transport == "shared-memory");
+    return transport == "tcp" ? TrainWithWorkers(args, static_cast<unsigned>(workers))
+                              : TrainWithLocalWorkers(args, config, static_cast<unsigned>(workers));
   }
   if (args.Get("curve-dir")) throw UsageError("--curve-dir: only with --workers");
   if (args.Get("transport")) throw UsageError("--transport: only with --workers");
