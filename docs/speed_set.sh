@@ -4,6 +4,7 @@
 # check of every run's policy against the first.
 #   docs/speed_set.sh [PAIRS (5)] [RUN_DIR (/tmp/zerog_speed)]      from the repository root, after make build
 #   MODES="in-process workers" docs/speed_set.sh ...                  a subset of in-process, workers, workers-tcp
+#   ALTERNATE=1 docs/speed_set.sh ...                                 even rounds run the modes in reverse order
 set -u
 pairs=${1:-5}
 dir=${2:-/tmp/zerog_speed}
@@ -14,7 +15,9 @@ peak() {
 }
 echo "== $(date -u +%FT%TZ) peak before"; peak
 for i in $(seq 1 "$pairs"); do
-  for mode in $modes; do
+  order=$modes
+  [ "${ALTERNATE:-0}" = 1 ] && [ $((i % 2)) = 0 ] && order=$(echo $modes | tr ' ' '\n' | tac | tr '\n' ' ')
+  for mode in $order; do
     out="$dir/${mode}_$i"
     rm -rf "$out"
     extra=()

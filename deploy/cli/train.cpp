@@ -1,10 +1,10 @@
 // zerog train: the paper's protocol. In one process (default): rollout threads run episodes with the current
 // policy (batches of ppo.episodes_per_batch), the learner updates on each batch, deterministic evaluations
-// keep the best policy. With --workers N: the same run as processes, one zerog-learner and N zerog-worker
-// on this machine; the result is the same policy. By default this process is the learner and shares each batch with
-// N zerog-worker children in shared memory (learner/local_workers.h); --transport tcp runs one zerog-learner and N
-// zerog-worker over ZeroMQ (protos/distributed.proto), as on a cluster. --curve-dir DIR (written by zerog keygen)
-// turns on CURVE between them, over tcp.
+// keep the best policy. With --workers N: the same run with N zerog-worker processes on this machine, and the same
+// policy. By default this process is the learner and shares each batch with them in shared memory
+// (learner/local_workers.h); --transport tcp runs one zerog-learner and the workers over ZeroMQ
+// (protos/distributed.proto), as on a cluster. --curve-dir DIR (written by zerog keygen) turns on CURVE between
+// them, over tcp.
 //
 // Run folder (learner/training_session.h): config.pbtxt (resolved config), checkpoint.pb, metrics.csv, policy.pb
 // (best by deterministic evaluation), last_policy.pb, reward.png.
