@@ -11,10 +11,11 @@
 //   - A worker copies the policy (and drops it if `generation` moved meanwhile), then claims episode indices by CAS
 //     on `claim` = (g << 32) | next index, below count, and owner[i] from (g << 32) to (g << 32) | (entry + 1).
 //     It writes the serialized Trajectory into slot i, bytes[i], then written[i] = g (release), then adds 1 to
-//     `finished`; the one that makes it `count` wakes the learner.
+//     `finished`; the one that makes it `count` wakes the learner, and so does one that finds nothing left to claim
+//     (the learner takes the written episodes while the last ones run).
 //   - Each owner holds the generation, so a worker late from an older batch can never take a newer one's episode.
 //   - The learner watches each entry's process (a pidfd). When one ends, every episode of the batch not written
-//     whose owner is that worker, or nobody yet, is taken over (owner CAS to kLearnerOwner) and run by the learner;
+//     whose owner is that worker, or nobody yet (claimed, below `claim`), is taken over (owner CAS to kLearnerOwner) and run by the learner;
 //     a worker whose owner CAS then fails skips that episode. A written episode the learner cannot take (does not
 //     parse, fails validation, oversized: bytes[i] = kOversized) is run again by the learner too.
 //   - Shutdown: `shutdown` = 1 and a new generation.
