@@ -15,9 +15,10 @@
 //     (the learner takes the written episodes while the last ones run).
 //   - Each owner holds the generation, so a worker late from an older batch can never take a newer one's episode.
 //   - The learner watches each entry's process (a pidfd). When one ends, every episode of the batch not written
-//     whose owner is that worker, or nobody yet (claimed, below `claim`), is taken over (owner CAS to kLearnerOwner) and run by the learner;
-//     a worker whose owner CAS then fails skips that episode. A written episode the learner cannot take (does not
-//     parse, fails validation, oversized: bytes[i] = kOversized) is run again by the learner too.
+//     whose owner is that worker, or nobody yet (claimed, below `claim`), is taken over (owner CAS to
+//     kLearnerOwner) and run by the learner; a worker whose owner CAS then fails skips that episode. A written
+//     episode the learner cannot take (does not parse, fails validation, oversized: bytes[i] = kOversized) is run
+//     again by the learner too. With no worker left, the learner claims and runs the rest itself.
 //   - Shutdown: `shutdown` = 1 and a new generation.
 // Only processes that can open the name (the same user) take part; the learner unlinks it once its workers joined.
 #pragma once
