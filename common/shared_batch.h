@@ -12,7 +12,8 @@
 //     on `claim` = (g << 32) | next index, below count, and owner[i] from (g << 32) to (g << 32) | (entry + 1).
 //     It writes the serialized Trajectory into slot i, bytes[i], then written[i] = g (release), then adds 1 to
 //     `finished`; the one that makes it `count` wakes the learner, and so does one that finds nothing left to claim
-//     (the learner takes the written episodes while the last ones run).
+//     (the learner takes the written episodes while the last ones run). The batch is done when every episode is
+//     written or run by the learner: `finished` only wakes it (a worker may die between writing and counting).
 //   - Each owner holds the generation, so a worker late from an older batch can never take a newer one's episode.
 //   - The learner watches each entry's process (a pidfd). When one ends, every episode of the batch not written
 //     whose owner is that worker, or nobody yet (claimed, below `claim`), is taken over (owner CAS to

@@ -136,25 +136,28 @@ class LocalWorkers::Impl {
     h.generation.store(g, std::memory_order_release);
     FutexWake(h.generation, INT_MAX);
 
+    // Done when every episode is taken or run here. `finished` only wakes the learner: a worker that died between
+    // writing an episode and counting it leaves it one short. It is read before the look, so that an episode
+    // written after the look changes it and the wait returns at once.
     auto last_change = Clock::now();
-    std::uint32_t last_finished = 0;
+    std::uint32_t last_left = count_;
     for (;;) {
       const std::uint32_t f = h.finished.load(std::memory_order_acquire);
-      if (f >= count_) break;
-      if (f != last_finished) last_finished = f, last_change = Clock::now();
+      TakeWritten(g);
+      const std::uint32_t left = Left();
+      if (left == 0) break;
+      if (left != last_left) last_left = left, last_change = Clock::now();
       FutexWait(h.finished, f, kPollS);
       if (should_stop_ && should_stop_()) return false;
-      TakeWritten(g);
       ScanWorkers();
       if (Live() == 0) RunUnclaimed(g);
       if (Seconds(Clock::now() - last_change) >= kReportS) {
         Log("learner: batch at episode %s: %s of its episodes still running on local workers, none finished for 10 s "
             "(a stopped worker holds its episode until it ends)",
-            std::to_string(first), std::to_string(count_ - h.finished.load()));
+            std::to_string(first), std::to_string(left));
         last_change = Clock::now();
       }
     }
-    TakeWritten(g);
     RunRefused();
     return true;
   }
@@ -164,6 +167,13 @@ class LocalWorkers::Impl {
     std::int32_t pid = 0;
     int fd = -1;
   };
+
+  // Episodes of the batch neither taken from a slot nor run here.
+  std::uint32_t Left() const {
+    std::uint32_t n = 0;
+    for (std::uint32_t i = 0; i < count_; ++i) n += !here_[i] && !taken_[i];
+    return n;
+  }
 
   int Live() const {
     int n = 0;
@@ -284,7 +294,6 @@ class LocalWorkers::Impl {
     std::uint64_t n = 0;
     for (std::uint32_t i = 0; i < count_; ++i) {
       if (here_[i]) continue;
-      if (!taken_[i]) refused_[i] = "counted as finished but never written";
       if (refused_[i].empty()) continue;
       if (n++ == 0)
         Log("learner: episode %s from local worker %s: %s; the learner runs it", std::to_string(first_ + i),

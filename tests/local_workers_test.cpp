@@ -90,16 +90,17 @@ TEST(LocalWorkers, TwoWorkerProcessesCollectTheSameBatchesAsOneRolloutWorker) {
   EXPECT_NE(a->log().find("joined " + name + " as local worker"), std::string::npos) << a->log();
 }
 
-// A worker that dies holding episodes: two it owns, one it claimed without owning yet, and one it wrote as garbage.
-// The learner runs all four itself (and, with no worker left, the rest of the batch), and the batch is the same
-// bytes. A worker started afterwards takes the dead one's place and runs the next batch alone.
+// A worker that dies holding episodes: two it owns, one it claimed without owning yet, one it wrote as garbage, and
+// a real one it wrote but died before counting. The learner keeps the real one, runs the other four itself (and,
+// with no worker left, the rest of the batch), and the batch is the same bytes. A worker started afterwards takes
+// the dead one's place and runs the next batch alone.
 TEST(LocalWorkers, AWorkerThatDiesHoldingEpisodesLeavesThemToTheLearner) {
   const std::string dir = TempDir("local_dies");
   const pb::ExperimentConfig config = LoadConfig(TinyConfig(dir));
   const pb::PolicySnapshot policy = learner::PpoLearner(learner::OptionsFromConfig(config, "test")).Snapshot();
   learner::LocalWorkers local(config, 2, nullptr);  // two places: the name stays for the second worker
   const int count = static_cast<int>(config.ppo().episodes_per_batch());
-  ASSERT_GE(count, 5);
+  ASSERT_GE(count, 6);
 
   int ready[2];
   ASSERT_EQ(pipe(ready), 0);
@@ -113,7 +114,9 @@ TEST(LocalWorkers, AWorkerThatDiesHoldingEpisodesLeavesThemToTheLearner) {
     if (!region.worker(0).pid.compare_exchange_strong(free, getpid())) _exit(3);
     while (h.generation.load() == 0) FutexWait(h.generation, 0, 0.1);
     const std::uint32_t g = h.generation.load();
-    for (std::uint32_t i = 0; i < 4; ++i) {
+    worker::RolloutWorker rollout(config, 0);
+    if (!rollout.SetPolicy(policy).ok()) _exit(7);
+    for (std::uint32_t i = 0; i < 5; ++i) {
       std::uint64_t c = h.claim.load();
       if ((c >> 32) != g || !h.claim.compare_exchange_strong(c, c + 1)) _exit(4);
       SharedEpisodeEntry& e = region.episode(static_cast<std::uint32_t>(c));
@@ -125,6 +128,13 @@ TEST(LocalWorkers, AWorkerThatDiesHoldingEpisodesLeavesThemToTheLearner) {
         e.bytes = 5;
         e.written.store(g);
         h.finished.fetch_add(1);
+      }
+      if (i == 4) {  // a real episode, written; the worker dies before it counts it in `finished`
+        const std::string bytes = rollout.RunTrainingEpisode(c & 0xffffffffu).SerializeAsString();
+        if (bytes.size() > h.slot_capacity) _exit(8);
+        std::memcpy(region.slot(static_cast<std::uint32_t>(c)), bytes.data(), bytes.size());
+        e.bytes = static_cast<std::uint32_t>(bytes.size());
+        e.written.store(g);
       }
     }
     if (write(ready[1], "x", 1) != 1) _exit(6);
@@ -147,13 +157,14 @@ TEST(LocalWorkers, AWorkerThatDiesHoldingEpisodesLeavesThemToTheLearner) {
   ExpectSameAsOneRolloutWorker(config, policy, 0, batch);
   EXPECT_EQ(local.counters().ended, 1u);
   EXPECT_EQ(local.counters().invalid, 1u) << local.counters().BriefReport();
-  EXPECT_EQ(local.counters().learner_episodes, static_cast<std::uint64_t>(count)) << local.counters().BriefReport();
+  EXPECT_EQ(local.counters().learner_episodes, static_cast<std::uint64_t>(count - 1)) << local.counters().BriefReport();
+  EXPECT_EQ(batch[4].worker(), 1u);  // the dead worker's written episode, kept
 
   auto next = Attach(local.name(), dir + "/next.log");
   ASSERT_EQ(local.WaitForWorkers(1, 60), 1) << next->log();
   ASSERT_TRUE(local.Collect(policy, count, count, &batch));
   ExpectSameAsOneRolloutWorker(config, policy, count, batch);
-  EXPECT_EQ(local.counters().learner_episodes, static_cast<std::uint64_t>(count)) << local.counters().BriefReport();
+  EXPECT_EQ(local.counters().learner_episodes, static_cast<std::uint64_t>(count - 1)) << local.counters().BriefReport();
   EXPECT_EQ(local.counters().joined, 2u);
   local.Shutdown();
   EXPECT_EQ(next->Wait(30), 0) << next->log();
