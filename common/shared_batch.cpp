@@ -47,8 +47,17 @@ std::uint64_t PartOffset(std::uint64_t max_workers, std::uint64_t max_episodes, 
 
 }  // namespace
 
-std::uint64_t SharedBatchRegion::Offset(const SharedBatchHeader& h, int part) {
-  return PartOffset(h.max_workers, h.max_episodes, h.config_bytes, h.policy_capacity, h.slot_capacity, part);
+void SharedBatchRegion::LocateParts() {
+  const SharedBatchHeader& h = header();
+  const auto at = [&](int part) {
+    return PartOffset(h.max_workers, h.max_episodes, h.config_bytes, h.policy_capacity, h.slot_capacity, part);
+  };
+  workers_ = at(1);
+  episodes_ = at(2);
+  config_ = at(3);
+  policy_ = at(4);
+  slots_ = at(5);
+  slot_stride_ = Align(h.slot_capacity);
 }
 
 SharedBatchRegion SharedBatchRegion::Create(const Sizes& sizes, std::string_view config) {
@@ -89,9 +98,10 @@ SharedBatchRegion SharedBatchRegion::Create(const Sizes& sizes, std::string_view
   h->config_bytes = config.size();
   h->policy_capacity = sizes.policy_capacity;
   h->slot_capacity = sizes.slot_capacity;
+  r.LocateParts();
   for (std::uint32_t k = 0; k < sizes.max_workers; ++k) new (&r.worker(k)) SharedWorkerEntry{};
   for (std::uint32_t i = 0; i < sizes.max_episodes; ++i) new (&r.episode(i)) SharedEpisodeEntry{};
-  std::memcpy(r.base_ + Offset(*h, 3), config.data(), config.size());
+  std::memcpy(r.base_ + r.config_, config.data(), config.size());
   return r;
 }
 
@@ -128,28 +138,23 @@ SharedBatchRegion SharedBatchRegion::Attach(const std::string& name) {
   if (h.layout != kSharedBatchLayout)
     throw std::runtime_error("shared batch " + name + ": layout " + std::to_string(h.layout) + ", this worker reads " +
                              std::to_string(kSharedBatchLayout) + " (run the learner and workers of one build)");
-  const std::uint64_t expected = Offset(h, 6);
+  const std::uint64_t expected =
+      PartOffset(h.max_workers, h.max_episodes, h.config_bytes, h.policy_capacity, h.slot_capacity, 6);
   if (h.max_workers < 1 || h.max_episodes < 1 || h.slot_capacity < 1 || h.slot_capacity >= kOversized ||
       expected == 0 || expected != size || h.region_bytes != size)
     throw std::runtime_error("shared batch " + name + ": its sizes (" + std::to_string(h.max_workers) + " workers, " +
                              std::to_string(h.max_episodes) + " slots of " + std::to_string(h.slot_capacity) +
                              " bytes) do not add up to its " + std::to_string(size) + " bytes");
+  r.LocateParts();
   return r;
 }
 
 SharedBatchRegion::SharedBatchRegion(SharedBatchRegion&& o) noexcept
-    : name_(std::move(o.name_)), base_(o.base_), bytes_(o.bytes_), owner_(o.owner_) {
+    : name_(std::move(o.name_)), base_(o.base_), bytes_(o.bytes_), owner_(o.owner_), workers_(o.workers_),
+      episodes_(o.episodes_), config_(o.config_), policy_(o.policy_), slots_(o.slots_), slot_stride_(o.slot_stride_) {
   o.base_ = nullptr;
   o.bytes_ = 0;
   o.owner_ = false;
-}
-
-SharedBatchRegion& SharedBatchRegion::operator=(SharedBatchRegion&& o) noexcept {
-  if (this != &o) {
-    this->~SharedBatchRegion();
-    new (this) SharedBatchRegion(std::move(o));
-  }
-  return *this;
 }
 
 SharedBatchRegion::~SharedBatchRegion() {
@@ -163,18 +168,16 @@ void SharedBatchRegion::Unlink() {
 }
 
 SharedWorkerEntry& SharedBatchRegion::worker(std::uint32_t k) const {
-  return reinterpret_cast<SharedWorkerEntry*>(base_ + Offset(header(), 1))[k];
+  return reinterpret_cast<SharedWorkerEntry*>(base_ + workers_)[k];
 }
 SharedEpisodeEntry& SharedBatchRegion::episode(std::uint32_t i) const {
-  return reinterpret_cast<SharedEpisodeEntry*>(base_ + Offset(header(), 2))[i];
+  return reinterpret_cast<SharedEpisodeEntry*>(base_ + episodes_)[i];
 }
 std::string_view SharedBatchRegion::config() const {
-  return {base_ + Offset(header(), 3), static_cast<std::size_t>(header().config_bytes)};
+  return {base_ + config_, static_cast<std::size_t>(header().config_bytes)};
 }
-char* SharedBatchRegion::policy() const { return base_ + Offset(header(), 4); }
-char* SharedBatchRegion::slot(std::uint32_t i) const {
-  return base_ + Offset(header(), 5) + static_cast<std::uint64_t>(i) * Align(header().slot_capacity);
-}
+char* SharedBatchRegion::policy() const { return base_ + policy_; }
+char* SharedBatchRegion::slot(std::uint32_t i) const { return base_ + slots_ + std::uint64_t{i} * slot_stride_; }
 
 void FutexWait(std::atomic<std::uint32_t>& word, std::uint32_t expected, double timeout_s) {
   const double s = std::max(0.0, timeout_s);

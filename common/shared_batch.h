@@ -84,7 +84,7 @@ class SharedBatchRegion {
   static SharedBatchRegion Attach(const std::string& name);
 
   SharedBatchRegion(SharedBatchRegion&& other) noexcept;
-  SharedBatchRegion& operator=(SharedBatchRegion&& other) noexcept;
+  SharedBatchRegion& operator=(SharedBatchRegion&&) = delete;
   SharedBatchRegion(const SharedBatchRegion&) = delete;
   SharedBatchRegion& operator=(const SharedBatchRegion&) = delete;
   ~SharedBatchRegion();
@@ -101,12 +101,13 @@ class SharedBatchRegion {
 
  private:
   SharedBatchRegion() = default;
-  static std::uint64_t Offset(const SharedBatchHeader& h, int part);
+  void LocateParts();  // the parts' offsets, from a header known to be valid
 
   std::string name_;
   char* base_ = nullptr;
   std::size_t bytes_ = 0;
   bool owner_ = false;  // created here and not unlinked yet
+  std::uint64_t workers_ = 0, episodes_ = 0, config_ = 0, policy_ = 0, slots_ = 0, slot_stride_ = 0;
 };
 
 // futex(2) on a shared word: sleeps while *word == expected, at most timeout_s; wakes up to `count` sleepers.

@@ -45,7 +45,6 @@ std::string PeerName(const std::string& id) {
 }
 
 // Bounds (protos/distributed.proto, "Bounds").
-constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;
 constexpr std::size_t kMaxNameBytes = 255;
 constexpr std::size_t kMinMessageBytes = 64u << 10;
 constexpr std::size_t kMaxMessageBytes = std::size_t{1024} << 20;

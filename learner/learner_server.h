@@ -68,6 +68,9 @@ struct ServerCounters {
   std::string BriefReport() const;      // "malformed 1, wrong version 1, ..."
 };
 
+// The most steps an episode may have (protos/distributed.proto, "Bounds").
+inline constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;
+
 // Steps of the longest training episode, as EpisodeRunner counts them; 0 when the config has none.
 std::uint64_t TrainingStepLimit(const pb::ExperimentConfig& config);
 

@@ -18,7 +18,6 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-constexpr std::uint64_t kMaxEpisodeSteps = 1'000'000;  // protos/distributed.proto, "Bounds"
 constexpr double kPollS = 0.05;                        // between looks at should_stop() and the workers' processes
 constexpr double kReportS = 10;                        // a batch waiting this long says what it waits for
 constexpr std::uint64_t kPolicyCapacity = 4u << 20;
